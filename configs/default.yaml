@@ -1,0 +1,19 @@
+# Small default: `make all` runs maps -> routers -> check -> pictures in about a minute on 2 cores.
+seed: 0
+robot:
+  radius: 10.0
+  margin: 2.0
+scenario:
+  comm_range: 700.0      # d_l
+  sensing_range: 80.0    # d_s (reach tolerance d_s / 8 = 10)
+  horizon_train: 500     # H
+  horizon_eval: 600
+  comm_interval: 20      # H0
+maps:
+  width: 700.0
+  height: 700.0
+  max_robots: 15
+  sets:
+    train: {kind: grid, count: 12, seed: 1}
+    test: {kind: grid, count: 6, seed: 2}
+    irregular: {kind: irregular, count: 6, seed: 3}

@@ -1,0 +1,20 @@
+# The paper's scale (section VII): 1000 grid-like 700 x 700 scenes, 500 train / 500 test,
+# plus an irregular test set; d_l = 700, d_s = 80, H = 500 (600 at test), H0 = 20.
+seed: 0
+robot:
+  radius: 10.0
+  margin: 2.0
+scenario:
+  comm_range: 700.0
+  sensing_range: 80.0
+  horizon_train: 500
+  horizon_eval: 600
+  comm_interval: 20
+maps:
+  width: 700.0
+  height: 700.0
+  max_robots: 15
+  sets:
+    train: {kind: grid, count: 500, seed: 1}
+    test: {kind: grid, count: 500, seed: 2}
+    irregular: {kind: irregular, count: 500, seed: 3}

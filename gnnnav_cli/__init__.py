@@ -1,0 +1,1 @@
+"""gnnnav command-line interface."""

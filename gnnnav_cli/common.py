@@ -1,0 +1,64 @@
+"""Shared plumbing of the typer commands: config loading, errors, progress bars."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from pathlib import Path
+
+import typer
+
+from stages.config import Config, load_config
+from stages.errors import GnnnavError
+
+DEFAULT_CONFIG = Path("configs/default.yaml")
+
+ConfigOpt = typer.Option(DEFAULT_CONFIG, "--config", help="YAML config file.")
+
+
+def fail(message: str) -> None:
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(2)
+
+
+def handle_errors(fn):
+    """Turn GnnnavError into a one-line message on stderr and exit code 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except GnnnavError as e:
+            fail(str(e))
+
+    return wrapper
+
+
+def config(path: Path) -> Config:
+    return load_config(path)
+
+
+def progress(iterable, total: int, desc: str):
+    """tqdm on stderr; silent when stderr is not a terminal (logs, CI, tests)."""
+    from tqdm import tqdm
+
+    return tqdm(iterable, total=total, desc=desc, unit="map", file=sys.stderr, disable=None, leave=False)
+
+
+def parse_shard(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise GnnnavError(f"--shard: expected i/n such as 0/4, got '{text}'") from None
+    if n < 1 or not 0 <= i < n:
+        raise GnnnavError(f"--shard: need 0 <= i < n, got '{text}'")
+    return i, n
+
+
+def check_out(path: Path, suffixes: tuple[str, ...]) -> None:
+    if path.suffix.lower() not in suffixes:
+        raise GnnnavError(f"--out {path}: expected a file ending in {' or '.join(suffixes)}")
+    if path.exists() and path.is_dir():
+        raise GnnnavError(f"--out {path}: is a directory")

@@ -1,0 +1,65 @@
+"""`gnnnav routers ...`: build (Algorithm 1) and check router graphs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+
+from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors, progress
+from stages.artefacts import atomic_write_text, read_maps, read_routers, sha256_json, write_routers
+
+app = typer.Typer(no_args_is_help=True, help="Router graphs: build (Algorithm 1) and verify.")
+
+
+@app.command("build")
+@handle_errors
+def build(
+    maps_path: Path = typer.Option(..., "--maps", help="Maps file (.h5), ours or any file in the maps layout."),
+    out: Path = typer.Option(..., "--out", help="Routers file to write (.h5)."),
+    config_path: Path = ConfigOpt,
+):
+    """Medial axis + constrained Delaunay + greedy visibility simplification, per map."""
+    from stages import routers as routers_stage
+
+    cfg = config(config_path)
+    check_out(out, (".h5", ".hdf5"))
+    maps = read_maps(maps_path)
+    graphs = routers_stage.run(cfg, maps, progress)
+    write_routers(out, graphs, sha256_json(cfg.section("routers")), {"maps": str(maps_path)})
+    counts = np.array([len(g.router_positions) for g in graphs])
+    typer.echo(f"wrote {len(graphs)} router graphs to {out}: routers per map min {counts.min()} / mean {counts.mean():.1f} / max {counts.max()}")
+
+
+@app.command("check")
+@handle_errors
+def check(
+    maps_path: Path = typer.Option(..., "--maps", help="Maps file (.h5)."),
+    routers_path: Path = typer.Option(..., "--routers", help="Routers file (.h5)."),
+    samples: Optional[int] = typer.Option(None, "--samples", help="Sampled points per map (default: routers.check_samples)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Also write the per-map results as JSON."),
+    config_path: Path = ConfigOpt,
+):
+    """Verify coverage, edges inside the free space and connectivity, independently of the builder. Exit 1 if any map fails."""
+    from stages import checks
+
+    cfg = config(config_path)
+    maps = read_maps(maps_path)
+    graphs = read_routers(routers_path)
+    results = checks.run(cfg, maps, graphs, samples or cfg.routers.check_samples, progress)
+    bad = [r for r in results if not r.ok]
+    for r in bad:
+        typer.echo(f"FAIL {r.map_id}: " + "; ".join(r.problems))
+    counts = np.array([r.routers for r in results])
+    typer.echo(
+        f"{len(results) - len(bad)}/{len(results)} maps pass (coverage on {sum(r.samples for r in results)} sampled points, "
+        f"edges in free space, connected); routers per map {counts.min()}-{counts.max()}, mean {counts.mean():.1f}"
+    )
+    if out is not None:
+        rows = [r.__dict__ | {"ok": r.ok} for r in results]
+        atomic_write_text(out, json.dumps({"maps": str(maps_path), "routers": str(routers_path), "results": rows}, indent=1))
+    if bad:
+        raise typer.Exit(1)

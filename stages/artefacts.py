@@ -1,0 +1,367 @@
+"""The artefact contract: schema names, versions, layouts, read/write helpers.
+
+Every artefact file is HDF5 with root attributes ``schema``, ``schema_version``,
+``config_sha256``, ``inputs`` (JSON: input name -> sha256 of that file) and
+``gnnnav_version``. Writes go to a temporary file in the target folder and are
+renamed into place, so a crash or a bad input never leaves a half-written file.
+
+Layouts (schema_version 1), readable with plain h5py:
+
+maps (``gnnnav/maps``)
+    /maps/<map_id>            attrs width, height (float), kind, seed
+      obstacle_vertices (V, 2) float64, all rings concatenated, CCW, not closed
+      obstacle_offsets  (K+1,) int64, ring k = vertices[offsets[k]:offsets[k+1]]
+
+routers (``gnnnav/routers``)
+    /maps/<map_id>            attrs clearance (float), plus build statistics
+      router_positions  (M, 2) float64
+      router_edges      (E, 2) int64, undirected, each pair once (i < j)
+      skeleton_vertices (S, 2) float64
+      skeleton_edges    (F, 2) int64
+      triangles         (R, 3, 2) float64
+      edge_vertices     (Q, 2) float64   polyline of router edge e (inside the
+      edge_offsets      (E+1,) int64     configuration free space) runs from
+                                         router_edges[e, 0] to router_edges[e, 1]
+      edge_lengths      (E,) float64     length of that polyline
+      free_vertices     (P, 2) float64   configuration free space: ring 0 is the
+      free_offsets      (L+1,) int64     exterior (CCW), the others holes (CW)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from stages.errors import GnnnavError
+
+try:
+    from importlib.metadata import version as _pkg_version
+
+    GNNNAV_VERSION = _pkg_version("gnnnav")
+except Exception:  # running from a source tree that was never installed
+    GNNNAV_VERSION = "0+unknown"
+
+
+@dataclass(frozen=True)
+class Schema:
+    name: str
+    version: int
+    regenerate: str  # the command a user runs to rebuild such a file
+
+
+MAPS = Schema("gnnnav/maps", 1, "gnnnav maps generate (or gnnnav maps import)")
+ROUTERS = Schema("gnnnav/routers", 1, "gnnnav routers build")
+SCHEMAS = {s.name: s for s in (MAPS, ROUTERS)}
+
+
+@dataclass
+class MapData:
+    """One scene. Shapes: obstacles[k] (n_k, 2) float64, CCW, first vertex not repeated."""
+
+    map_id: str
+    width: float
+    height: float
+    kind: str
+    seed: int
+    obstacles: list[np.ndarray]
+    attrs: dict = field(default_factory=dict)
+
+
+@dataclass
+class RouterGraph:
+    """Algorithm 1's output for one map.
+
+    Shapes:
+        router_positions (M, 2); router_edges (E, 2) int64 with i < j;
+        skeleton_vertices (S, 2); skeleton_edges (F, 2) int64;
+        triangles (R, 3, 2); free_rings[0] exterior CCW, free_rings[1:] holes CW;
+        edge_paths[e] (n_e, 2) polyline from router edges[e, 0] to edges[e, 1].
+    """
+
+    map_id: str
+    clearance: float
+    router_positions: np.ndarray
+    router_edges: np.ndarray
+    skeleton_vertices: np.ndarray
+    skeleton_edges: np.ndarray
+    triangles: np.ndarray
+    free_rings: list[np.ndarray]
+    edge_paths: list[np.ndarray]
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def edge_lengths(self) -> np.ndarray:
+        return np.array([np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in self.edge_paths])
+
+
+def map_id(index: int) -> str:
+    return f"{index:06d}"
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def sha256_json(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def pack_rings(rings: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenate rings into (V, 2) vertices and (K+1,) offsets."""
+    lengths = [len(r) for r in rings]
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    verts = np.concatenate(rings).astype(np.float64) if rings else np.zeros((0, 2))
+    return verts.reshape(-1, 2), offsets
+
+
+def unpack_rings(verts: np.ndarray, offsets: np.ndarray, where: str) -> list[np.ndarray]:
+    if verts.ndim != 2 or verts.shape[1] != 2:
+        raise GnnnavError(f"{where}: vertices must have shape (V, 2), got {verts.shape}")
+    if offsets.ndim != 1 or len(offsets) < 1 or offsets[0] != 0 or offsets[-1] != len(verts):
+        raise GnnnavError(f"{where}: offsets must start at 0 and end at {len(verts)} (the vertex count)")
+    if np.any(np.diff(offsets) < 0):
+        raise GnnnavError(f"{where}: offsets must be non-decreasing")
+    return [np.ascontiguousarray(verts[a:b], dtype=np.float64) for a, b in zip(offsets[:-1], offsets[1:])]
+
+
+@contextmanager
+def atomic_h5(path: str | os.PathLike, schema: Schema, config_sha256: str, inputs: dict[str, str]) -> Iterator:
+    """Open a temporary HDF5 file with the provenance stamped; rename it onto ``path`` on success.
+
+    ``inputs`` maps an input name to the path of that file; its sha256 is recorded.
+    """
+    import h5py
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w", track_order=True) as f:
+            f.attrs["schema"] = schema.name
+            f.attrs["schema_version"] = schema.version
+            f.attrs["config_sha256"] = config_sha256
+            f.attrs["inputs"] = json.dumps({k: sha256_file(v) for k, v in inputs.items()}, sort_keys=True)
+            f.attrs["gnnnav_version"] = GNNNAV_VERSION
+            yield f
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def open_artefact(path: str | os.PathLike, expected: Schema | None = None):
+    """Open an artefact read-only and check its schema; returns an h5py.File.
+
+    Raises GnnnavError for a missing, non-HDF5, truncated or wrong-schema file.
+    """
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        hint = f" (create it with: {expected.regenerate})" if expected else ""
+        raise GnnnavError(f"{path}: no such file{hint}")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise GnnnavError(f"{path}: not a readable HDF5 file (corrupt or truncated?): {_first_line(e)}") from None
+    name = _attr_str(f, "schema")
+    if name is None:
+        f.close()
+        raise GnnnavError(f"{path}: missing root attribute 'schema'; not a gnnnav artefact")
+    if expected is not None:
+        if name != expected.name:
+            f.close()
+            raise GnnnavError(f"{path}: schema is '{name}', expected '{expected.name}' (regenerate with: {expected.regenerate})")
+        version = f.attrs.get("schema_version")
+        if version is None or int(version) != expected.version:
+            f.close()
+            raise GnnnavError(
+                f"{path}: schema_version is {version}, this gnnnav reads version {expected.version} of "
+                f"'{expected.name}' (regenerate with: {expected.regenerate})"
+            )
+    return f
+
+
+def provenance(f) -> dict:
+    """Root attributes of an open artefact, with ``inputs`` decoded."""
+    out = {k: _attr_plain(f.attrs[k]) for k in f.attrs}
+    if isinstance(out.get("inputs"), str):
+        try:
+            out["inputs"] = json.loads(out["inputs"])
+        except json.JSONDecodeError:
+            pass
+    return out
+
+
+def write_maps(path, maps: list[MapData], config_sha256: str, inputs: dict[str, str] | None = None) -> None:
+    with atomic_h5(path, MAPS, config_sha256, inputs or {}) as f:
+        root = f.create_group("maps", track_order=True)
+        for m in maps:
+            g = root.create_group(m.map_id)
+            g.attrs["width"] = float(m.width)
+            g.attrs["height"] = float(m.height)
+            g.attrs["kind"] = m.kind
+            g.attrs["seed"] = int(m.seed)
+            for k, v in m.attrs.items():
+                g.attrs[k] = v
+            verts, offsets = pack_rings(m.obstacles)
+            g.create_dataset("obstacle_vertices", data=verts)
+            g.create_dataset("obstacle_offsets", data=offsets)
+
+
+def read_maps(path) -> list[MapData]:
+    """Read and validate every map of a maps file (ours or another tool's)."""
+    from stages.geometry import normalize_ring, validate_ring
+
+    out = []
+    with open_artefact(path, MAPS) as f:
+        if "maps" not in f:
+            raise GnnnavError(f"{path}: missing group /maps")
+        try:
+            for mid, g in f["maps"].items():
+                where = f"{path}:/maps/{mid}"
+                attrs = {}
+                for key in ("width", "height"):
+                    if key not in g.attrs:
+                        raise GnnnavError(f"{where}: missing attribute '{key}' (float)")
+                    attrs[key] = float(g.attrs[key])
+                    if not np.isfinite(attrs[key]) or attrs[key] <= 0:
+                        raise GnnnavError(f"{where}: attribute '{key}' must be a positive number")
+                kind = _attr_str(g, "kind") or "imported"
+                if kind not in ("grid", "irregular", "imported"):
+                    raise GnnnavError(f"{where}: attribute 'kind' must be grid, irregular or imported, got '{kind}'")
+                for ds in ("obstacle_vertices", "obstacle_offsets"):
+                    if ds not in g:
+                        raise GnnnavError(f"{where}: missing dataset '{ds}'")
+                verts = np.asarray(g["obstacle_vertices"][()], dtype=np.float64)
+                offsets = np.asarray(g["obstacle_offsets"][()])
+                if not np.issubdtype(offsets.dtype, np.integer):
+                    raise GnnnavError(f"{where}/obstacle_offsets: expected integers, got {offsets.dtype}")
+                rings = unpack_rings(verts, offsets.astype(np.int64), where)
+                rings = [normalize_ring(r) for r in rings]
+                for k, r in enumerate(rings):
+                    validate_ring(r, f"{where} obstacle {k}")
+                extra = {k: _attr_plain(v) for k, v in g.attrs.items() if k not in ("width", "height", "kind", "seed")}
+                out.append(MapData(mid, attrs["width"], attrs["height"], kind, int(g.attrs.get("seed", -1)), rings, extra))
+        except (OSError, KeyError, ValueError) as e:
+            raise GnnnavError(f"{path}: corrupt or truncated HDF5 data: {_first_line(e)}") from None
+    if not out:
+        raise GnnnavError(f"{path}: the file holds no maps")
+    return out
+
+
+def write_routers(path, graphs: list[RouterGraph], config_sha256: str, inputs: dict[str, str]) -> None:
+    with atomic_h5(path, ROUTERS, config_sha256, inputs) as f:
+        root = f.create_group("maps", track_order=True)
+        for r in graphs:
+            g = root.create_group(r.map_id)
+            g.attrs["clearance"] = float(r.clearance)
+            for k, v in r.stats.items():
+                g.attrs[k] = v
+            g.create_dataset("router_positions", data=np.asarray(r.router_positions, np.float64).reshape(-1, 2))
+            g.create_dataset("router_edges", data=np.asarray(r.router_edges, np.int64).reshape(-1, 2))
+            g.create_dataset("skeleton_vertices", data=np.asarray(r.skeleton_vertices, np.float64).reshape(-1, 2))
+            g.create_dataset("skeleton_edges", data=np.asarray(r.skeleton_edges, np.int64).reshape(-1, 2))
+            g.create_dataset("triangles", data=np.asarray(r.triangles, np.float64).reshape(-1, 3, 2))
+            verts, offsets = pack_rings(r.edge_paths)
+            g.create_dataset("edge_vertices", data=verts)
+            g.create_dataset("edge_offsets", data=offsets)
+            g.create_dataset("edge_lengths", data=r.edge_lengths.astype(np.float64))
+            verts, offsets = pack_rings(r.free_rings)
+            g.create_dataset("free_vertices", data=verts)
+            g.create_dataset("free_offsets", data=offsets)
+
+
+def read_routers(path) -> dict[str, RouterGraph]:
+    out = {}
+    with open_artefact(path, ROUTERS) as f:
+        if "maps" not in f:
+            raise GnnnavError(f"{path}: missing group /maps")
+        try:
+            for mid, g in f["maps"].items():
+                where = f"{path}:/maps/{mid}"
+                need = ("router_positions", "router_edges", "skeleton_vertices", "skeleton_edges", "triangles")
+                for ds in need:
+                    if ds not in g:
+                        raise GnnnavError(f"{where}: missing dataset '{ds}'")
+                if "clearance" not in g.attrs:
+                    raise GnnnavError(f"{where}: missing attribute 'clearance'")
+                pos = np.asarray(g["router_positions"][()], np.float64)
+                edges = np.asarray(g["router_edges"][()], np.int64).reshape(-1, 2)
+                if pos.ndim != 2 or pos.shape[1] != 2 or len(pos) == 0:
+                    raise GnnnavError(f"{where}/router_positions: expected shape (M, 2) with M >= 1, got {pos.shape}")
+                if edges.size and (edges.min() < 0 or edges.max() >= len(pos)):
+                    raise GnnnavError(f"{where}/router_edges: indices must lie in [0, {len(pos)})")
+                free = _rings(g, "free", where)
+                paths = _rings(g, "edge", where)
+                if paths and len(paths) != len(edges):
+                    raise GnnnavError(f"{where}/edge_offsets: {len(paths)} polylines for {len(edges)} router edges")
+                if not paths:  # another tool's file: straight router edges
+                    paths = [pos[list(e)] for e in edges]
+                stats = {k: _attr_plain(v) for k, v in g.attrs.items() if k != "clearance"}
+                out[mid] = RouterGraph(
+                    mid, float(g.attrs["clearance"]), pos, edges,
+                    np.asarray(g["skeleton_vertices"][()], np.float64).reshape(-1, 2),
+                    np.asarray(g["skeleton_edges"][()], np.int64).reshape(-1, 2),
+                    np.asarray(g["triangles"][()], np.float64).reshape(-1, 3, 2),
+                    free, paths, stats,
+                )
+        except (OSError, KeyError, ValueError) as e:
+            raise GnnnavError(f"{path}: corrupt or truncated HDF5 data: {_first_line(e)}") from None
+    if not out:
+        raise GnnnavError(f"{path}: the file holds no router graphs")
+    return out
+
+
+def _rings(g, prefix: str, where: str) -> list[np.ndarray]:
+    if f"{prefix}_vertices" in g and f"{prefix}_offsets" in g:
+        return unpack_rings(g[f"{prefix}_vertices"][()], np.asarray(g[f"{prefix}_offsets"][()], np.int64), where)
+    return []
+
+
+def _first_line(e: BaseException) -> str:
+    return (str(e).strip().splitlines() or [type(e).__name__])[0]
+
+
+def _attr_str(obj, key: str) -> str | None:
+    v = obj.attrs.get(key)
+    if v is None:
+        return None
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def _attr_plain(v):
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return v

@@ -1,0 +1,198 @@
+"""Typed configuration: one dataclass per stage, loaded strictly from YAML.
+
+Unknown keys and wrong types are errors that name the key path, e.g.
+``configs/x.yaml: maps.sets.train.count: expected int, got 'ten'``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import yaml
+
+from stages.errors import GnnnavError
+
+
+@dataclass
+class RobotConfig:
+    radius: float = 10.0  # r: disk robots
+    margin: float = 2.0  # extra clearance so straight segments between waypoints stay drivable
+
+    @property
+    def clearance(self) -> float:
+        """Inflation of obstacles for the configuration free space."""
+        return self.radius + self.margin
+
+
+@dataclass
+class ScenarioConfig:
+    """Problem constants of section VII (used by the expert and learner stages)."""
+
+    comm_range: float = 700.0  # d_l
+    sensing_range: float = 80.0  # d_s; reach tolerance is d_s / 8
+    horizon_train: int = 500  # H during training
+    horizon_eval: int = 600  # H at test time
+    comm_interval: int = 20  # H0
+
+
+@dataclass
+class GridConfig:
+    """Grid-like scenes: axis-aligned blocks and walls on a coarse lattice (training kind)."""
+
+    cell: float = 100.0  # lattice pitch; 700 / 100 = 7 x 7 cells
+    block_prob: float = 0.4  # chance a lattice cell holds an obstacle
+    min_fill: float = 0.5  # obstacle side as a fraction of the cell, lower bound
+    max_fill: float = 0.9
+    wall_prob: float = 0.35  # chance an obstacle extends into a wall to its right or top neighbour
+
+
+@dataclass
+class IrregularConfig:
+    """Irregular scenes: rotated non-convex star-shaped obstacles (test kind)."""
+
+    cell: float = 140.0  # one obstacle per lattice cell at most
+    block_prob: float = 0.7
+    min_radius: float = 0.2  # star radius as a fraction of the cell
+    max_radius: float = 0.5
+    vertices: int = 9  # star polygon vertex count (>= 5)
+
+
+@dataclass
+class MapSetConfig:
+    kind: Literal["grid", "irregular"] = "grid"
+    count: int = 8
+    seed: int = 0
+
+
+@dataclass
+class MapsConfig:
+    width: float = 700.0
+    height: float = 700.0
+    max_robots: int = 15  # scenes must fit this many robots and as many targets at once
+    max_attempts: int = 200  # regenerations allowed per scene before giving up
+    grid: GridConfig = field(default_factory=GridConfig)
+    irregular: IrregularConfig = field(default_factory=IrregularConfig)
+    sets: dict[str, MapSetConfig] = field(default_factory=dict)
+
+
+@dataclass
+class ImportConfig:
+    cell_size: float = 30.0  # units per grid cell: > 2 x clearance so one-cell corridors admit a robot
+    ros_units_per_meter: float = 50.0  # ROS maps: a 0.2 m robot radius becomes 10 units
+    simplify: float = 0.0  # Douglas-Peucker tolerance (units) for imported obstacle outlines
+
+
+@dataclass
+class RoutersConfig:
+    min_width: float = 4.0  # free-space slivers thinner than this are dropped (morphological opening)
+    boundary_spacing: float = 6.0  # sample spacing on the free-space boundary for the medial axis
+    prune_length: float = 20.0  # skeleton leaf branches shorter than this are spurs of the sampling
+    chain_tolerance: float = 4.0  # max deviation when straightening skeleton chains
+    check_samples: int = 4000  # points per map sampled by `gnnnav routers check`
+    components: Literal["largest", "error"] = "largest"  # disconnected free space: keep largest or fail
+
+
+@dataclass
+class RenderConfig:
+    max_maps: int = 6  # maps drawn per PNG when no --map-id is given
+    dpi: int = 110
+
+
+@dataclass
+class Config:
+    seed: int = 0
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    maps: MapsConfig = field(default_factory=MapsConfig)
+    imports: ImportConfig = field(default_factory=ImportConfig)
+    routers: RoutersConfig = field(default_factory=RoutersConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+
+    def section(self, name: str) -> dict:
+        """A stage's effective settings (with the shared robot section) for provenance hashing."""
+        return {"robot": dataclasses.asdict(self.robot), name: dataclasses.asdict(getattr(self, name))}
+
+
+def load_config(path: str | Path) -> Config:
+    path = Path(path)
+    if not path.exists():
+        raise GnnnavError(f"{path}: config file not found")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark else ""
+        raise GnnnavError(f"{path}:{where} malformed YAML: {getattr(e, 'problem', None) or e}") from None
+    if data is None:
+        data = {}
+    return from_dict(Config, data, str(path), "")
+
+
+def from_dict(cls, data, file: str, prefix: str):
+    """Build dataclass ``cls`` from a mapping, rejecting unknown keys and wrong types."""
+    if not isinstance(data, dict):
+        raise GnnnavError(f"{file}: {prefix or '<root>'}: expected a mapping, got {_show(data)}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise GnnnavError(f"{file}: {_join(prefix, str(unknown[0]))}: unknown key (allowed: {', '.join(sorted(names))})")
+    kwargs = {k: _coerce(hints[k], v, file, _join(prefix, k)) for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def _coerce(tp, value, file: str, key: str):
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, file, key)
+    if origin is Literal:
+        allowed = typing.get_args(tp)
+        if value not in allowed:
+            raise GnnnavError(f"{file}: {key}: expected one of {', '.join(map(str, allowed))}, got {_show(value)}")
+        return value
+    if origin is dict:
+        _, vt = typing.get_args(tp)
+        if not isinstance(value, dict):
+            raise GnnnavError(f"{file}: {key}: expected a mapping, got {_show(value)}")
+        return {str(k): _coerce(vt, v, file, f"{key}.{k}") for k, v in value.items()}
+    if origin is list:
+        (it,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise GnnnavError(f"{file}: {key}: expected a list, got {_show(value)}")
+        return [_coerce(it, v, file, f"{key}[{i}]") for i, v in enumerate(value)]
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        return _coerce(next(a for a in args if a is not type(None)), value, file, key)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise GnnnavError(f"{file}: {key}: expected true or false, got {_show(value)}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise GnnnavError(f"{file}: {key}: expected int, got {_show(value)}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise GnnnavError(f"{file}: {key}: expected a number, got {_show(value)}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise GnnnavError(f"{file}: {key}: expected a string, got {_show(value)}")
+        return value
+    raise TypeError(f"unsupported config type {tp!r} at {key}")  # a programming error, not user input
+
+
+def _join(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if prefix else key
+
+
+def _show(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."

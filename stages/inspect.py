@@ -1,0 +1,50 @@
+"""Summaries of artefact files for ``gnnnav inspect``."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from stages.artefacts import MAPS, ROUTERS, SCHEMAS, open_artefact, provenance
+
+
+def _stats(values) -> str:
+    v = np.asarray(list(values), dtype=float)
+    if v.size == 0:
+        return "-"
+    return f"min {v.min():g} / mean {v.mean():.1f} / max {v.max():g}"
+
+
+def summarize(path) -> tuple[dict, list[tuple[str, str]]]:
+    """(provenance, [(label, value), ...]) for any gnnnav artefact."""
+    with open_artefact(path) as f:
+        prov = provenance(f)
+        name = prov.get("schema")
+        rows: list[tuple[str, str]] = []
+        if name not in SCHEMAS:
+            rows.append(("note", f"unknown schema '{name}'; top-level entries: {', '.join(f.keys())}"))
+        elif "maps" in f:
+            groups = list(f["maps"].values())
+            rows.append(("maps", str(len(groups))))
+            if name == MAPS.name:
+                kinds = Counter(str(g.attrs.get("kind", "?")) for g in groups)
+                sizes = Counter(f"{g.attrs.get('width', 0):g} x {g.attrs.get('height', 0):g}" for g in groups)
+                rows.append(("kinds", ", ".join(f"{k}: {n}" for k, n in sorted(kinds.items()))))
+                rows.append(("sizes", ", ".join(f"{k} ({n})" for k, n in sorted(sizes.items()))))
+                rows.append(("obstacles per map", _stats(len(g["obstacle_offsets"]) - 1 for g in groups)))
+                rows.append(("vertices per map", _stats(len(g["obstacle_vertices"]) for g in groups)))
+            elif name == ROUTERS.name:
+                rows.append(("clearance", ", ".join(sorted({f"{g.attrs['clearance']:g}" for g in groups}))))
+                rows.append(("routers per map", _stats(len(g["router_positions"]) for g in groups)))
+                rows.append(("router edges per map", _stats(len(g["router_edges"]) for g in groups)))
+                rows.append(("skeleton vertices per map", _stats(len(g["skeleton_vertices"]) for g in groups)))
+                rows.append(("triangles per map", _stats(len(g["triangles"]) for g in groups)))
+                if groups and "edge_lengths" in groups[0]:
+                    rows.append(("router edge length", _stats(np.concatenate([g["edge_lengths"][()] for g in groups]))))
+            rows.append(("map ids", _ids([g.name.rsplit("/", 1)[-1] for g in groups])))
+    return prov, rows
+
+
+def _ids(ids: list[str]) -> str:
+    return ", ".join(ids) if len(ids) <= 6 else f"{ids[0]} ... {ids[-1]}"

@@ -1,0 +1,55 @@
+"""Pictures of maps and router graphs (matplotlib, headless)."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import numpy as np
+
+from stages.artefacts import MapData, RouterGraph
+
+
+def render_maps(maps: list[MapData], graphs: dict[str, RouterGraph] | None = None, dpi: int = 110) -> bytes:
+    """PNG bytes with one panel per map: obstacles, configuration free space,
+    triangulation, skeleton, routers and router edges (when ``graphs`` is given)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    n = len(maps)
+    cols = min(n, 3)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 5.4 * rows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    for ax, m in zip(axes.flat, maps):
+        ax.add_collection(PolyCollection([r for r in m.obstacles], facecolors="0.55", edgecolors="0.35", lw=0.5))
+        ax.plot([0, m.width, m.width, 0, 0], [0, 0, m.height, m.height, 0], color="0.2", lw=1.0)
+        g = graphs.get(m.map_id) if graphs else None
+        title = f"{m.map_id} ({m.kind}, {len(m.obstacles)} obstacles)"
+        if g is not None:
+            if len(g.triangles):
+                ax.add_collection(PolyCollection(list(g.triangles), facecolors="none", edgecolors="#7aa6d8", lw=0.3))
+            for ring in g.free_rings:
+                closed = np.vstack([ring, ring[:1]])
+                ax.plot(closed[:, 0], closed[:, 1], color="0.3", lw=0.6, ls="--")
+            sv, se = g.skeleton_vertices, g.skeleton_edges
+            if len(se):
+                ax.add_collection(LineCollection(sv[se], colors="#d9534f", lw=0.7, alpha=0.8))
+            ax.add_collection(LineCollection(g.edge_paths, colors="black", lw=1.0, alpha=0.7))
+            p = g.router_positions
+            ax.scatter(p[:, 0], p[:, 1], s=42, c="#f0ad4e", edgecolors="black", zorder=5, lw=0.8)
+            title += f": {len(p)} routers, {len(g.router_edges)} edges"
+        ax.set_title(title, fontsize=9)
+        ax.set_xlim(-0.02 * m.width, 1.02 * m.width)
+        ax.set_ylim(-0.02 * m.height, 1.02 * m.height)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    return buf.getvalue()

@@ -1,0 +1,169 @@
+import h5py
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import Polygon, box
+
+from stages import maps as M
+from stages import routers as R
+from stages.artefacts import RouterGraph, read_maps, read_routers, write_maps
+from stages.checks import check_map
+from stages.errors import GnnnavError
+from stages.geometry import Visibility
+from tests.conftest import FIXTURES, box_ring, room
+
+
+def build_ok(m, cfg) -> RouterGraph:
+    g = R.build(m, cfg)
+    result = check_map(m, g, cfg, 3000)
+    assert result.ok, result.problems
+    return g
+
+
+def test_empty_room_needs_one_router(cfg):
+    g = build_ok(room([]), cfg)
+    assert len(g.router_positions) == 1 and len(g.router_edges) == 0
+
+
+def test_ring_corridor(cfg):
+    """Square room around a central block: a loop; a few routers see all of it."""
+    g = build_ok(room([box_ring(60, 60, 240, 240)]), cfg)
+    assert 2 <= len(g.router_positions) <= 4
+    assert g.clearance == cfg.robot.clearance
+
+
+def test_skeleton_edges_are_triangle_edges(cfg):
+    g = R.build(room([box_ring(60, 60, 140, 240), box_ring(180, 30, 240, 200)]), cfg)
+    tri_edges = set()
+    for t in g.triangles:
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            tri_edges.add(frozenset((tuple(t[a]), tuple(t[b]))))
+    skel = [frozenset((tuple(g.skeleton_vertices[a]), tuple(g.skeleton_vertices[b]))) for a, b in g.skeleton_edges]
+    assert all(e in tri_edges for e in skel)
+
+
+def test_greedy_removal_hand_case():
+    vis = np.array([[1, 1, 0], [0, 1, 1], [1, 1, 1]], bool)
+    assert R.greedy_routers(vis).tolist() == [2]
+    vis = np.array([[1, 0, 0], [0, 1, 0], [0, 1, 1]], bool)
+    assert R.greedy_routers(vis).tolist() == [0, 2]
+
+
+def test_router_edges_on_four_node_graph():
+    """Square 0-1-2-3-0 with routers 0, 1, 3: 1 reaches 3 through non-router 2."""
+    space = box(-10, -10, 110, 110)
+    sv = np.array([[0, 0], [100, 0], [100, 100], [0, 100]], float)
+    se = np.array([[0, 1], [1, 2], [2, 3], [3, 0]])
+    edges, paths = R.router_edges(Visibility(space), sv, se, np.array([0, 1, 3]))
+    assert sorted(map(tuple, edges.tolist())) == [(0, 1), (0, 2), (1, 2)]
+    # the 1 -> 3 edge is pulled taut: convex space, so a straight segment
+    k = [tuple(e) for e in edges.tolist()].index((1, 2))
+    assert np.allclose(paths[k], [[100, 0], [0, 100]])
+
+
+def test_hull_visibility_detects_hole_inside_fan():
+    space = box(0, 0, 100, 100).difference(box(48, 48, 52, 52))
+    verts = np.array([[80, 30], [80, 70], [95, 90]], float)
+    sight = Visibility(space)
+    x = np.array([[10, 50]], float)
+    assert sight.pairwise(x, verts).all()  # every vertex seen...
+    assert not R.triangle_visibility(sight, x, verts, np.array([[0, 1, 2]]))[0, 0]  # ...but not the hull
+    assert R.triangle_visibility(sight, np.array([[90, 60]], float), verts, np.array([[0, 1, 2]]))[0, 0]
+
+
+def test_build_is_deterministic(cfg):
+    m = M.generate(cfg, "irregular", 1, 4)[0]
+    a, b = R.build(m, cfg), R.build(m, cfg)
+    for f in ("router_positions", "router_edges", "skeleton_vertices", "skeleton_edges", "triangles"):
+        assert np.array_equal(getattr(a, f), getattr(b, f))
+
+
+def test_disconnected_free_space_keeps_largest_or_fails(cfg):
+    # A wall with no gap splits the room: left 100 wide, right 180 wide.
+    m = room([box_ring(100, 0, 120, 300)])
+    g = build_ok(m, cfg)
+    assert g.stats["free_pieces"] == 2 and g.router_positions[:, 0].min() > 120
+    cfg.routers.components = "error"
+    with pytest.raises(GnnnavError, match="2 separate pieces"):
+        R.build(m, cfg)
+
+
+def test_map_without_free_space(cfg):
+    with pytest.raises(GnnnavError, match="map 000000: no free space"):
+        R.build(room([box_ring(0, 0, 300, 300)]), cfg)
+    with pytest.raises(GnnnavError, match="no free space"):
+        R.build(room([], w=20, h=20), cfg)  # narrower than a robot
+
+
+@pytest.mark.parametrize("kind", ["grid", "irregular"])
+def test_invariants_on_generated_maps(cfg, kind):
+    for m in M.generate(cfg, kind, 3, 21):
+        g = build_ok(m, cfg)
+        assert 5 <= len(g.router_positions) <= 60
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["grid", "irregular"])
+def test_invariants_on_100_maps(cfg, kind):
+    counts = []
+    for m in M.generate(cfg, kind, 100, 1000):
+        counts.append(len(build_ok(m, cfg).router_positions))
+    assert min(counts) >= 3
+
+
+def test_invariants_on_imported_movingai_maps(cfg):
+    from stages.imports import import_any
+
+    files = sorted(FIXTURES.glob("*.map"))
+    assert files
+    for f in files:
+        for m in import_any(f, cell_size=cfg.imports.cell_size):
+            build_ok(m, cfg)
+
+
+def test_cli_build_check_and_foreign_file(invoke, tmp_path):
+    p = tmp_path / "foreign.h5"
+    with h5py.File(p, "w") as f:  # another tool's file: the layout only
+        f.attrs.update({"schema": "gnnnav/maps", "schema_version": 1})
+        for i, rings in enumerate([[box_ring(60, 60, 240, 240)], [box_ring(50, 0, 70, 200), box_ring(150, 100, 170, 300)]]):
+            g = f.create_group(f"maps/{i:06d}")
+            g.attrs.update({"width": 300.0, "height": 300.0, "kind": "imported", "seed": 0})
+            g["obstacle_vertices"] = np.concatenate(rings)
+            g["obstacle_offsets"] = np.cumsum([0] + [len(r) for r in rings])
+    out = tmp_path / "r.h5"
+    r = invoke("routers", "build", "--maps", p, "--out", out)
+    assert r.exit_code == 0, r.output
+    assert "routers per map" in r.output and set(read_routers(out)) == {"000000", "000001"}
+    r = invoke("routers", "check", "--maps", p, "--routers", out, "--out", tmp_path / "c.json")
+    assert r.exit_code == 0 and "2/2 maps pass" in r.output
+    assert (tmp_path / "c.json").exists()
+
+
+def test_cli_check_reports_a_broken_graph(invoke, tmp_path, cfg):
+    m = room([box_ring(60, 60, 240, 240)])
+    write_maps(tmp_path / "m.h5", [m], "x")
+    assert invoke("routers", "build", "--maps", tmp_path / "m.h5", "--out", tmp_path / "r.h5").exit_code == 0
+    with h5py.File(tmp_path / "r.h5", "a") as f:  # drop all routers but one, and their edges
+        g = f["maps/000000"]
+        keep = g["router_positions"][:1]
+        del g["router_positions"], g["router_edges"], g["edge_offsets"], g["edge_vertices"]
+        g["router_positions"] = keep
+        g["router_edges"] = np.zeros((0, 2), np.int64)
+    r = invoke("routers", "check", "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5")
+    assert r.exit_code == 1 and "see no router" in r.output
+
+
+def test_cli_build_bad_inputs_leave_no_output(invoke, tmp_path):
+    out = tmp_path / "r.h5"
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"\x89HDF\r\n" + b"0" * 500)
+    r = invoke("routers", "build", "--maps", junk, "--out", out)
+    assert r.exit_code == 2 and "not a readable HDF5" in r.output and len(r.output.strip().splitlines()) == 1
+    r = invoke("routers", "build", "--maps", tmp_path / "none.h5", "--out", out)
+    assert r.exit_code == 2 and "no such file" in r.output
+    write_maps(tmp_path / "full.h5", [room([]), room([box_ring(0, 0, 300, 300)], mid="000001")], "x")
+    r = invoke("routers", "build", "--maps", tmp_path / "full.h5", "--out", out)
+    assert r.exit_code == 2 and "map 000001: no free space" in r.output
+    r = invoke("routers", "build", "--maps", tmp_path / "full.h5", "--config", tmp_path / "missing.yaml", "--out", out)
+    assert r.exit_code == 2 and "config file not found" in r.output
+    assert not out.exists() and not list(tmp_path.glob(".r.h5*"))
