@@ -98,6 +98,28 @@ class RoutersConfig:
 
 
 @dataclass
+class ExpertConfig:
+    """Graph-CAPT (Algorithm 2) + ORCA, and the simulator it runs in."""
+
+    speed: float = 3.0  # max speed per step; a 700 x 700 detour fits well inside H = 500
+    dt: float = 1.0
+    horizon: int = 500  # H for `expert rollout` (evaluation uses scenario.horizon_eval)
+    direct_edges: bool = True  # robot-target edges when mutually visible (paper: routers only)
+    lookahead: int = 8  # head for the farthest visible node among the next ones on the path
+    reassign_every: int = 1  # steps between Hungarian re-assignments (paper: every step)
+    square_weight: float = 0.0  # Hungarian cost e + w e^2: breaks hand-off ties, see stages/expert.py
+    switch_margin: float = 0.05  # re-assign only when the optimum is this fraction better than the current
+    handoff_after: int = 20  # stalled steps before swapping targets with a parked robot in the way (0: off)
+    orca_buffer: float = 0.5  # ORCA plans with radius r + buffer; collisions are judged at r
+    time_horizon: float = 10.0  # ORCA tau (steps), agents
+    time_horizon_obst: float = 5.0  # ORCA tau (steps), obstacles
+    max_neighbors: int = 10  # agents ORCA considers, within the sensing range d_s
+    batch: int = 32  # environments simulated in lockstep
+    deadlock_window: int = 50  # no unreached robot moved more than one radius in this many steps
+    seed: int = 0
+
+
+@dataclass
 class RenderConfig:
     max_maps: int = 6  # maps drawn per PNG when no --map-id is given
     dpi: int = 110
@@ -111,6 +133,7 @@ class Config:
     maps: MapsConfig = field(default_factory=MapsConfig)
     imports: ImportConfig = field(default_factory=ImportConfig)
     routers: RoutersConfig = field(default_factory=RoutersConfig)
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
 
     def section(self, name: str) -> dict:

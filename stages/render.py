@@ -53,3 +53,92 @@ def render_maps(maps: list[MapData], graphs: dict[str, RouterGraph] | None = Non
     fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
     return buf.getvalue()
+
+
+def _draw_map(ax, m: MapData):
+    from matplotlib.collections import PolyCollection
+
+    ax.add_collection(PolyCollection([r for r in m.obstacles], facecolors="0.6", edgecolors="0.4", lw=0.5))
+    ax.plot([0, m.width, m.width, 0, 0], [0, 0, m.height, m.height, 0], color="0.2", lw=1.0)
+    ax.set_xlim(-0.02 * m.width, 1.02 * m.width)
+    ax.set_ylim(-0.02 * m.height, 1.02 * m.height)
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=7)
+
+
+def render_trajectories(episodes, maps: dict[str, MapData], graphs: dict[str, RouterGraph] | None = None, dpi: int = 110) -> bytes:
+    """PNG with one panel per episode: start (dot), path (line), end (ring), targets (red squares)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    n = len(episodes)
+    cols = min(n, 3)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 5.4 * rows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    cmap = plt.get_cmap("tab20")
+    for ax, ep in zip(axes.flat, episodes):
+        m = maps[ep.map_id]
+        _draw_map(ax, m)
+        g = graphs.get(ep.map_id) if graphs else None
+        if g is not None:
+            p = g.router_positions
+            ax.scatter(p[:, 0], p[:, 1], s=18, c="#f0ad4e", edgecolors="black", lw=0.5, zorder=3)
+        t = ep.targets
+        ax.scatter(t[:, 0], t[:, 1], marker="s", s=22, c="red", zorder=4)
+        for i in range(ep.positions.shape[1]):
+            xy = ep.positions[:, i]
+            c = cmap(i % 20)
+            ax.plot(xy[:, 0], xy[:, 1], color=c, lw=1.0)
+            ax.add_patch(Circle(xy[0], ep.radius, color=c, alpha=0.5))
+            ax.add_patch(Circle(xy[-1], ep.radius, fill=False, ec=c, lw=1.2))
+        status = "success" if ep.success else ep.failure
+        ax.set_title(f"episode {ep.episode_id} on map {ep.map_id}: {ep.policy}, N={len(t)}, {len(ep.controls)} steps, {status}", fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def render_gif(ep, m: MapData, every: int = 2, dpi: int = 70) -> bytes:
+    """Animated GIF of one episode (Pillow writer), one frame every ``every`` steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.patches import Circle
+    import tempfile
+    import os
+
+    fig, ax = plt.subplots(figsize=(5, 5))
+    _draw_map(ax, m)
+    t = ep.targets
+    ax.scatter(t[:, 0], t[:, 1], marker="s", s=22, c="red", zorder=4)
+    cmap = plt.get_cmap("tab20")
+    disks = [ax.add_patch(Circle(ep.positions[0, i], ep.radius, color=cmap(i % 20), alpha=0.8)) for i in range(len(t))]
+    title = ax.set_title("", fontsize=8)
+    frames = list(range(0, len(ep.positions), every)) + [len(ep.positions) - 1]
+
+    def draw(k):
+        for i, d in enumerate(disks):
+            d.center = ep.positions[k, i]
+        title.set_text(f"episode {ep.episode_id} ({ep.policy}) step {k}/{len(ep.positions) - 1}")
+        return disks
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    fd, tmp = tempfile.mkstemp(suffix=".gif")
+    os.close(fd)
+    try:
+        anim.save(tmp, writer=PillowWriter(fps=20), dpi=dpi)
+        with open(tmp, "rb") as f:
+            data = f.read()
+    finally:
+        os.unlink(tmp)
+    plt.close(fig)
+    return data
