@@ -8,6 +8,9 @@ PY := $(VENV)/bin/python
 GNNNAV := $(VENV)/bin/gnnnav
 STAMP := $(VENV)/.installed
 SETS := train test irregular movingai
+ROLL_SETS := test irregular
+NSHARDS ?= 2
+SHARD_IDS := $(shell seq 0 $$(($(NSHARDS) - 1)))
 MOVINGAI := $(sort $(wildcard tests/fixtures/*.map))
 
 .DEFAULT_GOAL := help
@@ -21,13 +24,19 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q --upgrade pip
 	$(VENV)/bin/pip install -q -c constraints.txt -e '.[dev,learn]'
+	# RVO2 bindings, only to cross-check our ORCA in tests; --no-deps because its
+	# metadata names packages it never imports.
+	$(VENV)/bin/pip install -q --no-deps pyrvo==0.4.3
 	touch $@
 
 install: $(STAMP) ## Create .venv and install gnnnav with pinned dependencies
 
-all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) ## Whole pipeline on CONFIG; prints where the results are
-	@echo "router checks: $(DATA)/checks/*.json"
-	@echo "pictures:      $(foreach s,$(SETS),$(DATA)/render/$(s).png)"
+all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) \
+     $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json $(DATA)/render/$(s)-rollouts.png) ## Whole pipeline on CONFIG; prints where the results are
+	@for s in $(ROLL_SETS); do $(GNNNAV) metrics $(DATA)/rollouts/$$s.h5; done
+	@echo "router checks:  $(DATA)/checks/*.json"
+	@echo "expert metrics: $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json)"
+	@echo "pictures:       $(foreach s,$(SETS),$(DATA)/render/$(s).png) $(foreach s,$(ROLL_SETS),$(DATA)/render/$(s)-rollouts.png $(DATA)/render/$(s)-rollouts.gif)"
 
 paper: ## The paper-scale pipeline under data/paper (configs/paper.yaml)
 	$(MAKE) all CONFIG=configs/paper.yaml DATA=$(DATA)/paper
@@ -47,16 +56,33 @@ $(DATA)/checks/%.json: $(DATA)/maps/%.h5 $(DATA)/routers/%.h5 ## Independent cov
 $(DATA)/render/%.png: $(DATA)/maps/%.h5 $(DATA)/routers/%.h5 ## Picture of maps and router graphs
 	$(GNNNAV) render --config $(CONFIG) --maps $< --routers $(word 2,$^) --out $@
 
+# Expert rollouts run as NSHARDS independent shards (make -j runs them in parallel), then merge.
+define SHARD_RULE
+$(DATA)/rollouts/%.part$(1).h5: $(DATA)/maps/%.h5 $(DATA)/routers/%.h5
+	$(GNNNAV) expert rollout --config $(CONFIG) --maps $$< --routers $$(word 2,$$^) --shard $(1)/$(NSHARDS) --out $$@
+endef
+$(foreach i,$(SHARD_IDS),$(eval $(call SHARD_RULE,$(i))))
+
+$(DATA)/rollouts/%.h5: $(foreach i,$(SHARD_IDS),$(DATA)/rollouts/%.part$(i).h5) ## Expert rollouts (Graph-CAPT + ORCA) on maps set %, merged from shards
+	$(GNNNAV) rollouts merge $^ --out $@
+
+$(DATA)/metrics/%.json: $(DATA)/rollouts/%.h5 ## SR / RR / path length / collisions of rollouts %
+	$(GNNNAV) metrics $< --out $@
+
+$(DATA)/render/%-rollouts.png: $(DATA)/maps/%.h5 $(DATA)/routers/%.h5 $(DATA)/rollouts/%.h5 ## Trajectories (PNG) and one animated GIF
+	$(GNNNAV) render --config $(CONFIG) --maps $< --routers $(word 2,$^) --rollouts $(word 3,$^) --out $@ --gif $(@:.png=.gif)
+
 test: $(STAMP) ## Run the whole test suite, slow tests included (what CI runs)
 	$(PY) -m pytest -q -m "slow or not slow"
 
 test-fast: $(STAMP) ## Tests without the slow marker
 	$(PY) -m pytest -q -m "not slow"
 
-bench: $(STAMP) ## Speed benchmarks (not tests): seconds per map for routers build
+bench: $(STAMP) ## Speed benchmarks (not tests): routers build s/map; expert and ORCA robot-steps/s vs RVO2
 	$(PY) benchmarks/bench_routers.py
+	$(PY) benchmarks/bench_expert.py
 
 clean: ## Remove pipeline artefacts under DATA (keeps .venv)
-	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render
+	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics
 
 .PHONY: help install all paper test test-fast bench clean

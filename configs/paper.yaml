@@ -18,3 +18,7 @@ maps:
     train: {kind: grid, count: 500, seed: 1}
     test: {kind: grid, count: 500, seed: 2}
     irregular: {kind: irregular, count: 500, seed: 3}
+expert:
+  robots: [3, 5, 7, 9, 11, 13, 15]
+  episodes: 100
+  horizon: 500

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli import maps, routers
+from gnnnav_cli import expert, maps, routers
 from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors
 from stages.errors import GnnnavError
 
@@ -18,6 +18,9 @@ app = typer.Typer(
 )
 app.add_typer(maps.app, name="maps")
 app.add_typer(routers.app, name="routers")
+app.add_typer(expert.app, name="expert")
+app.add_typer(expert.rollouts_app, name="rollouts")
+app.command("metrics")(handle_errors(expert.metrics))
 
 
 @app.command("render")
@@ -26,26 +29,52 @@ def render(
     maps_path: Path = typer.Option(..., "--maps", help="Maps file (.h5)."),
     out: Path = typer.Option(..., "--out", help="PNG to write."),
     routers_path: Optional[Path] = typer.Option(None, "--routers", help="Routers file: draw skeleton, triangles, routers, edges."),
+    rollouts_path: Optional[Path] = typer.Option(None, "--rollouts", help="Rollouts file: draw trajectories instead of graphs."),
     map_ids: Optional[list[str]] = typer.Option(None, "--map-id", help="Map to draw (repeatable); default the first render.max_maps."),
+    episode_ids: Optional[list[str]] = typer.Option(None, "--episode", help="Episode to draw (repeatable); default the first render.max_maps."),
+    gif: Optional[Path] = typer.Option(None, "--gif", help="With --rollouts: also an animated GIF of the first chosen episode."),
     config_path: Path = ConfigOpt,
 ):
-    """Draw maps (and their router graphs) to a PNG."""
-    from stages.artefacts import atomic_write_bytes, read_maps, read_routers
-    from stages.render import render_maps
+    """Draw maps and router graphs, or rollout trajectories (PNG, optional GIF)."""
+    from stages.artefacts import atomic_write_bytes, read_maps, read_rollouts, read_routers
+    from stages import render as rd
 
     cfg = config(config_path)
     check_out(out, (".png",))
+    if gif is not None:
+        if rollouts_path is None:
+            raise GnnnavError("--gif needs --rollouts")
+        check_out(gif, (".gif",))
     all_maps = read_maps(maps_path)
+    by_id = {m.map_id: m for m in all_maps}
+    graphs = read_routers(routers_path) if routers_path else None
+    if rollouts_path is not None:
+        eps, _ = read_rollouts(rollouts_path)
+        if episode_ids:
+            known = {e.episode_id: e for e in eps}
+            missing = [i for i in episode_ids if i not in known]
+            if missing:
+                raise GnnnavError(f"{rollouts_path}: no episode {missing[0]}")
+            eps = [known[i] for i in episode_ids]
+        else:
+            eps = eps[: cfg.render.max_maps]
+        absent = [e.map_id for e in eps if e.map_id not in by_id]
+        if absent:
+            raise GnnnavError(f"{maps_path}: no map {absent[0]}, which the rollouts use; pass the maps file of that run")
+        atomic_write_bytes(out, rd.render_trajectories(eps, by_id, graphs, dpi=cfg.render.dpi))
+        typer.echo(f"wrote {out} ({len(eps)} episodes)")
+        if gif is not None:
+            atomic_write_bytes(gif, rd.render_gif(eps[0], by_id[eps[0].map_id]))
+            typer.echo(f"wrote {gif} (episode {eps[0].episode_id})")
+        return
     if map_ids:
-        by_id = {m.map_id: m for m in all_maps}
         missing = [i for i in map_ids if i not in by_id]
         if missing:
             raise GnnnavError(f"{maps_path}: no map with id {missing[0]} (ids run {all_maps[0].map_id}..{all_maps[-1].map_id})")
         chosen = [by_id[i] for i in map_ids]
     else:
         chosen = all_maps[: cfg.render.max_maps]
-    graphs = read_routers(routers_path) if routers_path else None
-    atomic_write_bytes(out, render_maps(chosen, graphs, dpi=cfg.render.dpi))
+    atomic_write_bytes(out, rd.render_maps(chosen, graphs, dpi=cfg.render.dpi))
     typer.echo(f"wrote {out} ({len(chosen)} maps)")
 
 

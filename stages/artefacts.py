@@ -25,6 +25,18 @@ routers (``gnnnav/routers``)
       edge_lengths      (E,) float64     length of that polyline
       free_vertices     (P, 2) float64   configuration free space: ring 0 is the
       free_offsets      (L+1,) int64     exterior (CCW), the others holes (CW)
+
+rollouts (``gnnnav/rollouts``)
+    root attrs also: robots (N), seed, episodes_total (episodes of the full run), shard ("i/n")
+    /episodes/<episode_id>    attrs map_id, robot (disk|car), radius, dt, horizon,
+                              reach_tolerance, success (bool), policy, failure
+                              ("" | timeout | deadlock | collision), steps (T)
+      targets     (N, 2) float64
+      positions   (T+1, N, 2) float64   robot centres at every simulated step
+      controls    (T, N, 2) float64     unmodulated policy control u
+      modulated   (T, N, 2) float64     control actually applied (ORCA output)
+      assignment  (T, N) int64          target index of each robot
+      collisions  (T, 2) int64          robot-robot overlapping pairs, robots overlapping obstacles
 """
 
 from __future__ import annotations
@@ -41,6 +53,16 @@ from typing import Iterator
 import numpy as np
 
 from stages.errors import GnnnavError
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+def _publish(tmp: str, path: Path) -> None:
+    """Rename a finished temporary file onto ``path`` with ordinary permissions (mkstemp makes 0600)."""
+    os.chmod(tmp, 0o666 & ~_UMASK)
+    os.replace(tmp, path)
+
 
 try:
     from importlib.metadata import version as _pkg_version
@@ -59,7 +81,9 @@ class Schema:
 
 MAPS = Schema("gnnnav/maps", 1, "gnnnav maps generate (or gnnnav maps import)")
 ROUTERS = Schema("gnnnav/routers", 1, "gnnnav routers build")
-SCHEMAS = {s.name: s for s in (MAPS, ROUTERS)}
+ROLLOUTS = Schema("gnnnav/rollouts", 1, "gnnnav expert rollout (or gnnnav rollouts merge)")
+SCHEMAS = {s.name: s for s in (MAPS, ROUTERS, ROLLOUTS)}
+EPISODE_ARRAYS = ("targets", "positions", "controls", "modulated", "assignment", "collisions")
 
 
 @dataclass
@@ -137,10 +161,12 @@ def unpack_rings(verts: np.ndarray, offsets: np.ndarray, where: str) -> list[np.
 
 
 @contextmanager
-def atomic_h5(path: str | os.PathLike, schema: Schema, config_sha256: str, inputs: dict[str, str]) -> Iterator:
+def atomic_h5(path: str | os.PathLike, schema: Schema, config_sha256: str, inputs: dict[str, str],
+              input_sha256: dict[str, str] | None = None) -> Iterator:
     """Open a temporary HDF5 file with the provenance stamped; rename it onto ``path`` on success.
 
-    ``inputs`` maps an input name to the path of that file; its sha256 is recorded.
+    ``inputs`` maps an input name to the path of that file, whose sha256 is
+    recorded; ``input_sha256`` passes hashes on unchanged (a merge of shards).
     """
     import h5py
 
@@ -153,10 +179,11 @@ def atomic_h5(path: str | os.PathLike, schema: Schema, config_sha256: str, input
             f.attrs["schema"] = schema.name
             f.attrs["schema_version"] = schema.version
             f.attrs["config_sha256"] = config_sha256
-            f.attrs["inputs"] = json.dumps({k: sha256_file(v) for k, v in inputs.items()}, sort_keys=True)
+            hashes = dict(input_sha256 or {}) | {k: sha256_file(v) for k, v in inputs.items()}
+            f.attrs["inputs"] = json.dumps(hashes, sort_keys=True)
             f.attrs["gnnnav_version"] = GNNNAV_VERSION
             yield f
-        os.replace(tmp, path)
+        _publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -167,9 +194,14 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        _publish(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
@@ -365,3 +397,58 @@ def _attr_plain(v):
     if isinstance(v, np.ndarray):
         return v.tolist()
     return v
+
+
+def write_rollouts(path, episodes, config_sha256: str, inputs: dict[str, str], run_attrs: dict,
+                   input_sha256: dict[str, str] | None = None) -> None:
+    """``episodes``: stages.rollout.Episode objects; ``run_attrs`` go on the root (robots, seed, ...)."""
+    with atomic_h5(path, ROLLOUTS, config_sha256, inputs, input_sha256) as f:
+        for k, v in run_attrs.items():
+            f.attrs[k] = v
+        root = f.create_group("episodes", track_order=True)
+        for ep in episodes:
+            g = root.create_group(ep.episode_id)
+            g.attrs.update({
+                "map_id": ep.map_id, "robot": ep.robot, "radius": float(ep.radius), "dt": float(ep.dt),
+                "horizon": int(ep.horizon), "reach_tolerance": float(ep.reach_tolerance), "success": bool(ep.success),
+                "policy": ep.policy, "failure": ep.failure, "steps": int(len(ep.controls)),
+            })
+            for k, v in ep.attrs.items():
+                g.attrs[k] = v
+            for name in EPISODE_ARRAYS:
+                g.create_dataset(name, data=getattr(ep, name), compression="gzip", compression_opts=4, shuffle=True)
+
+
+def read_rollouts(path):
+    """All episodes of a rollouts file, as stages.rollout.Episode objects, plus the root attributes."""
+    from stages.rollout import Episode
+
+    out = []
+    with open_artefact(path, ROLLOUTS) as f:
+        root = {k: _attr_plain(v) for k, v in f.attrs.items()}
+        if "episodes" not in f:
+            raise GnnnavError(f"{path}: missing group /episodes")
+        try:
+            for eid, g in f["episodes"].items():
+                where = f"{path}:/episodes/{eid}"
+                for name in EPISODE_ARRAYS:
+                    if name not in g:
+                        raise GnnnavError(f"{where}: missing dataset '{name}'")
+                for key in ("map_id", "radius", "dt", "horizon", "reach_tolerance", "policy"):
+                    if key not in g.attrs:
+                        raise GnnnavError(f"{where}: missing attribute '{key}'")
+                arrays = {name: g[name][()] for name in EPISODE_ARRAYS}
+                T = len(arrays["controls"])
+                if arrays["positions"].shape[0] != T + 1 or arrays["assignment"].shape[0] != T:
+                    raise GnnnavError(f"{where}: positions must have T+1 rows and assignment T rows (T = {T} controls)")
+                known = {"map_id", "robot", "radius", "dt", "horizon", "reach_tolerance", "success", "policy", "failure", "steps"}
+                out.append(Episode(
+                    eid, _attr_str(g, "map_id"), _attr_str(g, "robot") or "disk", float(g.attrs["radius"]), float(g.attrs["dt"]),
+                    int(g.attrs["horizon"]), float(g.attrs["reach_tolerance"]), _attr_str(g, "policy"),
+                    failure=_attr_str(g, "failure") or "",
+                    attrs={k: _attr_plain(v) for k, v in g.attrs.items() if k not in known},
+                    **arrays,
+                ))
+        except (OSError, KeyError, ValueError) as e:
+            raise GnnnavError(f"{path}: corrupt or truncated HDF5 data: {_first_line(e)}") from None
+    return out, root

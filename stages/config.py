@@ -101,6 +101,8 @@ class RoutersConfig:
 class ExpertConfig:
     """Graph-CAPT (Algorithm 2) + ORCA, and the simulator it runs in."""
 
+    robots: list[int] = field(default_factory=lambda: [5])  # robot counts of `expert rollout` (--robots)
+    episodes: int = 20  # episodes per robot count (--episodes)
     speed: float = 3.0  # max speed per step; a 700 x 700 detour fits well inside H = 500
     dt: float = 1.0
     horizon: int = 500  # H for `expert rollout` (evaluation uses scenario.horizon_eval)
@@ -109,6 +111,7 @@ class ExpertConfig:
     reassign_every: int = 1  # steps between Hungarian re-assignments (paper: every step)
     square_weight: float = 0.0  # Hungarian cost e + w e^2: breaks hand-off ties, see stages/expert.py
     switch_margin: float = 0.05  # re-assign only when the optimum is this fraction better than the current
+    via_hold: float = 10.0  # keep the current router while its path is at most this much longer
     handoff_after: int = 20  # stalled steps before swapping targets with a parked robot in the way (0: off)
     orca_buffer: float = 0.5  # ORCA plans with radius r + buffer; collisions are judged at r
     time_horizon: float = 10.0  # ORCA tau (steps), agents

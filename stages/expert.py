@@ -13,7 +13,7 @@ Choices where the paper is silent (all in ``ExpertConfig``):
   would make e_ij depend on where unrelated robots happen to be);
 * ``direct_edges``: a robot that sees a target may drive straight to it;
 * ``lookahead``: the robot heads for the farthest of the next nodes on its path
-  that it sees (string pulling); this also moves a robot standing exactly on a
+  that it sees (string pulling, also past a node it does not see); this also moves a robot standing exactly on a
   router on to the next one instead of "heading" to its own position;
 * ``reassign_every``: the assignment is recomputed every k steps (paper: 1);
 * ``square_weight`` w: the Hungarian method minimizes sum(e + w e^2). With
@@ -23,6 +23,8 @@ Choices where the paper is silent (all in ``ExpertConfig``):
   kind C-CAPT's e_k uses) breaks such ties toward the hand-off;
 * ``switch_margin``: a new optimum replaces the current assignment only when it
   is that fraction cheaper, so near-ties do not flip every step;
+* ``via_hold``: a robot keeps heading for its current router while the path
+  through it is at most that much longer than the best one;
 * ``handoff_after`` (an extension, 0 disables it): a robot whose cost-to-go has
   not dropped for that many steps while a robot parked on its target sits
   within a few radii swaps targets with it. A parked robot in a one-robot-wide
@@ -162,11 +164,13 @@ class GraphCAPT:
 
     def __init__(self, plan: MapPlan, targets: np.ndarray, speed: float, direct: bool = True, lookahead: int = 8,
                  reassign_every: int = 1, square_weight: float = 0.0, switch_margin: float = 0.0,
-                 handoff_after: int = 0, radius: float = 10.0, reach: float = 10.0):
+                 handoff_after: int = 0, radius: float = 10.0, reach: float = 10.0, via_hold: float = 0.0):
         self.plan, self.targets = plan, np.ascontiguousarray(targets, np.float64)
         self.speed, self.direct, self.lookahead, self.reassign_every = speed, direct, lookahead, reassign_every
         self.square_weight, self.switch_margin = square_weight, switch_margin
-        self.handoff_after, self.radius, self.reach = handoff_after, radius, reach
+        self.handoff_after, self.radius, self.reach, self.via_hold = handoff_after, radius, reach, via_hold
+        self.first = None
+        self.frozen_until = 0  # a hand-off holds the assignment for a while
         N = len(targets)
         self.best_togo = np.full(N, np.inf)
         self.stalled = np.zeros(N, np.int64)
@@ -193,15 +197,21 @@ class GraphCAPT:
 
     def distances(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Graph distances e_ij (N, N) robot -> target, and each path's first node."""
+        cost, via, _ = self._distances(x)
+        return cost, via
+
+    def _distances(self, x):
         p = self.plan
         vis_rr = visibility_matrix(x, p.nodes[: p.n_routers], p.edges)
         vis_rt = visibility_matrix(x, self.targets, p.edges) if self.direct else np.zeros((len(x), len(x)), np.bool_)
-        return _costs(x, p.nodes[: p.n_routers], self.targets, self.to_target[: p.n_routers], vis_rr, vis_rt, self.direct)
+        cost, via = _costs(x, p.nodes[: p.n_routers], self.targets, self.to_target[: p.n_routers], vis_rr, vis_rt, self.direct)
+        return cost, via, vis_rr
 
     def controls(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unmodulated controls u (N, 2) and the assignment (N,) target index of each robot."""
-        cost, via = self.distances(x)
-        if self.assignment is None or self.steps % self.reassign_every == 0:
+        cost, via, vis_rr = self._distances(x)
+        before = None if self.assignment is None else self.assignment.copy()
+        if self.assignment is None or (self.steps % self.reassign_every == 0 and self.steps >= self.frozen_until):
             c = np.full_like(cost, BIG)
             f = np.isfinite(cost)
             c[f] = cost[f] + self.square_weight * cost[f] ** 2
@@ -217,11 +227,21 @@ class GraphCAPT:
         N = len(x)
         if self.waypoints is None:
             self.waypoints = x.copy()
+        if self.first is None:
+            self.first = np.full(N, -2)
         for i in range(N):
             j = self.assignment[i]
             first = via[i, j]
+            prev = self.first[i]
+            if before is not None and before[i] == j and prev >= 0 and first >= 0 and prev != first and vis_rr[i, prev]:
+                # Keep heading for the current router while it stays nearly as good:
+                # graph distances jump where routers come into or out of sight, and
+                # a robot on such a boundary would otherwise flip back and forth.
+                if np.linalg.norm(x[i] - self.plan.nodes[prev]) + self.to_target[prev, j] <= cost[i, j] + self.via_hold:
+                    first = prev
             if first == -2:
                 continue  # sees nothing (not expected inside the free space): keep the last waypoint
+            self.first[i] = first
             self.waypoints[i] = self._waypoint(x[i], j, first)
         u = self.waypoints - x
         n = np.linalg.norm(u, axis=1, keepdims=True)
@@ -242,6 +262,7 @@ class GraphCAPT:
                 continue
             k = near[np.argmin(d[near])]
             a[i], a[k] = a[k], a[i]
+            self.frozen_until = self.steps + self.handoff_after
             self.stalled[[i, k]] = 0
             self.best_togo[[i, k]] = np.inf
             parked[[i, k]] = False
@@ -261,10 +282,9 @@ class GraphCAPT:
                 chain.append(self.targets[j])
                 break
             chain.append(p.nodes[v])
-        best = chain[0]
-        for c in chain[1:]:
+        # The farthest visible node of the next few, even past an invisible one:
+        # it lies on the path, so heading there never lengthens it.
+        for c in chain[:0:-1]:
             if segment_free(xi[0], xi[1], c[0], c[1], p.edges):
-                best = c
-            else:
-                break
-        return best
+                return c
+        return chain[0]

@@ -6,7 +6,7 @@ from collections import Counter
 
 import numpy as np
 
-from stages.artefacts import MAPS, ROUTERS, SCHEMAS, open_artefact, provenance
+from stages.artefacts import MAPS, ROLLOUTS, ROUTERS, SCHEMAS, open_artefact, provenance
 
 
 def _stats(values) -> str:
@@ -22,7 +22,19 @@ def summarize(path) -> tuple[dict, list[tuple[str, str]]]:
         prov = provenance(f)
         name = prov.get("schema")
         rows: list[tuple[str, str]] = []
-        if name not in SCHEMAS:
+        if name == ROLLOUTS.name and "episodes" in f:
+            eps = list(f["episodes"].values())
+            rows.append(("episodes", str(len(eps))))
+            rows.append(("run", ", ".join(f"{k} {prov[k]}" for k in ("robots", "seed", "episodes_total", "shard", "policy") if k in prov)))
+            by_n = Counter(int(g["targets"].shape[0]) for g in eps)
+            rows.append(("robots per episode", ", ".join(f"{n}: {c} episodes" for n, c in sorted(by_n.items()))))
+            rows.append(("success", f"{sum(bool(g.attrs['success']) for g in eps)} of {len(eps)}"))
+            fails = Counter(str(g.attrs.get("failure", "")) for g in eps if not g.attrs["success"])
+            if fails:
+                rows.append(("failures", ", ".join(f"{k}: {v}" for k, v in sorted(fails.items()))))
+            rows.append(("steps", _stats(int(g.attrs["steps"]) for g in eps)))
+            rows.append(("episode ids", _ids([g.name.rsplit("/", 1)[-1] for g in eps])))
+        elif name not in SCHEMAS:
             rows.append(("note", f"unknown schema '{name}'; top-level entries: {', '.join(f.keys())}"))
         elif "maps" in f:
             groups = list(f["maps"].values())

@@ -1,8 +1,8 @@
 """Seeded episodes: sample an instance per episode, run a policy in the simulator.
 
-Episode e uses map ``e % len(maps)`` and the generator ``SeedSequence([seed, e])``
-for its starts and targets, so a given (maps, seed, e) is the same instance for
-every policy and every shard. Environments are simulated in lockstep batches:
+Episode e with N robots uses map ``e % len(maps)`` and the generator
+``SeedSequence([seed, N, e])`` for its starts and targets, so a given
+(maps, seed, N, e) is the same instance for every policy and every shard. Environments are simulated in lockstep batches:
 ORCA runs once per step for the whole batch.
 """
 
@@ -60,13 +60,18 @@ def reached(x: np.ndarray, targets: np.ndarray, tol: float) -> np.ndarray:
     return np.linalg.norm(x[:, None] - targets[None], axis=-1).min(axis=1) < tol
 
 
-def episode_ids(count: int, shard: tuple[int, int] | None) -> list[int]:
+def shard_episodes(count: int, shard: tuple[int, int] | None) -> list[int]:
     ids = list(range(count))
     return ids if shard is None else [e for e in ids if e % shard[1] == shard[0]]
 
 
-def instance_rng(seed: int, episode: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([seed, episode]))
+def instance_rng(seed: int, robots: int, episode: int) -> np.random.Generator:
+    """Starts and targets of episode ``episode`` with ``robots`` robots: the same for every policy."""
+    return np.random.default_rng(np.random.SeedSequence([seed, robots, episode]))
+
+
+def episode_name(robots: int, episode: int) -> str:
+    return f"n{robots:03d}-{episode:06d}"
 
 
 def run(config: Config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int, episodes: list[int],
@@ -88,7 +93,7 @@ def run(config: Config, maps: list[MapData], graphs: dict[str, RouterGraph], rob
                 plans[m.map_id] = plan_map(m, g, config.robot.radius, ec.orca_buffer)
                 spaces[m.map_id] = configuration_space(m.width, m.height, m.obstacles, config, m.map_id)[0]
                 judges[m.map_id] = CollisionJudge(m.width, m.height, m.obstacles, config.robot.radius)
-            starts, targets = sample_instance(spaces[m.map_id], robots, config.robot.radius, config.robot.margin, instance_rng(seed, e))
+            starts, targets = sample_instance(spaces[m.map_id], robots, config.robot.radius, config.robot.margin, instance_rng(seed, robots, e))
             envs.append((e, m, starts, targets))
         out.extend(_simulate(config, envs, plans, judges, horizon))
     return out
@@ -103,7 +108,7 @@ def _simulate(config: Config, envs, plans, judges, horizon: int) -> list[Episode
     obstacles = ObstacleSet.build([[walls(m)] + list(m.obstacles) for _, m, _, _ in envs])
     params = OrcaParams(radius=rc.radius + ec.orca_buffer, max_speed=ec.speed, time_step=ec.dt, time_horizon=ec.time_horizon,
                         time_horizon_obst=ec.time_horizon_obst, neighbor_dist=config.scenario.sensing_range, max_neighbors=ec.max_neighbors)
-    experts = [GraphCAPT(plans[m.map_id], t, ec.speed * ec.dt, ec.direct_edges, ec.lookahead, ec.reassign_every, ec.square_weight, ec.switch_margin, ec.handoff_after, rc.radius, tol) for _, m, _, t in envs]
+    experts = [GraphCAPT(plans[m.map_id], t, ec.speed * ec.dt, ec.direct_edges, ec.lookahead, ec.reassign_every, ec.square_weight, ec.switch_margin, ec.handoff_after, rc.radius, tol, ec.via_hold) for _, m, _, t in envs]
     state = robot.initial_state(np.stack([s for _, _, s, _ in envs]))
     targets = np.stack([t for _, _, _, t in envs])
     vel = np.zeros_like(state)
@@ -146,7 +151,7 @@ def _simulate(config: Config, envs, plans, judges, horizon: int) -> list[Episode
         else:
             failure = "deadlock" if _stalled(pos, t, tol, rc.radius, ec.deadlock_window) else "timeout"
         episodes.append(Episode(
-            f"{e:06d}", m.map_id, robot.name, rc.radius, ec.dt, horizon, tol, "expert", t, pos,
+            episode_name(N, e), m.map_id, robot.name, rc.radius, ec.dt, horizon, tol, "expert", t, pos,
             u_log[:T, b], v_log[:T, b], a_log[:T, b], col, failure=failure,
         ))
     return episodes

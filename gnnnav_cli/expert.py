@@ -1,0 +1,118 @@
+"""`gnnnav expert ...`, `gnnnav rollouts ...` and `gnnnav metrics`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors, parse_shard, progress
+from stages.artefacts import (
+    ROLLOUTS, atomic_write_text, open_artefact, provenance, read_maps, read_rollouts, read_routers, sha256_json, write_rollouts,
+)
+from stages.errors import GnnnavError
+
+app = typer.Typer(no_args_is_help=True, help="The centralized expert: Graph-CAPT (Algorithm 2) + ORCA.")
+rollouts_app = typer.Typer(no_args_is_help=True, help="Rollouts files: merge shards.")
+
+
+def parse_robots(text: Optional[str], default: list[int]) -> list[int]:
+    if text is None:
+        return list(default)
+    try:
+        counts = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise GnnnavError(f"--robots: expected comma-separated integers such as 3,5,7, got '{text}'") from None
+    if not counts or min(counts) < 1:
+        raise GnnnavError(f"--robots: need positive robot counts, got '{text}'")
+    return counts
+
+
+@app.command("rollout")
+@handle_errors
+def rollout(
+    maps_path: Path = typer.Option(..., "--maps", help="Maps file (.h5)."),
+    routers_path: Path = typer.Option(..., "--routers", help="Routers file built from those maps (.h5)."),
+    out: Path = typer.Option(..., "--out", help="Rollouts file to write (.h5)."),
+    robots: Optional[str] = typer.Option(None, "--robots", help="Robot counts, e.g. 3,5,7 (default: expert.robots)."),
+    episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per robot count (default: expert.episodes)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: expert.seed)."),
+    horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode H (default: expert.horizon)."),
+    shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
+    config_path: Path = ConfigOpt,
+):
+    """Run seeded expert episodes over the maps (cycling through them) and write a rollouts file."""
+    from stages import rollout as ro
+
+    cfg = config(config_path)
+    check_out(out, (".h5", ".hdf5"))
+    counts = parse_robots(robots, cfg.expert.robots)
+    n_ep = cfg.expert.episodes if episodes is None else episodes
+    if n_ep < 1:
+        raise GnnnavError(f"--episodes: expected a positive number, got {n_ep}")
+    seed = cfg.expert.seed if seed is None else seed
+    horizon = cfg.expert.horizon if horizon is None else horizon
+    if horizon < 1:
+        raise GnnnavError(f"--horizon: expected a positive number, got {horizon}")
+    sh = parse_shard(shard)
+    maps = read_maps(maps_path)
+    graphs = read_routers(routers_path)
+    ids = ro.shard_episodes(n_ep, sh)
+    eps = []
+    for n in counts:
+        eps += ro.run(cfg, maps, graphs, n, ids, seed, horizon, progress)
+    effective = cfg.section("expert") | {"scenario": cfg.section("scenario")["scenario"], "horizon": horizon}
+    run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1", "policy": "expert"}
+    write_rollouts(out, eps, sha256_json(effective), {"maps": str(maps_path), "routers": str(routers_path)}, run_attrs)
+    ok = sum(e.success for e in eps)
+    typer.echo(f"wrote {len(eps)} episodes to {out}: {ok} succeeded ({ok / max(len(eps), 1):.3f})")
+
+
+@rollouts_app.command("merge")
+@handle_errors
+def merge(
+    files: list[Path] = typer.Argument(..., help="Shard files of one run (.h5)."),
+    out: Path = typer.Option(..., "--out", help="Merged rollouts file (.h5)."),
+):
+    """Join the shards of one rollout run into one file (episodes sorted by id)."""
+    check_out(out, (".h5", ".hdf5"))
+    eps, first, root = [], None, {}
+    for f in files:
+        with open_artefact(f, ROLLOUTS) as h:
+            prov = provenance(h)
+        key = (prov.get("config_sha256"), prov.get("inputs"))
+        if first is None:
+            first = key
+        elif key != first:
+            raise GnnnavError(f"{f}: made with another config or other inputs than {files[0]}; merge shards of one run only")
+        part, root = read_rollouts(f)
+        eps += part
+    ids = [e.episode_id for e in eps]
+    if len(set(ids)) != len(ids):
+        dup = next(i for i in ids if ids.count(i) > 1)
+        raise GnnnavError(f"episode {dup} appears in more than one shard")
+    eps.sort(key=lambda e: e.episode_id)
+    stamp = ("schema", "schema_version", "config_sha256", "inputs", "gnnnav_version")
+    run_attrs = {k: v for k, v in root.items() if k not in stamp} | {"shard": "0/1", "merged_from": json.dumps([str(f) for f in files])}
+    write_rollouts(out, eps, first[0], {}, run_attrs, input_sha256=first[1])
+    typer.echo(f"merged {len(files)} shards, {len(eps)} episodes, into {out}")
+
+
+def metrics(
+    rollouts: Path = typer.Argument(..., help="Rollouts file (.h5)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Also write the metrics as JSON."),
+):
+    """Success-Rate, Reach-Rate, path length, collisions and failures per robot count."""
+    from stages import metrics as mt
+
+    eps, _ = read_rollouts(rollouts)
+    if not eps:
+        raise GnnnavError(f"{rollouts}: the file holds no episodes")
+    summary = mt.summarize(eps)
+    typer.echo(f"{rollouts}: {len(eps)} episodes, policy {', '.join(sorted({e.policy for e in eps}))}")
+    typer.echo(mt.table(summary))
+    if out is not None:
+        check_out(out, (".json",))
+        atomic_write_text(out, json.dumps({"rollouts": str(rollouts), "by_robots": {str(k): v for k, v in summary.items()}}, indent=1))
