@@ -1,0 +1,154 @@
+import itertools
+
+import h5py
+import networkx as nx
+import numpy as np
+import pytest
+import shapely
+
+from stages import maps as M
+from stages import rollout as RO
+from stages import routers as R
+from stages.artefacts import read_rollouts, write_maps
+from stages.expert import GraphCAPT, plan_map
+from stages.geometry import configuration_space, free_space
+from stages.sim import sample_instance
+from tests.conftest import box_ring, room
+
+
+@pytest.fixture(scope="module")
+def scene():
+    from stages.config import Config
+
+    cfg = Config()
+    m = M.generate(cfg, "grid", 1, 8)[0]
+    g = R.build(m, cfg)
+    return cfg, m, g
+
+
+def instance(scene, n, seed):
+    cfg, m, g = scene
+    space, _ = configuration_space(m.width, m.height, m.obstacles, cfg)
+    return sample_instance(space, n, cfg.robot.radius, cfg.robot.margin, np.random.default_rng(seed))
+
+
+def test_assignment_equals_brute_force(scene):
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.expert.orca_buffer)
+    for seed in range(4):
+        x, t = instance(scene, 5, seed)
+        ex = GraphCAPT(plan, t, cfg.expert.speed)
+        cost, _ = ex.distances(x)
+        _, a = ex.controls(x)
+        best = min(sum(cost[i, p[i]] for i in range(5)) for p in itertools.permutations(range(5)))
+        assert sorted(a.tolist()) == list(range(5))
+        assert sum(cost[i, a[i]] for i in range(5)) == pytest.approx(best, rel=1e-12)
+
+
+def test_distances_equal_networkx_on_augmented_graph(scene):
+    """Independent reference: shapely visibility, networkx Dijkstra, robot i and target j as endpoints."""
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.expert.orca_buffer)
+    vis_space = free_space(m.width, m.height, m.obstacles, cfg.robot.radius + cfg.expert.orca_buffer - 0.05)
+    x, t = instance(scene, 4, 11)
+    ex = GraphCAPT(plan, t, cfg.expert.speed)
+    cost, _ = ex.distances(x)
+    base = nx.Graph()
+    for (a, b), path in zip(g.router_edges, g.edge_paths):
+        nodes = [("r", int(a))] + [("p", int(a), int(b), k) for k in range(1, len(path) - 1)] + [("r", int(b))]
+        for u, v, p0, p1 in zip(nodes[:-1], nodes[1:], path[:-1], path[1:]):
+            base.add_edge(u, v, weight=float(np.linalg.norm(p1 - p0)))
+    routers = g.router_positions
+
+    def seen(p, q):
+        return shapely.covers(vis_space, shapely.LineString([p, q]))
+
+    for i in range(4):
+        for j in range(4):
+            G = base.copy()
+            for k, r in enumerate(routers):
+                if seen(x[i], r):
+                    G.add_edge("robot", ("r", k), weight=float(np.linalg.norm(x[i] - r)))
+                if seen(t[j], r):
+                    G.add_edge("target", ("r", k), weight=float(np.linalg.norm(t[j] - r)))
+            if seen(x[i], t[j]):
+                G.add_edge("robot", "target", weight=float(np.linalg.norm(x[i] - t[j])))
+            ref = nx.shortest_path_length(G, "robot", "target", weight="weight")
+            assert cost[i, j] == pytest.approx(ref, rel=1e-9)
+
+
+def test_robot_standing_on_a_router_moves_on(scene):
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.expert.orca_buffer)
+    _, t = instance(scene, 3, 5)
+    far = np.argsort(-np.linalg.norm(g.router_positions - t[0], axis=1))[:3]
+    x = g.router_positions[far].copy()  # every robot exactly on a router, far from the targets
+    u, a = GraphCAPT(plan, t, cfg.expert.speed).controls(x)
+    assert np.all(np.isfinite(u)) and np.all(np.linalg.norm(u, axis=1) > 0.5 * cfg.expert.speed)
+
+
+def test_seeded_rollout_is_bit_identical(scene):
+    cfg, m, g = scene
+    a = RO.run(cfg, [m], {m.map_id: g}, 5, [0, 1, 2], 7, 200)
+    b = RO.run(cfg, [m], {m.map_id: g}, 5, [0, 1, 2], 7, 200)
+    for x, y in zip(a, b):
+        for f in ("positions", "controls", "modulated", "assignment", "targets"):
+            assert np.array_equal(getattr(x, f), getattr(y, f))
+    c = RO.run(cfg, [m], {m.map_id: g}, 5, [0], 8, 200)
+    assert not np.array_equal(a[0].targets, c[0].targets)
+
+
+def test_episodes_reach_targets_without_collisions(scene):
+    cfg, m, g = scene
+    eps = RO.run(cfg, [m], {m.map_id: g}, 8, list(range(6)), 3, 500)
+    for e in eps:
+        assert e.success, e.failure
+        assert e.collisions.sum() == 0 and e.reached.all()
+        T = len(e.controls)
+        assert e.positions.shape == (T + 1, 8, 2) and e.assignment.shape == (T, 8)
+        assert np.linalg.norm(e.modulated, axis=-1).max() <= cfg.expert.speed + 1e-9
+        # the applied control is what moved the robots
+        assert np.allclose(e.positions[1:] - e.positions[:-1], e.modulated * cfg.expert.dt)
+
+
+def test_cli_rollout_shards_merge_and_metrics(invoke, tmp_path, scene):
+    cfg, m, g = scene
+    write_maps(tmp_path / "m.h5", [m], "x")
+    assert invoke("routers", "build", "--maps", tmp_path / "m.h5", "--out", tmp_path / "r.h5").exit_code == 0
+    common = ["expert", "rollout", "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--robots", "3,4", "--episodes", "4", "--seed", "2", "--horizon", "300"]
+    r = invoke(*common, "--out", tmp_path / "all.h5")
+    assert r.exit_code == 0, r.output
+    for i in range(2):
+        assert invoke(*common, "--shard", f"{i}/2", "--out", tmp_path / f"s{i}.h5").exit_code == 0
+    r = invoke("rollouts", "merge", tmp_path / "s0.h5", tmp_path / "s1.h5", "--out", tmp_path / "merged.h5")
+    assert r.exit_code == 0, r.output
+    full, _ = read_rollouts(tmp_path / "all.h5")
+    merged, root = read_rollouts(tmp_path / "merged.h5")
+    assert [e.episode_id for e in full] == sorted(e.episode_id for e in merged) and len(full) == 8
+    for a, b in zip(full, merged):
+        assert a.episode_id == b.episode_id and np.array_equal(a.positions, b.positions)
+    with h5py.File(tmp_path / "merged.h5") as f:
+        assert f.attrs["schema"] == "gnnnav/rollouts"
+        g0 = f["episodes/n003-000000"]
+        assert g0.attrs["policy"] == "expert" and g0.attrs["robot"] == "disk" and g0["positions"].shape[1:] == (3, 2)
+    r = invoke("metrics", tmp_path / "merged.h5", "--out", tmp_path / "m.json")
+    assert r.exit_code == 0 and "SR" in r.output and (tmp_path / "m.json").exists()
+    r = invoke("render", "--maps", tmp_path / "m.h5", "--rollouts", tmp_path / "merged.h5", "--episode", "n004-000001", "--out", tmp_path / "t.png")
+    assert r.exit_code == 0 and (tmp_path / "t.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_rollout_bad_inputs(invoke, tmp_path, scene):
+    cfg, m, g = scene
+    write_maps(tmp_path / "m.h5", [m], "x")
+    junk = tmp_path / "r.h5"
+    junk.write_bytes(b"garbage" * 50)
+    out = tmp_path / "o.h5"
+    r = invoke("expert", "rollout", "--maps", tmp_path / "m.h5", "--routers", junk, "--out", out)
+    assert r.exit_code == 2 and "not a readable HDF5" in r.output and not out.exists()
+    r = invoke("expert", "rollout", "--maps", tmp_path / "m.h5", "--routers", tmp_path / "m.h5", "--out", out)
+    assert r.exit_code == 2 and "expected 'gnnnav/routers'" in r.output
+    r = invoke("expert", "rollout", "--maps", tmp_path / "m.h5", "--routers", junk, "--robots", "3,x", "--out", out)
+    assert r.exit_code == 2 and "--robots" in r.output
+    r = invoke("expert", "rollout", "--maps", tmp_path / "m.h5", "--routers", junk, "--shard", "2/2", "--out", out)
+    assert r.exit_code == 2 and "--shard" in r.output
+    assert not out.exists()

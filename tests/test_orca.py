@@ -1,0 +1,141 @@
+import numpy as np
+import pytest
+
+from stages.orca import ObstacleSet, OrcaParams, compute_velocities, linear_program2
+
+R, VMAX = 10.0, 3.0
+
+
+def simulate(start, goal, rings=(), steps=200, params=None):
+    """Agents heading straight for their goals at full speed, ORCA in between."""
+    obs = ObstacleSet.build([list(rings)])
+    p = params or OrcaParams(radius=R, max_speed=VMAX)
+    pos = np.asarray(start, float)[None].copy()
+    goal = np.asarray(goal, float)[None]
+    vel = np.zeros_like(pos)
+    traj = [pos[0].copy()]
+    for _ in range(steps):
+        d = goal - pos
+        n = np.linalg.norm(d, axis=-1, keepdims=True)
+        pref = np.where(n > VMAX, d / np.maximum(n, 1e-12) * VMAX, d)
+        vel = compute_velocities(pos, vel, pref, obs, p)
+        pos = pos + vel
+        traj.append(pos[0].copy())
+    return np.array(traj)
+
+
+def min_pair_distance(traj):
+    d = np.linalg.norm(traj[:, :, None] - traj[:, None], axis=-1)
+    n = traj.shape[1]
+    return d[:, ~np.eye(n, dtype=bool)].min()
+
+
+def box(x0, y0, x1, y1):
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
+
+
+def test_lp2_projects_preferred_velocity_onto_half_plane():
+    # One constraint: velocities with x <= 1 (line through (1, 0) pointing +y; feasible side is its left).
+    lines = np.array([[1.0, 0.0, 0.0, 1.0]])
+    res = np.zeros(2)
+    assert linear_program2(lines, 1, 3.0, np.array([2.5, 0.5]), False, res) == 1
+    assert np.allclose(res, [1.0, 0.5])
+    # Preferred velocity beyond the speed circle is first clipped to it.
+    assert linear_program2(lines, 0, 3.0, np.array([0.0, 6.0]), False, res) == 0
+    assert np.allclose(res, [0.0, 3.0])
+
+
+def test_head_on_pair_passes_without_contact():
+    traj = simulate([[50, 100], [250, 100.5]], [[250, 100], [50, 100.5]])
+    assert min_pair_distance(traj) >= 2 * R - 1e-6
+    assert np.allclose(traj[-1], [[250, 100], [50, 100.5]], atol=1e-6)
+
+
+def test_crossing_four_swap_sides():
+    # Exactly symmetric crossings stall ORCA (a known property); real starts never are.
+    start = [[150.4, 50], [250, 150.3], [149.8, 250], [50, 149.9]]
+    goal = [[150, 250], [50, 150], [150, 50], [250, 150]]
+    traj = simulate(start, goal, steps=300)
+    assert min_pair_distance(traj) >= 2 * R - 1e-6
+    assert np.allclose(traj[-1], goal, atol=1e-6)
+
+
+def test_robot_slides_along_a_wall():
+    # Wall y in [0, 40]; the robot at y = 50.5 wants to go down-right at 45 degrees.
+    wall = box(0, 0, 400, 40)
+    obs = ObstacleSet.build([[wall]])
+    pos = np.array([[[100.0, 50.5]]])
+    v = compute_velocities(pos, np.zeros_like(pos), np.array([[[2.0, -2.0]]]), obs, OrcaParams(radius=R, max_speed=VMAX))
+    assert v[0, 0, 0] > 1.9 and v[0, 0, 1] >= -0.5 - 1e-9  # keeps going right, at most 0.5 down (the gap left)
+    traj = simulate([[100, 50.5]], [[300, 0]], rings=[wall], steps=100)
+    assert traj[:, 0, 1].min() >= 40 + R - 1e-6 and traj[-1, 0, 0] > 290
+
+
+def test_corner_and_enclosing_wall_are_respected():
+    room = np.array([[0, 0], [0, 200], [200, 200], [200, 0]], float)  # clockwise: the enclosing wall
+    block = box(80, 80, 120, 120)
+    start, goal = [[30, 30], [170, 170], [30, 170]], [[180, 180], [20, 20], [190, 20]]
+    traj = simulate(start, goal, rings=[room, block], steps=300)
+    import shapely
+
+    solid = shapely.Polygon(block)
+    d = shapely.distance(solid, shapely.points(traj.reshape(-1, 2)))
+    assert d.min() >= R - 1e-6
+    assert traj[..., 0].min() >= R - 1e-6 and traj[..., 1].max() <= 200 - R + 1e-6
+    assert min_pair_distance(traj) >= 2 * R - 1e-6
+
+
+@pytest.mark.parametrize("with_obstacles", [False, True])
+def test_matches_rvo2_reference(with_obstacles):
+    """RVO2 (pyrvo: C++, single precision) computes the same new velocities from the same snapshots.
+
+    Free-running trajectories of a crowd are chaotic (float vs double rounding
+    grows), so each step RVO2 gets our positions and velocities and we compare
+    the velocities both compute from that one snapshot, over 250 steps of 8
+    agents crossing (with and without boxes in the way).
+    """
+    pyrvo = pytest.importorskip("pyrvo")
+    rng = np.random.default_rng(3)
+    boxes = [box(x, y, x + 30, y + 30) for x, y in [(100, 100), (170, 130), (120, 180), (60, 150), (200, 60)]] if with_obstacles else []
+    start = np.array([[20, 20], [20, 280], [280, 20], [280, 280], [150, 20], [150, 280], [20, 150], [280, 150]], float)
+    goal = start[[3, 2, 1, 0, 5, 4, 7, 6]] + rng.normal(0, 1, (8, 2))
+    obs = ObstacleSet.build([boxes])
+    p = OrcaParams(radius=R, max_speed=VMAX)
+    sim = pyrvo.RVOSimulator(1.0, p.neighbor_dist, p.max_neighbors, p.time_horizon, p.time_horizon_obst, R, VMAX)
+    for s in start:
+        sim.add_agent(tuple(s))
+    for b in boxes:
+        sim.add_obstacle([tuple(v) for v in b])
+    sim.process_obstacles()
+    pos, vel = start[None].copy(), np.zeros((1, 8, 2))
+    lines, diffs = 0, []
+    for _ in range(250):
+        d = goal[None] - pos
+        n = np.linalg.norm(d, axis=-1, keepdims=True)
+        pref = np.where(n > VMAX, d / np.maximum(n, 1e-12) * VMAX, d)
+        new = compute_velocities(pos, vel, pref, obs, p)
+        for i in range(8):
+            sim.set_agent_position(i, tuple(pos[0, i]))
+            sim.set_agent_velocity(i, tuple(vel[0, i]))
+            sim.set_agent_pref_velocity(i, tuple(pref[0, i]))
+        sim.do_step()
+        ref = np.array([sim.get_agent_velocity(i).to_tuple() for i in range(8)])
+        lines += sum(sim.get_agent_num_orca_lines(i) for i in range(8))
+        diffs.append(np.abs(new[0] - ref).max(axis=1))
+        pos, vel = pos + new, new
+    assert lines > 500  # the agents did interact
+    diffs = np.concatenate(diffs)
+    # RVO2 rounds positions (~300) to float32, ulp ~3e-5: differences of that order,
+    # amplified now and then by nearly parallel half-planes.
+    assert np.median(diffs) < 1e-5 and np.percentile(diffs, 99) < 2e-3 and diffs.max() < 0.05
+
+
+def test_batched_environments_are_independent():
+    rings_a, rings_b = [box(90, 90, 110, 110)], []
+    obs = ObstacleSet.build([rings_a, rings_b])
+    p = OrcaParams(radius=R, max_speed=VMAX)
+    pos = np.array([[[50, 100], [150, 100]], [[60, 40], [140, 40]]], float)
+    pref = np.array([[[3, 0], [-3, 0]], [[3, 0], [-3, 0]]], float)
+    both = compute_velocities(pos, np.zeros_like(pos), pref, obs, p)
+    alone = compute_velocities(pos[1:], np.zeros_like(pos[1:]), pref[1:], ObstacleSet.build([rings_b]), p)
+    assert np.array_equal(both[1], alone[0])
