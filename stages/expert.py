@@ -87,36 +87,6 @@ def visibility_matrix(p, q, edges):
     return out
 
 
-@nb.njit(cache=True)
-def _costs(x, routers, targets, to_target, vis_rr, vis_rt, direct):
-    """e[i, j] over the augmented graph and the first node of that path (-1: the target).
-
-    Shapes: x (N, 2), routers (M, 2), to_target (M, N) router -> target graph
-    distance, vis_rr (N, M), vis_rt (N, N) -> cost (N, N), via (N, N).
-    """
-    N, M = x.shape[0], routers.shape[0]
-    cost = np.full((N, N), np.inf)
-    via = np.full((N, N), -2, np.int64)
-    for i in range(N):
-        for a in range(M):
-            if not vis_rr[i, a]:
-                continue
-            d = np.sqrt((x[i, 0] - routers[a, 0]) ** 2 + (x[i, 1] - routers[a, 1]) ** 2)
-            for j in range(N):
-                c = d + to_target[a, j]
-                if c < cost[i, j] - 1e-9:
-                    cost[i, j] = c
-                    via[i, j] = a
-        if direct:
-            for j in range(N):
-                if vis_rt[i, j]:
-                    c = np.sqrt((x[i, 0] - targets[j, 0]) ** 2 + (x[i, 1] - targets[j, 1]) ** 2)
-                    if c <= cost[i, j] + 1e-9:
-                        cost[i, j] = c
-                        via[i, j] = -1
-    return cost, via
-
-
 @dataclass
 class MapPlan:
     """Per-map static data: blocking edges and the router graph with pass-through nodes.
@@ -159,132 +129,247 @@ def plan_map(m: MapData, g: RouterGraph, radius: float, buffer: float, eps: floa
     return MapPlan(nodes, M, graph, np.ascontiguousarray(edges))
 
 
-class GraphCAPT:
-    """Expert controls for one environment with fixed targets."""
+@dataclass
+class CaptParams:
+    speed: float  # max step length (speed x dt)
+    direct: bool = True
+    lookahead: int = 8
+    reassign_every: int = 1
+    square_weight: float = 0.0
+    switch_margin: float = 0.0
+    handoff_after: int = 0
+    via_hold: float = 0.0
+    radius: float = 10.0
+    reach: float = 10.0
 
-    def __init__(self, plan: MapPlan, targets: np.ndarray, speed: float, direct: bool = True, lookahead: int = 8,
-                 reassign_every: int = 1, square_weight: float = 0.0, switch_margin: float = 0.0,
-                 handoff_after: int = 0, radius: float = 10.0, reach: float = 10.0, via_hold: float = 0.0):
-        self.plan, self.targets = plan, np.ascontiguousarray(targets, np.float64)
-        self.speed, self.direct, self.lookahead, self.reassign_every = speed, direct, lookahead, reassign_every
-        self.square_weight, self.switch_margin = square_weight, switch_margin
-        self.handoff_after, self.radius, self.reach, self.via_hold = handoff_after, radius, reach, via_hold
-        self.first = None
-        self.frozen_until = 0  # a hand-off holds the assignment for a while
-        N = len(targets)
-        self.best_togo = np.full(N, np.inf)
-        self.stalled = np.zeros(N, np.int64)
-        G, N, M = len(plan.nodes), len(targets), plan.n_routers
-        vis_tr = visibility_matrix(self.targets, plan.nodes[:M], plan.edges)  # (N, M)
-        # Directed graph: base nodes both ways, target -> router one way, so a
-        # search from target j never enters (relays through) another target.
-        t_idx, r_idx = np.nonzero(vis_tr)
-        lengths = np.linalg.norm(self.targets[t_idx] - plan.nodes[r_idx], axis=1)
-        base = plan.graph.tocoo()
-        rows = np.concatenate([base.row, G + t_idx])
-        cols = np.concatenate([base.col, r_idx])
-        data = np.concatenate([base.data, lengths])
-        full = coo_matrix((data, (rows, cols)), shape=(G + N, G + N)).tocsr()
-        dist, pred = dijkstra(full, directed=True, indices=np.arange(G, G + N), return_predecessors=True)
-        # Distance from node v to target j = distance from target j to v (base edges are symmetric);
-        # pred[j, v] is then the next node from v toward target j (G + j: the target itself).
-        self.to_target = np.ascontiguousarray(dist[:, :G].T)  # (G, N)
-        self.next_hop = pred[:, :G].T  # (G, N)
-        self.assignment = None
-        self.cost = None
-        self.steps = 0
+    @staticmethod
+    def from_config(config) -> "CaptParams":
+        e = config.expert
+        return CaptParams(e.speed * e.dt, e.direct_edges, e.lookahead, e.reassign_every, e.square_weight, e.switch_margin,
+                          e.handoff_after, e.via_hold, config.robot.radius, config.scenario.sensing_range / 8)
+
+
+class ExpertBatch:
+    """Graph-CAPT for B environments with N robots each, stepped together.
+
+    The geometric work (visibility, e_ij, waypoints) runs in compiled kernels
+    over the whole batch; only the Hungarian method is called per environment.
+    Shapes: targets (B, N, 2); x (B, N, 2) -> u (B, N, 2), assignment (B, N).
+    """
+
+    def __init__(self, plans: list[MapPlan], targets: np.ndarray, p: CaptParams):
+        self.p = p
+        self.targets = np.ascontiguousarray(targets, np.float64)
+        B, N = self.targets.shape[:2]
+        self.node_off = np.cumsum([0] + [len(pl.nodes) for pl in plans]).astype(np.int64)
+        self.edge_off = np.cumsum([0] + [len(pl.edges) for pl in plans]).astype(np.int64)
+        self.nodes = np.ascontiguousarray(np.concatenate([pl.nodes for pl in plans]))
+        self.edges = np.ascontiguousarray(np.concatenate([pl.edges for pl in plans]))
+        self.n_routers = np.array([pl.n_routers for pl in plans], np.int64)
+        to_target, next_hop = zip(*(_target_trees(pl, t) for pl, t in zip(plans, self.targets)))
+        self.to_target = np.ascontiguousarray(np.concatenate(to_target))  # (sum G, N)
+        self.next_hop = np.ascontiguousarray(np.concatenate(next_hop))  # (sum G, N): local node, -1 target, -2 none
+        self.assignment = np.zeros((B, N), np.int64)
+        self.started = np.zeros(B, bool)
+        self.first = np.full((B, N), -2, np.int64)
         self.waypoints = None
+        self.best_togo = np.full((B, N), np.inf)
+        self.stalled = np.zeros((B, N), np.int64)
+        self.frozen_until = np.zeros(B, np.int64)  # a hand-off holds the assignment for a while
+        self.steps = 0
 
-    def distances(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Graph distances e_ij (N, N) robot -> target, and each path's first node."""
-        cost, via, _ = self._distances(x)
+    def distances(self, x: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Graph distances e_ij (B, N, N) robot -> target, and each path's first router (-1: straight to the target)."""
+        B, N = x.shape[:2]
+        active = np.ones(B, np.bool_) if active is None else active
+        cost = np.full((B, N, N), np.inf)
+        via = np.full((B, N, N), -2, np.int64)
+        _batch_costs(np.ascontiguousarray(x, np.float64), self.targets, self.nodes, self.node_off, self.n_routers,
+                     self.edges, self.edge_off, self.to_target, self.p.direct, active, cost, via)
         return cost, via
 
-    def _distances(self, x):
-        p = self.plan
-        vis_rr = visibility_matrix(x, p.nodes[: p.n_routers], p.edges)
-        vis_rt = visibility_matrix(x, self.targets, p.edges) if self.direct else np.zeros((len(x), len(x)), np.bool_)
-        cost, via = _costs(x, p.nodes[: p.n_routers], self.targets, self.to_target[: p.n_routers], vis_rr, vis_rt, self.direct)
-        return cost, via, vis_rr
-
-    def controls(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Unmodulated controls u (N, 2) and the assignment (N,) target index of each robot."""
-        cost, via, vis_rr = self._distances(x)
-        before = None if self.assignment is None else self.assignment.copy()
-        if self.assignment is None or (self.steps % self.reassign_every == 0 and self.steps >= self.frozen_until):
-            c = np.full_like(cost, BIG)
-            f = np.isfinite(cost)
-            c[f] = cost[f] + self.square_weight * cost[f] ** 2
+    def controls(self, x: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Unmodulated controls u (B, N, 2) and the assignment (B, N) for the active environments."""
+        p = self.p
+        B, N = x.shape[:2]
+        active = np.ones(B, np.bool_) if active is None else np.asarray(active, np.bool_)
+        cost, via = self.distances(x, active)
+        before = self.assignment.copy()
+        rows = np.arange(N)
+        for b in np.flatnonzero(active):
+            if self.started[b] and not (self.steps % p.reassign_every == 0 and self.steps >= self.frozen_until[b]):
+                continue
+            c = np.full((N, N), BIG)
+            f = np.isfinite(cost[b])
+            c[f] = cost[b][f] + p.square_weight * cost[b][f] ** 2
             _, cols = linear_sum_assignment(c)
-            rows = np.arange(len(x))
-            if self.assignment is None or c[rows, cols].sum() < (1 - self.switch_margin) * c[rows, self.assignment].sum():
-                changed = self.assignment is None or cols != self.assignment
-                self.best_togo = np.where(changed, np.inf, self.best_togo)
-                self.assignment = cols
-            if self.handoff_after > 0:
-                self._handoff(x, cost)
-        self.steps += 1
-        N = len(x)
+            if not self.started[b] or c[rows, cols].sum() < (1 - p.switch_margin) * c[rows, self.assignment[b]].sum():
+                self.assignment[b] = cols
+                self.started[b] = True
+        self.best_togo[self.assignment != before] = np.inf
+        if p.handoff_after > 0:
+            self._handoff(x, cost, active)
         if self.waypoints is None:
-            self.waypoints = x.copy()
-        if self.first is None:
-            self.first = np.full(N, -2)
-        for i in range(N):
-            j = self.assignment[i]
-            first = via[i, j]
-            prev = self.first[i]
-            if before is not None and before[i] == j and prev >= 0 and first >= 0 and prev != first and vis_rr[i, prev]:
-                # Keep heading for the current router while it stays nearly as good:
-                # graph distances jump where routers come into or out of sight, and
-                # a robot on such a boundary would otherwise flip back and forth.
-                if np.linalg.norm(x[i] - self.plan.nodes[prev]) + self.to_target[prev, j] <= cost[i, j] + self.via_hold:
-                    first = prev
-            if first == -2:
-                continue  # sees nothing (not expected inside the free space): keep the last waypoint
-            self.first[i] = first
-            self.waypoints[i] = self._waypoint(x[i], j, first)
+            self.waypoints = np.array(x, np.float64)
+        keep = (self.assignment == before) & (self.first >= 0)
+        _batch_waypoints(np.ascontiguousarray(x, np.float64), self.targets, self.assignment, keep, cost, via, self.first,
+                         self.nodes, self.node_off, self.edges, self.edge_off, self.to_target, self.next_hop,
+                         p.lookahead, p.via_hold, active, self.waypoints)
+        self.steps += 1
         u = self.waypoints - x
-        n = np.linalg.norm(u, axis=1, keepdims=True)
-        u = np.where(n > self.speed, u * (self.speed / np.maximum(n, 1e-12)), u)
+        n = np.linalg.norm(u, axis=-1, keepdims=True)
+        u = np.where(n > p.speed, u * (p.speed / np.maximum(n, 1e-12)), u)
+        u[~active] = 0.0
         return u, self.assignment.copy()
 
-    def _handoff(self, x: np.ndarray, cost: np.ndarray) -> None:
+    def _handoff(self, x: np.ndarray, cost: np.ndarray, active: np.ndarray) -> None:
+        p = self.p
+        B, N = x.shape[:2]
         a = self.assignment
-        togo = cost[np.arange(len(x)), a]
+        togo = np.take_along_axis(cost, a[:, :, None], axis=2)[:, :, 0]
         better = togo < self.best_togo - 0.5
         self.stalled = np.where(better, 0, self.stalled + 1)
         self.best_togo = np.minimum(self.best_togo, togo)
-        parked = np.linalg.norm(x - self.targets[a], axis=1) < self.reach
-        for i in np.flatnonzero((self.stalled > self.handoff_after) & ~parked):
-            d = np.linalg.norm(x - x[i], axis=1)
-            near = np.flatnonzero(parked & (d < 4 * self.radius))
+        parked = np.linalg.norm(x - np.take_along_axis(self.targets, a[:, :, None], axis=1), axis=-1) < p.reach
+        for b, i in np.argwhere((self.stalled > p.handoff_after) & ~parked & active[:, None]):
+            if parked[b, i]:
+                continue
+            d = np.linalg.norm(x[b] - x[b, i], axis=1)
+            near = np.flatnonzero(parked[b] & (d < 4 * p.radius))
             if len(near) == 0:
                 continue
             k = near[np.argmin(d[near])]
-            a[i], a[k] = a[k], a[i]
-            self.frozen_until = self.steps + self.handoff_after
-            self.stalled[[i, k]] = 0
-            self.best_togo[[i, k]] = np.inf
-            parked[[i, k]] = False
+            a[b, i], a[b, k] = a[b, k], a[b, i]
+            self.frozen_until[b] = self.steps + p.handoff_after
+            self.stalled[b, [i, k]] = 0
+            self.best_togo[b, [i, k]] = np.inf
+            parked[b, [i, k]] = False
 
-    def _waypoint(self, xi: np.ndarray, j: int, first: int) -> np.ndarray:
-        if first == -1:
-            return self.targets[j]
-        p = self.plan
-        G = len(p.nodes)
-        chain = [p.nodes[first]]
-        v = first
-        for _ in range(self.lookahead):
-            v = self.next_hop[v, j]
-            if v < 0:
-                break
-            if v >= G:  # reached the target node
-                chain.append(self.targets[j])
-                break
-            chain.append(p.nodes[v])
-        # The farthest visible node of the next few, even past an invisible one:
-        # it lies on the path, so heading there never lengthens it.
-        for c in chain[:0:-1]:
-            if segment_free(xi[0], xi[1], c[0], c[1], p.edges):
-                return c
-        return chain[0]
+
+class GraphCAPT:
+    """Graph-CAPT for a single environment (a batch of one)."""
+
+    def __init__(self, plan: MapPlan, targets: np.ndarray, speed: float, **options):
+        self.batch = ExpertBatch([plan], np.asarray(targets)[None], CaptParams(speed=speed, **options))
+
+    def distances(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cost, via = self.batch.distances(np.asarray(x)[None])
+        return cost[0], via[0]
+
+    def controls(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u, a = self.batch.controls(np.asarray(x)[None])
+        return u[0], a[0]
+
+
+def _target_trees(plan: MapPlan, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from every graph node to every target, and the next node toward it.
+
+    Directed graph: base nodes both ways, target -> router one way, so a search
+    from target j never enters (relays through) another target. Base edges are
+    symmetric, so the distance from target j to node v is that of v to j and the
+    search tree's predecessor of v is v's next node toward j.
+    Shapes: returns (G, N) float64 and (G, N) int64 (local node, -1 the target, -2 unreachable).
+    """
+    G, N, M = len(plan.nodes), len(targets), plan.n_routers
+    vis_tr = visibility_matrix(np.ascontiguousarray(targets), plan.nodes[:M], plan.edges)
+    t_idx, r_idx = np.nonzero(vis_tr)
+    lengths = np.linalg.norm(targets[t_idx] - plan.nodes[r_idx], axis=1)
+    base = plan.graph.tocoo()
+    rows = np.concatenate([base.row, G + t_idx])
+    cols = np.concatenate([base.col, r_idx])
+    data = np.concatenate([base.data, lengths])
+    full = coo_matrix((data, (rows, cols)), shape=(G + N, G + N)).tocsr()
+    dist, pred = dijkstra(full, directed=True, indices=np.arange(G, G + N), return_predecessors=True)
+    nxt = pred[:, :G].T.astype(np.int64)
+    nxt = np.where(nxt >= G, -1, np.where(nxt < 0, -2, nxt))
+    return dist[:, :G].T, nxt
+
+
+@nb.njit(cache=True)
+def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, to_target, direct, active, cost, via):
+    """e_ij over the augmented graph for every environment; via: first router, -1 straight to the target.
+
+    Routers are tried nearest first and the (costly) visibility test is skipped
+    for a router through which no target would get cheaper: same result, far
+    fewer segment tests.
+    """
+    B, N = x.shape[0], x.shape[1]
+    for b in range(B):
+        if not active[b]:
+            continue
+        e = edges[edge_off[b]:edge_off[b + 1]]
+        o = node_off[b]
+        M = n_routers[b]
+        d = np.empty(M)
+        for i in range(N):
+            px, py = x[b, i, 0], x[b, i, 1]
+            if direct:
+                for j in range(N):
+                    tx, ty = targets[b, j, 0], targets[b, j, 1]
+                    if segment_free(px, py, tx, ty, e):
+                        cost[b, i, j] = np.sqrt((px - tx) ** 2 + (py - ty) ** 2)
+                        via[b, i, j] = -1
+            for a in range(M):
+                d[a] = np.sqrt((px - nodes[o + a, 0]) ** 2 + (py - nodes[o + a, 1]) ** 2)
+            for a in np.argsort(d):
+                useful = False
+                for j in range(N):
+                    if d[a] + to_target[o + a, j] < cost[b, i, j] - 1e-9:
+                        useful = True
+                        break
+                if not useful or not segment_free(px, py, nodes[o + a, 0], nodes[o + a, 1], e):
+                    continue
+                for j in range(N):
+                    c = d[a] + to_target[o + a, j]
+                    if c < cost[b, i, j] - 1e-9:
+                        cost[b, i, j] = c
+                        via[b, i, j] = a
+
+
+@nb.njit(cache=True)
+def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off, edges, edge_off, to_target, next_hop,
+                     lookahead, via_hold, active, waypoints):
+    """Next position on each robot's assigned path (Algorithm 2, line 12), with via hold and lookahead."""
+    B, N = x.shape[0], x.shape[1]
+    cx = np.empty(lookahead + 1)
+    cy = np.empty(lookahead + 1)
+    for b in range(B):
+        if not active[b]:
+            continue
+        e = edges[edge_off[b]:edge_off[b + 1]]
+        o = node_off[b]
+        for i in range(N):
+            px, py = x[b, i, 0], x[b, i, 1]
+            j = assign[b, i]
+            f = via[b, i, j]
+            prev = first[b, i]
+            if keep[b, i] and f >= 0 and prev != f:
+                rx, ry = nodes[o + prev, 0], nodes[o + prev, 1]
+                if (np.sqrt((px - rx) ** 2 + (py - ry) ** 2) + to_target[o + prev, j] <= cost[b, i, j] + via_hold
+                        and segment_free(px, py, rx, ry, e)):
+                    f = prev
+            if f == -2:
+                continue  # sees nothing (not expected inside the free space): keep the last waypoint
+            first[b, i] = f
+            if f == -1:
+                waypoints[b, i, 0], waypoints[b, i, 1] = targets[b, j, 0], targets[b, j, 1]
+                continue
+            cx[0], cy[0] = nodes[o + f, 0], nodes[o + f, 1]
+            n = 1
+            v = f
+            for _ in range(lookahead):
+                v = next_hop[o + v, j]
+                if v == -2:
+                    break
+                if v == -1:
+                    cx[n], cy[n] = targets[b, j, 0], targets[b, j, 1]
+                    n += 1
+                    break
+                cx[n], cy[n] = nodes[o + v, 0], nodes[o + v, 1]
+                n += 1
+            k = n - 1
+            # The farthest visible of the next nodes, even past one it does not
+            # see: it lies on the path, so heading there never lengthens it.
+            while k > 0 and not segment_free(px, py, cx[k], cy[k], e):
+                k -= 1
+            waypoints[b, i, 0], waypoints[b, i, 1] = cx[k], cy[k]

@@ -15,7 +15,7 @@ import numpy as np
 from stages.artefacts import MapData, RouterGraph
 from stages.config import Config
 from stages.errors import GnnnavError
-from stages.expert import GraphCAPT, plan_map
+from stages.expert import CaptParams, ExpertBatch, plan_map
 from stages.geometry import configuration_space
 from stages.orca import ObstacleSet, OrcaParams, compute_velocities
 from stages.sim import CollisionJudge, DiskRobot, sample_instance
@@ -83,7 +83,7 @@ def run(config: Config, maps: list[MapData], graphs: dict[str, RouterGraph], rob
         raise GnnnavError(f"routers file has no graph for map {missing[0]}; rebuild it with gnnnav routers build")
     out: list[Episode] = []
     batches = [episodes[i:i + ec.batch] for i in range(0, len(episodes), ec.batch)]
-    plans, spaces, judges = {}, {}, {}
+    plans, spaces = {}, {}
     for batch in progress(batches, len(batches), f"expert N={robots}"):
         envs = []
         for e in batch:
@@ -92,14 +92,13 @@ def run(config: Config, maps: list[MapData], graphs: dict[str, RouterGraph], rob
                 g = graphs[m.map_id]
                 plans[m.map_id] = plan_map(m, g, config.robot.radius, ec.orca_buffer)
                 spaces[m.map_id] = configuration_space(m.width, m.height, m.obstacles, config, m.map_id)[0]
-                judges[m.map_id] = CollisionJudge(m.width, m.height, m.obstacles, config.robot.radius)
             starts, targets = sample_instance(spaces[m.map_id], robots, config.robot.radius, config.robot.margin, instance_rng(seed, robots, e))
             envs.append((e, m, starts, targets))
-        out.extend(_simulate(config, envs, plans, judges, horizon))
+        out.extend(_simulate(config, envs, plans, horizon))
     return out
 
 
-def _simulate(config: Config, envs, plans, judges, horizon: int) -> list[Episode]:
+def _simulate(config: Config, envs, plans, horizon: int) -> list[Episode]:
     ec, rc = config.expert, config.robot
     tol = config.scenario.sensing_range / 8
     robot = DiskRobot(rc.radius, ec.speed)
@@ -108,9 +107,10 @@ def _simulate(config: Config, envs, plans, judges, horizon: int) -> list[Episode
     obstacles = ObstacleSet.build([[walls(m)] + list(m.obstacles) for _, m, _, _ in envs])
     params = OrcaParams(radius=rc.radius + ec.orca_buffer, max_speed=ec.speed, time_step=ec.dt, time_horizon=ec.time_horizon,
                         time_horizon_obst=ec.time_horizon_obst, neighbor_dist=config.scenario.sensing_range, max_neighbors=ec.max_neighbors)
-    experts = [GraphCAPT(plans[m.map_id], t, ec.speed * ec.dt, ec.direct_edges, ec.lookahead, ec.reassign_every, ec.square_weight, ec.switch_margin, ec.handoff_after, rc.radius, tol, ec.via_hold) for _, m, _, t in envs]
-    state = robot.initial_state(np.stack([s for _, _, s, _ in envs]))
     targets = np.stack([t for _, _, _, t in envs])
+    expert = ExpertBatch([plans[m.map_id] for _, m, _, _ in envs], targets, CaptParams.from_config(config))
+    judge = CollisionJudge([m for _, m, _, _ in envs], rc.radius)
+    state = robot.initial_state(np.stack([s for _, _, s, _ in envs]))
     vel = np.zeros_like(state)
     running = np.ones(B, bool)
     end = np.full(B, horizon)
@@ -122,20 +122,17 @@ def _simulate(config: Config, envs, plans, judges, horizon: int) -> list[Episode
     pos_log[0] = robot.position(state)
     for k in range(horizon):
         x = robot.position(state)
-        u = np.zeros_like(x)
-        for b in np.flatnonzero(running):
-            u[b], a_log[k, b] = experts[b].controls(x[b])
+        u, a_log[k] = expert.controls(x, running)
         v = compute_velocities(x, vel, u / ec.dt, obstacles, params, active=np.repeat(running[:, None], N, axis=1))
         state = np.where(running[:, None, None], robot.step(state, v, ec.dt), state)
         vel = v
         u_log[k], v_log[k] = u / ec.dt, v
         x = robot.position(state)
         pos_log[k + 1] = x
-        for b in np.flatnonzero(running):
-            c_log[k, b] = judges[envs[b][1].map_id].step(x[b])
-            if reached(x[b], targets[b], tol).all():
-                running[b] = False
-                end[b] = k + 1
+        c_log[k] = judge.step(x, running)
+        done = running & (np.linalg.norm(x[:, :, None] - targets[:, None], axis=-1).min(axis=2) < tol).all(axis=1)
+        end[done] = k + 1
+        running &= ~done
         if not running.any():
             break
     episodes = []
@@ -143,10 +140,9 @@ def _simulate(config: Config, envs, plans, judges, horizon: int) -> list[Episode
         T = int(end[b])
         pos = pos_log[: T + 1, b]
         col = c_log[:T, b]
-        ok = reached(pos[-1], t, tol).all()
         if col.sum() > 0:
             failure = "collision"
-        elif ok:
+        elif reached(pos[-1], t, tol).all():
             failure = ""
         else:
             failure = "deadlock" if _stalled(pos, t, tol, rc.radius, ec.deadlock_window) else "timeout"

@@ -4,7 +4,7 @@ from shapely.geometry import box
 
 from stages.errors import GnnnavError
 from stages.sim import CollisionJudge, DiskRobot, sample_instance
-from tests.conftest import box_ring
+from tests.conftest import box_ring, room
 
 
 def test_disk_robot_clips_speed():
@@ -25,9 +25,10 @@ def test_instances_are_separated_and_inside():
 
 
 def test_collision_judge_counts_overlaps():
-    judge = CollisionJudge(300, 300, [box_ring(100, 100, 200, 200)], 10)
-    ok = np.array([[50, 50], [71, 50], [150, 89.5]])
-    assert judge.step(ok) == (0, 0)
+    m = room([box_ring(100, 100, 200, 200), box_ring(20, 250, 40, 270)])
+    judge = CollisionJudge([m, room([])], 10)
+    ok = np.array([[50, 50], [71, 50], [150, 89.5], [150, 220], [60, 260]])
     bad = np.array([[50, 50], [65, 50], [150, 95], [150, 150], [5, 200]])
-    # one overlapping pair; robots 2 (5 from the box), 3 (inside it) and 4 (5 from the wall) hit obstacles
-    assert judge.step(bad) == (1, 3)
+    # one overlapping pair; robots 2 (5 from the box), 3 (deep inside it) and 4 (5 from the wall) hit
+    assert judge.step(np.stack([ok, bad])).tolist() == [[0, 0], [1, 1]]  # map 2 has no box: only the wall
+    assert CollisionJudge([m], 10).step(bad[None]).tolist() == [[1, 3]]

@@ -1,0 +1,117 @@
+"""Benchmark (not a test): robot-steps per second of the expert and of ORCA, next to RVO2.
+
+All in one process, one thread, on the paper's 700 x 700 grid scenes:
+* full expert: `rollout.run` (instance sampling, Graph-CAPT visibility + graph
+  distances + Hungarian every step, ORCA, integration, collision accounting),
+  environments batched `expert.batch` at a time;
+* ORCA alone: `orca.compute_velocities` on a batch of environments;
+* RVO2 2.0.3 through pyrvo: one environment, the same obstacles, `do_step` with
+  and without the Python calls that set preferred velocities and read positions.
+Usage: python benchmarks/bench_expert.py
+"""
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import time
+
+import numpy as np
+
+from stages import rollout as RO
+from stages.config import load_config
+from stages.geometry import configuration_space
+from stages.maps import generate, pack_points
+from stages.orca import ObstacleSet, OrcaParams, compute_velocities
+from stages.routers import build
+
+
+def walls(m):
+    return np.array([[0, 0], [0, m.height], [m.width, m.height], [m.width, 0]], float)
+
+
+def instances(cfg, maps, n, count, rng):
+    out = []
+    for k in range(count):
+        m = maps[k % len(maps)]
+        space, _ = configuration_space(m.width, m.height, m.obstacles, cfg)
+        s = pack_points(space, n, 2 * cfg.robot.radius + cfg.robot.margin, rng)
+        g = pack_points(space, n, 2 * cfg.robot.radius + cfg.robot.margin, rng)
+        out.append((m, s, g))
+    return out
+
+
+def orca_alone(cfg, inst, steps):
+    obs = ObstacleSet.build([[walls(m)] + list(m.obstacles) for m, _, _ in inst])
+    p = OrcaParams(radius=cfg.robot.radius + cfg.expert.orca_buffer, max_speed=cfg.expert.speed)
+    pos = np.stack([s for _, s, _ in inst])
+    goal = np.stack([g for _, _, g in inst])
+    vel = np.zeros_like(pos)
+    compute_velocities(pos, vel, vel, obs, p)  # compile / warm
+    t = time.perf_counter()
+    for _ in range(steps):
+        d = goal - pos
+        n = np.linalg.norm(d, axis=-1, keepdims=True)
+        pref = np.where(n > p.max_speed, d / np.maximum(n, 1e-12) * p.max_speed, d)
+        vel = compute_velocities(pos, vel, pref, obs, p)
+        pos = pos + vel
+    return pos.shape[0] * pos.shape[1] * steps / (time.perf_counter() - t)
+
+
+def rvo2(cfg, inst, steps):
+    import pyrvo
+
+    m, s, g = inst[0]
+    sim = pyrvo.RVOSimulator(1.0, cfg.scenario.sensing_range, cfg.expert.max_neighbors, cfg.expert.time_horizon,
+                             cfg.expert.time_horizon_obst, cfg.robot.radius + cfg.expert.orca_buffer, cfg.expert.speed)
+    for p in s:
+        sim.add_agent(tuple(p))
+    sim.add_obstacle([tuple(v) for v in walls(m)])
+    for r in m.obstacles:
+        sim.add_obstacle([tuple(v) for v in r])
+    sim.process_obstacles()
+    n = len(s)
+    t = time.perf_counter()
+    for _ in range(steps):
+        for i in range(n):
+            x = np.array(sim.get_agent_position(i).to_tuple())
+            d = g[i] - x
+            L = np.linalg.norm(d)
+            sim.set_agent_pref_velocity(i, tuple(d / L * cfg.expert.speed if L > cfg.expert.speed else d))
+        sim.do_step()
+    with_calls = n * steps / (time.perf_counter() - t)
+    t = time.perf_counter()
+    for _ in range(steps):
+        sim.do_step()
+    alone = n * steps / (time.perf_counter() - t)
+    return with_calls, alone
+
+
+def main():
+    cfg = load_config("configs/default.yaml")
+    cfg.maps.max_robots = 100
+    maps = generate(cfg, "grid", 8, 4242)
+    graphs = {m.map_id: build(m, cfg) for m in maps}
+    rng = np.random.default_rng(0)
+    RO.run(cfg, maps[:1], graphs, 5, [0], 0, 20)  # compile numba kernels before timing
+    print("one thread; robot-steps per second (higher is better)")
+    for n, episodes, horizon in ((5, 64, 200), (15, 64, 200), (100, 8, 100)):
+        t = time.perf_counter()
+        eps = RO.run(cfg, maps, graphs, n, list(range(episodes)), 1, horizon)
+        dt = time.perf_counter() - t
+        full = sum(len(e.controls) for e in eps) * n / dt
+        inst = instances(cfg, maps, n, cfg.expert.batch if n < 100 else 8, rng)
+        orca = orca_alone(cfg, inst, 200)
+        line = f"  N={n:<3}  full expert {full / 1e3:8.1f} k   ORCA alone (batch {len(inst)}) {orca / 1e3:8.1f} k"
+        try:
+            with_calls, alone = rvo2(cfg, inst, 200)
+            line += f"   RVO2 via pyrvo {with_calls / 1e3:7.1f} k (do_step alone {alone / 1e3:7.1f} k)"
+            line += f"   ratios: expert/RVO2 {full / with_calls:.2f}, ORCA/RVO2 {orca / with_calls:.2f}"
+        except ImportError:
+            line += "   (pyrvo not installed)"
+        print(line)
+
+
+if __name__ == "__main__":
+    main()
