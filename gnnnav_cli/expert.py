@@ -103,16 +103,29 @@ def merge(
 def metrics(
     rollouts: Path = typer.Argument(..., help="Rollouts file (.h5)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Also write the metrics as JSON."),
+    maps_path: Optional[Path] = typer.Option(None, "--maps", help="With the run's maps: also compare path lengths with exact shortest paths."),
+    config_path: Path = ConfigOpt,
 ):
     """Success-Rate, Reach-Rate, path length, collisions and failures per robot count."""
     from stages import metrics as mt
 
+    if out is not None:
+        check_out(out, (".json",))
     eps, _ = read_rollouts(rollouts)
     if not eps:
         raise GnnnavError(f"{rollouts}: the file holds no episodes")
     summary = mt.summarize(eps)
     typer.echo(f"{rollouts}: {len(eps)} episodes, policy {', '.join(sorted({e.policy for e in eps}))}")
     typer.echo(mt.table(summary))
+    if maps_path is not None:
+        by_id = {m.map_id: m for m in read_maps(maps_path)}
+        missing = sorted({e.map_id for e in eps} - set(by_id))
+        if missing:
+            raise GnnnavError(f"{maps_path}: no map {missing[0]}, which the rollouts use")
+        detour = mt.detour_ratio(eps, by_id, config(config_path))
+        typer.echo("path length vs exact visibility-graph shortest paths (same instances, min-sum assignment):")
+        for n, d in detour.items():
+            summary[n]["detour"] = d
+            typer.echo(f"  N={n:<3} expert {d['expert_path']:7.1f}   shortest {d['shortest_path']:7.1f}   ratio {d['ratio']:.3f}")
     if out is not None:
-        check_out(out, (".json",))
         atomic_write_text(out, json.dumps({"rollouts": str(rollouts), "by_robots": {str(k): v for k, v in summary.items()}}, indent=1))

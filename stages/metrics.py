@@ -64,3 +64,42 @@ def table(summary: dict[int, dict]) -> str:
             f"{s['mean_steps_success']:>7.1f} {s['collision_episodes']:>7} {f['timeout']:>7} {f['deadlock']:>8}"
         )
     return "\n".join(rows)
+
+
+def visibility_graph_lengths(space, starts: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Per-robot lengths of exact shortest paths in ``space`` under the min-sum assignment.
+
+    The reference for the router graph's detour cost: a visibility graph over
+    the free-space vertices, starts and targets (robots ignore each other).
+    Shapes: starts, targets (N, 2) -> (N,).
+    """
+    from scipy.optimize import linear_sum_assignment
+    from scipy.sparse.csgraph import dijkstra
+
+    from stages.geometry import Visibility
+
+    rings = [np.asarray(space.exterior.coords)[:-1]] + [np.asarray(h.coords)[:-1] for h in space.interiors]
+    pts = np.concatenate([starts, targets] + rings)
+    sight = Visibility(space)
+    vis = sight.pairwise(pts, pts)
+    w = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    n = len(starts)
+    dist = dijkstra(np.where(vis, w, 0.0), directed=False, indices=np.arange(n))[:, n:2 * n]
+    rows, cols = linear_sum_assignment(dist)
+    return dist[rows, cols]
+
+
+def detour_ratio(episodes, maps: dict, config) -> dict[int, dict]:
+    """Mean expert path length / mean exact shortest-path length, per robot count."""
+    from stages.geometry import configuration_space
+
+    spaces, groups = {}, defaultdict(lambda: ([], []))
+    for ep in episodes:
+        m = maps[ep.map_id]
+        if m.map_id not in spaces:
+            spaces[m.map_id] = configuration_space(m.width, m.height, m.obstacles, config, m.map_id)[0]
+        ours, ref = groups[len(ep.targets)]
+        ours.append(path_lengths(ep).mean())
+        ref.append(visibility_graph_lengths(spaces[m.map_id], ep.positions[0], ep.targets).mean())
+    return {n: {"expert_path": float(np.mean(o)), "shortest_path": float(np.mean(r)), "ratio": float(np.mean(o) / np.mean(r))}
+            for n, (o, r) in sorted(groups.items())}

@@ -30,3 +30,16 @@ def test_known_answers():
     assert s["failures"] == {"timeout": 1, "deadlock": 0, "collision": 1}
     assert s["mean_steps_success"] == 1
     assert "0.333" in table({2: s})
+
+
+def test_visibility_graph_lengths_around_a_block():
+    from shapely.geometry import box
+
+    from stages.metrics import visibility_graph_lengths
+
+    space = box(0, 0, 100, 100).difference(box(40, 0, 60, 80))  # a wall from the floor, gap above 80
+    one = visibility_graph_lengths(space, np.array([[20, 10.0]]), np.array([[80, 10.0]]))
+    assert one[0] == pytest.approx(np.hypot(20, 70) + 20 + np.hypot(20, 70))  # over the wall's top corners
+    # Two robots, one target on each side: the min-sum assignment keeps both on their side.
+    two = visibility_graph_lengths(space, np.array([[20, 10.0], [80, 50.0]]), np.array([[80, 10.0], [20, 50.0]]))
+    assert two.tolist() == pytest.approx([40.0, 40.0])
