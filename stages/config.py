@@ -123,6 +123,26 @@ class ExpertConfig:
 
 
 @dataclass
+class LearnConfig:
+    """GNN (Eq. 2-3) and DAgger (Algorithm 3). Paper defaults in configs/paper.yaml."""
+
+    robots: int = 5  # robots per training environment
+    hidden: int = 64  # |h|
+    layers: int = 2  # depth of N_a and N_r
+    head_layers: int = 2  # depth of N_u
+    passes: int = 1  # message exchanges per communication round (paper: 1)
+    pretrain_envs: int = 500  # D
+    dagger_envs: int = 10  # D'
+    rounds: int = 100  # I
+    gamma: float = 0.94  # beta <- beta * gamma after each round
+    epochs: int = 5  # E
+    lr: float = 1e-3
+    batch: int = 16  # environments per gradient step
+    threads: int = 2  # torch intra-op threads
+    seed: int = 0
+
+
+@dataclass
 class RenderConfig:
     max_maps: int = 6  # maps drawn per PNG when no --map-id is given
     dpi: int = 110
@@ -137,6 +157,7 @@ class Config:
     imports: ImportConfig = field(default_factory=ImportConfig)
     routers: RoutersConfig = field(default_factory=RoutersConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
+    learn: LearnConfig = field(default_factory=LearnConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
 
     def section(self, name: str) -> dict:

@@ -157,6 +157,8 @@ class ExpertBatch:
     Shapes: targets (B, N, 2); x (B, N, 2) -> u (B, N, 2), assignment (B, N).
     """
 
+    name = "expert"
+
     def __init__(self, plans: list[MapPlan], targets: np.ndarray, p: CaptParams):
         self.p = p
         self.targets = np.ascontiguousarray(targets, np.float64)
@@ -221,6 +223,11 @@ class ExpertBatch:
         u = np.where(n > p.speed, u * (p.speed / np.maximum(n, 1e-12)), u)
         u[~active] = 0.0
         return u, self.assignment.copy()
+
+    @property
+    def expert_waypoints(self) -> np.ndarray:
+        """(B, N, 2) the next position on each robot's path, as of the last ``controls``."""
+        return self.waypoints
 
     def _handoff(self, x: np.ndarray, cost: np.ndarray, active: np.ndarray) -> None:
         p = self.p

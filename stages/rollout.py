@@ -44,6 +44,7 @@ class Episode:
     seed: int = 0
     failure: str = ""  # "", "timeout", "deadlock" or "collision"
     attrs: dict = field(default_factory=dict)
+    expert_waypoints: np.ndarray | None = None  # (T, N, 2) the expert's next position on path: imitation labels
 
     @property
     def success(self) -> bool:
@@ -74,9 +75,19 @@ def episode_name(robots: int, episode: int) -> str:
     return f"n{robots:03d}-{episode:06d}"
 
 
+def expert_controller(config: Config, plans, targets: np.ndarray, graphs):
+    """The default policy: Graph-CAPT on every environment of a batch."""
+    return ExpertBatch(plans, targets, CaptParams.from_config(config))
+
+
 def run(config: Config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int, episodes: list[int],
-        seed: int, horizon: int, progress=lambda it, total, desc: it) -> list[Episode]:
-    """Expert rollouts of the given episode indices."""
+        seed: int, horizon: int, progress=lambda it, total, desc: it, controller=expert_controller) -> list[Episode]:
+    """Rollouts of the given episode indices.
+
+    ``controller(config, plans, targets, graphs)`` builds the policy of one batch:
+    an object with ``name``, ``controls(x, active) -> (u, assignment)`` and,
+    optionally, ``expert_waypoints`` (B, N, 2) refreshed at every step.
+    """
     ec = config.expert
     missing = [m.map_id for m in maps if m.map_id not in graphs]
     if missing:
@@ -84,7 +95,7 @@ def run(config: Config, maps: list[MapData], graphs: dict[str, RouterGraph], rob
     out: list[Episode] = []
     batches = [episodes[i:i + ec.batch] for i in range(0, len(episodes), ec.batch)]
     plans, spaces = {}, {}
-    for batch in progress(batches, len(batches), f"expert N={robots}"):
+    for batch in progress(batches, len(batches), f"rollout N={robots}"):
         envs = []
         for e in batch:
             m = maps[e % len(maps)]
@@ -94,11 +105,11 @@ def run(config: Config, maps: list[MapData], graphs: dict[str, RouterGraph], rob
                 spaces[m.map_id] = configuration_space(m.width, m.height, m.obstacles, config, m.map_id)[0]
             starts, targets = sample_instance(spaces[m.map_id], robots, config.robot.radius, config.robot.margin, instance_rng(seed, robots, e))
             envs.append((e, m, starts, targets))
-        out.extend(_simulate(config, envs, plans, horizon))
+        out.extend(_simulate(config, envs, plans, graphs, horizon, controller))
     return out
 
 
-def _simulate(config: Config, envs, plans, horizon: int) -> list[Episode]:
+def _simulate(config: Config, envs, plans, graphs, horizon: int, controller) -> list[Episode]:
     ec, rc = config.expert, config.robot
     tol = config.scenario.sensing_range / 8
     robot = DiskRobot(rc.radius, ec.speed)
@@ -108,7 +119,7 @@ def _simulate(config: Config, envs, plans, horizon: int) -> list[Episode]:
     params = OrcaParams(radius=rc.radius + ec.orca_buffer, max_speed=ec.speed, time_step=ec.dt, time_horizon=ec.time_horizon,
                         time_horizon_obst=ec.time_horizon_obst, neighbor_dist=config.scenario.sensing_range, max_neighbors=ec.max_neighbors)
     targets = np.stack([t for _, _, _, t in envs])
-    expert = ExpertBatch([plans[m.map_id] for _, m, _, _ in envs], targets, CaptParams.from_config(config))
+    policy = controller(config, [plans[m.map_id] for _, m, _, _ in envs], targets, [graphs[m.map_id] for _, m, _, _ in envs])
     judge = CollisionJudge([m for _, m, _, _ in envs], rc.radius)
     state = robot.initial_state(np.stack([s for _, _, s, _ in envs]))
     vel = np.zeros_like(state)
@@ -119,10 +130,13 @@ def _simulate(config: Config, envs, plans, horizon: int) -> list[Episode]:
     v_log = np.zeros((horizon, B, N, 2))
     a_log = np.zeros((horizon, B, N), np.int64)
     c_log = np.zeros((horizon, B, 2), np.int64)
+    w_log = np.zeros((horizon, B, N, 2)) if hasattr(policy, "expert_waypoints") else None
     pos_log[0] = robot.position(state)
     for k in range(horizon):
         x = robot.position(state)
-        u, a_log[k] = expert.controls(x, running)
+        u, a_log[k] = policy.controls(x, running)
+        if w_log is not None:
+            w_log[k] = policy.expert_waypoints
         v = compute_velocities(x, vel, u / ec.dt, obstacles, params, active=np.repeat(running[:, None], N, axis=1))
         state = np.where(running[:, None, None], robot.step(state, v, ec.dt), state)
         vel = v
@@ -147,8 +161,9 @@ def _simulate(config: Config, envs, plans, horizon: int) -> list[Episode]:
         else:
             failure = "deadlock" if _stalled(pos, t, tol, rc.radius, ec.deadlock_window) else "timeout"
         episodes.append(Episode(
-            episode_name(N, e), m.map_id, robot.name, rc.radius, ec.dt, horizon, tol, "expert", t, pos,
+            episode_name(N, e), m.map_id, robot.name, rc.radius, ec.dt, horizon, tol, policy.name, t, pos,
             u_log[:T, b], v_log[:T, b], a_log[:T, b], col, failure=failure,
+            expert_waypoints=None if w_log is None else w_log[:T, b],
         ))
     return episodes
 

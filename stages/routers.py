@@ -26,7 +26,7 @@ import numpy as np
 import shapely
 import triangle as tr
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Voronoi, cKDTree
 
 from stages.artefacts import MapData, RouterGraph

@@ -13,7 +13,6 @@ from stages.artefacts import read_rollouts, write_maps
 from stages.expert import GraphCAPT, plan_map
 from stages.geometry import configuration_space, free_space
 from stages.sim import sample_instance
-from tests.conftest import box_ring, room
 
 
 @pytest.fixture(scope="module")

@@ -1,12 +1,11 @@
 import h5py
 import numpy as np
 import pytest
-import shapely
-from shapely.geometry import Polygon, box
+from shapely.geometry import box
 
 from stages import maps as M
 from stages import routers as R
-from stages.artefacts import RouterGraph, read_maps, read_routers, write_maps
+from stages.artefacts import RouterGraph, read_routers, write_maps
 from stages.checks import check_map
 from stages.errors import GnnnavError
 from stages.geometry import Visibility

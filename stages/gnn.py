@@ -1,0 +1,141 @@
+"""The robot/router GNN (Eq. 2-3 of the paper) and its communication graph.
+
+Nodes of one environment: N robots, M routers, N targets (targets carry a
+router-like processor, section VI). Directed edges, rebuilt every round from
+positions only, as a robot would learn them by radio:
+    router <-> router   along the router edges E_r (no range limit),
+    robot  <-> router   the pair sees each other in the configuration free space and is within d_l,
+    target <-> router   likewise,
+    node   ->  itself   (our addition: Eq. 2 has no self term, so a robot out of
+                         everyone's range would forget everything it knew).
+There are no robot-robot or robot-target edges (Eq. 2 sums over edges of the
+augmented graph, which has none).
+
+Eq. (2): h_{k+1}(x) = sum over senders s of N_{kind(s)}(h_k(s), x(s) - x, T(s)),
+with N_a for robot senders and N_r for routers and targets; T is +-e1 (robot,
+reached or not), e2 (router), +-e3 (target, occupied or not). Relative positions
+are divided by d_l. N_u maps a robot's hidden state to its control.
+
+What N_u predicts (the paper leaves it open): the robot's next waypoint, i.e.
+the expert's "next position on path" relative to the robot, clipped to the
+distance the robot can cover in one communication interval (L = speed x H0) and
+divided by L. The robot holds that point for H0 steps and drives toward it;
+ORCA modulates every step. The same clipping and scale are used for labels,
+loss and rollout (``waypoint_label`` / ``GNNController``).
+
+Shapes: batched graphs concatenate the nodes of many environments; edge_index
+(2, E) holds (source, destination) node indices into the concatenation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+
+def mlp(sizes: list[int], out_act: nn.Module | None) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    for a, b in zip(sizes[:-2], sizes[1:-1]):
+        mods += [nn.Linear(a, b), nn.ReLU()]
+    mods.append(nn.Linear(sizes[-2], sizes[-1]))
+    if out_act is not None:
+        mods.append(out_act)
+    return nn.Sequential(*mods)
+
+
+class EntityConv(nn.Module):
+    """One round of Eq. (2), laid out like PyG's MessagePassing: message / aggregate / update."""
+
+    def __init__(self, hidden: int, layers: int):
+        super().__init__()
+        self.hidden, self.layers = hidden, layers
+        sizes = [hidden + 5] + [hidden] * layers
+        # tanh keeps every message bounded, so sums over many neighbours and 25
+        # recurrent rounds cannot blow up.
+        self.robot_block = mlp(sizes, nn.Tanh())  # N_a
+        self.router_block = mlp(sizes, nn.Tanh())  # N_r (routers and targets)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        for m in self.modules():
+            if isinstance(m, nn.Linear):
+                m.reset_parameters()
+
+    def message(self, h_src, rel, type_src, src_is_robot):
+        z = torch.cat([h_src, rel, type_src], dim=1)
+        out = torch.empty(len(z), self.hidden, dtype=z.dtype)
+        out[src_is_robot] = self.robot_block(z[src_is_robot])
+        out[~src_is_robot] = self.router_block(z[~src_is_robot])
+        return out
+
+    def aggregate(self, msg, dst, n_nodes):
+        return torch.zeros(n_nodes, self.hidden, dtype=msg.dtype).index_add_(0, dst, msg)
+
+    def update(self, agg):
+        return agg
+
+    def forward(self, h, pos, types, is_robot, edge_index, scale: float):
+        src, dst = edge_index
+        rel = (pos[src] - pos[dst]) / scale
+        return self.update(self.aggregate(self.message(h[src], rel, types[src], is_robot[src]), dst, len(h)))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(hidden={self.hidden}, layers={self.layers}, blocks=N_a, N_r)"
+
+
+class NavGNN(nn.Module):
+    """Shared-weight robot/router network: EntityConv per round, N_u head on robots."""
+
+    def __init__(self, hidden: int = 64, layers: int = 2, head_layers: int = 2, passes: int = 1):
+        super().__init__()
+        self.hidden, self.passes = hidden, passes
+        self.conv = EntityConv(hidden, layers)
+        self.head = mlp([hidden] + [hidden] * (head_layers - 1) + [2], None)  # N_u
+
+    def initial_state(self, n_nodes: int) -> torch.Tensor:
+        return torch.zeros(n_nodes, self.hidden)
+
+    def step(self, h, pos, types, is_robot, edge_index, scale: float):
+        """One communication round: new hidden states and every node's N_u output (use robots' rows)."""
+        for _ in range(self.passes):
+            h = self.conv(h, pos, types, is_robot, edge_index, scale)
+        return h, self.head(h)
+
+
+# --- graphs ---------------------------------------------------------------
+
+def node_types(n_robots: int, n_routers: int, robot_reached: np.ndarray, target_reached: np.ndarray) -> np.ndarray:
+    """One-hot-with-sign types T (section VI). Shapes: -> (2N + M, 3), order robots, routers, targets."""
+    t = np.zeros((2 * n_robots + n_routers, 3), np.float32)
+    t[:n_robots, 0] = np.where(robot_reached, 1.0, -1.0)
+    t[n_robots:n_robots + n_routers, 1] = 1.0
+    t[n_robots + n_routers:, 2] = np.where(target_reached, 1.0, -1.0)
+    return t
+
+
+def reach_flags(x: np.ndarray, targets: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """I_reach of robots and of targets (occupied). Shapes: (N, 2), (N, 2) -> (N,), (N,)."""
+    d = np.linalg.norm(x[:, None] - targets[None], axis=-1)
+    return d.min(axis=1) < tol, d.min(axis=0) < tol
+
+
+def edges_of(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_router: np.ndarray, target_router: np.ndarray) -> np.ndarray:
+    """Directed edge list (2, E) of one environment (local node indices, order robots, routers, targets)."""
+    N, M = n_robots, n_routers
+    rr = router_edges.T + N
+    ri, ra = np.nonzero(robot_router)
+    ti, ta = np.nonzero(target_router)
+    a = ra + N
+    t = ti + N + M
+    selves = np.arange(2 * N + M)
+    src = np.concatenate([rr[0], rr[1], ri, a, t, ta + N, selves])
+    dst = np.concatenate([rr[1], rr[0], a, ri, ta + N, t, selves])
+    return np.stack([src, dst]).astype(np.int64)
+
+
+def waypoint_label(waypoints: np.ndarray, x: np.ndarray, reach: float) -> np.ndarray:
+    """Expert waypoint relative to the robot, clipped to ``reach`` = speed x H0, divided by it."""
+    d = waypoints - x
+    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    return (d * np.minimum(1.0, reach / np.maximum(n, 1e-12)) / reach).astype(np.float32)

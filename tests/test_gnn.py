@@ -1,0 +1,73 @@
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from stages.gnn import EntityConv, NavGNN, edges_of, node_types  # noqa: E402
+
+
+def graph(N, M, rng):
+    pos = rng.uniform(0, 700, size=(2 * N + M, 2)).astype(np.float32)
+    router_edges = np.array([[i, i + 1] for i in range(M - 1)])
+    rr = rng.random((N, M)) < 0.6
+    tr = rng.random((N, M)) < 0.6
+    types = node_types(N, M, rng.random(N) < 0.5, rng.random(N) < 0.5)
+    return pos, types, router_edges, rr, tr
+
+
+def run(model, N, M, pos, types, router_edges, rr, tr, rounds=3):
+    e = torch.from_numpy(edges_of(N, M, router_edges, rr, tr))
+    is_robot = torch.from_numpy(np.r_[np.ones(N, bool), np.zeros(M + N, bool)])
+    h = model.initial_state(2 * N + M)
+    with torch.no_grad():
+        for _ in range(rounds):
+            h, out = model.step(h, torch.from_numpy(pos), torch.from_numpy(types), is_robot, e, 700.0)
+    return out[:N].numpy()
+
+
+def test_permutation_equivariance_over_robots_and_routers():
+    rng = np.random.default_rng(0)
+    N, M = 4, 6
+    pos, types, router_edges, rr, tr = graph(N, M, rng)
+    torch.manual_seed(0)
+    model = NavGNN(hidden=16, layers=2)
+    base = run(model, N, M, pos, types, router_edges, rr, tr)
+    p_rob = rng.permutation(N)
+    p_rou = rng.permutation(M)
+    inv_rou = np.argsort(p_rou)
+    order = np.r_[p_rob, N + p_rou, N + M + np.arange(N)]
+    out = run(model, N, M, pos[order], types[order], inv_rou[router_edges], rr[p_rob][:, p_rou], tr[:, p_rou])
+    assert np.allclose(out, base[p_rob], atol=1e-5)
+
+
+def test_runs_on_more_robots_and_routers_than_trained():
+    rng = np.random.default_rng(1)
+    model = NavGNN(hidden=16, layers=2)
+    for N, M in ((5, 8), (100, 40)):
+        out = run(model, N, M, *graph(N, M, rng))
+        assert out.shape == (N, 2) and np.all(np.isfinite(out))
+
+
+def test_message_passing_on_four_nodes_by_hand():
+    """One robot (0), two routers (1, 2), one target (3): hand-computed Eq. (2) round."""
+    conv = EntityConv(hidden=2, layers=1)
+    with torch.no_grad():
+        for block, w, b in ((conv.robot_block, 0.5, 0.1), (conv.router_block, -0.25, 0.2)):
+            block[0].weight.fill_(w)
+            block[0].bias.fill_(b)
+    pos = np.array([[0, 0], [70, 0], [0, 140], [70, 70]], np.float32)
+    types = node_types(1, 2, np.array([False]), np.array([True]))
+    h = np.array([[1, 2], [3, 4], [5, 6], [7, 8]], np.float32)
+    edge_index = edges_of(1, 2, np.array([[0, 1]]), np.array([[True, False]]), np.array([[True, True]]))
+    got = conv(torch.from_numpy(h), torch.from_numpy(pos), torch.from_numpy(types),
+               torch.tensor([True, False, False, False]), torch.from_numpy(edge_index), 70.0).detach().numpy()
+
+    def msg(src, dst):
+        z = np.concatenate([h[src], (pos[src] - pos[dst]) / 70.0, types[src]])
+        w, b = (0.5, 0.1) if src == 0 else (-0.25, 0.2)
+        return np.tanh(np.full(2, w * z.sum() + b))
+
+    senders = {0: [0, 1], 1: [1, 0, 2, 3], 2: [2, 1, 3], 3: [3, 1, 2]}  # self loop + edges into each node
+    want = np.stack([sum(msg(s, d) for s in senders[d]) for d in range(4)])
+    assert np.allclose(got, want, atol=1e-6)
+    assert "hidden=2" in repr(conv)
