@@ -32,10 +32,11 @@ $(STAMP): pyproject.toml constraints.txt
 install: $(STAMP) ## Create .venv and install gnnnav with pinned dependencies
 
 all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) \
-     $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json $(DATA)/render/$(s)-rollouts.png) ## Whole pipeline on CONFIG; prints where the results are
-	@for s in $(ROLL_SETS); do $(GNNNAV) metrics $(DATA)/rollouts/$$s.h5; done
+     $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json $(DATA)/metrics/$(s)-gnn.json $(DATA)/render/$(s)-rollouts.png) ## Whole pipeline on CONFIG; prints where the results are
+	@for s in $(ROLL_SETS); do $(GNNNAV) metrics $(DATA)/rollouts/$$s.h5; $(GNNNAV) metrics $(DATA)/rollouts/$$s-gnn.h5; done
 	@echo "router checks:  $(DATA)/checks/*.json"
 	@echo "expert metrics: $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json)"
+	@echo "GNN:            $(DATA)/model/ (checkpoint.pt, train_log.jsonl, loss.png); $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s)-gnn.json)"
 	@echo "pictures:       $(foreach s,$(SETS),$(DATA)/render/$(s).png) $(foreach s,$(ROLL_SETS),$(DATA)/render/$(s)-rollouts.png $(DATA)/render/$(s)-rollouts.gif)"
 
 paper: ## The paper-scale pipeline under data/paper (configs/paper.yaml)
@@ -66,6 +67,12 @@ $(foreach i,$(SHARD_IDS),$(eval $(call SHARD_RULE,$(i))))
 $(DATA)/rollouts/%.h5: $(foreach i,$(SHARD_IDS),$(DATA)/rollouts/%.part$(i).h5) ## Expert rollouts (Graph-CAPT + ORCA) on maps set %, merged from shards
 	$(GNNNAV) rollouts merge $^ --out $@
 
+$(DATA)/model/checkpoint.pt: $(DATA)/maps/train.h5 $(DATA)/routers/train.h5 ## Train the GNN (pre-training + DAgger); resumes
+	$(GNNNAV) dagger --config $(CONFIG) --maps $< --routers $(word 2,$^) --out $(@D)
+
+$(DATA)/rollouts/%-gnn.h5: $(DATA)/model/checkpoint.pt $(DATA)/maps/%.h5 $(DATA)/routers/%.h5 ## GNN rollouts on maps set %, same instances as the expert's
+	$(GNNNAV) rollout --config $(CONFIG) --policy gnn --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --out $@
+
 $(DATA)/metrics/%.json: $(DATA)/rollouts/%.h5 ## SR / RR / path length / collisions of rollouts %
 	$(GNNNAV) metrics $< --out $@
 
@@ -78,11 +85,12 @@ test: $(STAMP) ## Run the whole test suite, slow tests included (what CI runs)
 test-fast: $(STAMP) ## Tests without the slow marker
 	$(PY) -m pytest -q -m "not slow"
 
-bench: $(STAMP) ## Speed benchmarks (not tests): routers build s/map; expert and ORCA robot-steps/s vs RVO2
+bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs RVO2; GNN training and inference
 	$(PY) benchmarks/bench_routers.py
 	$(PY) benchmarks/bench_expert.py
+	$(PY) benchmarks/bench_learn.py
 
 clean: ## Remove pipeline artefacts under DATA (keeps .venv)
-	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics
+	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics $(DATA)/model
 
 .PHONY: help install all paper test test-fast bench clean

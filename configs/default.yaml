@@ -21,3 +21,11 @@ expert:
   robots: [5]
   episodes: 20
   horizon: 500
+learn:
+  robots: 5
+  hidden: 64
+  pretrain_envs: 32      # D
+  dagger_envs: 8         # D'
+  rounds: 3              # I
+  epochs: 5              # E
+  batch: 2

@@ -22,3 +22,13 @@ expert:
   robots: [3, 5, 7, 9, 11, 13, 15]
   episodes: 100
   horizon: 500
+learn:
+  robots: 5              # trained on 5 robots (Tables III-V)
+  hidden: 64
+  pretrain_envs: 500     # D
+  dagger_envs: 10        # D'
+  rounds: 100            # I
+  gamma: 0.94
+  epochs: 5              # E
+  lr: 0.001
+  batch: 2

@@ -131,13 +131,14 @@ class LearnConfig:
     layers: int = 2  # depth of N_a and N_r
     head_layers: int = 2  # depth of N_u
     passes: int = 1  # message exchanges per communication round (paper: 1)
+    position_scale: float = 100.0  # relative positions enter the blocks divided by this
     pretrain_envs: int = 500  # D
     dagger_envs: int = 10  # D'
     rounds: int = 100  # I
     gamma: float = 0.94  # beta <- beta * gamma after each round
     epochs: int = 5  # E
     lr: float = 1e-3
-    batch: int = 16  # environments per gradient step
+    batch: int = 2  # environments per gradient step (small: many steps per epoch)
     threads: int = 2  # torch intra-op threads
     seed: int = 0
 

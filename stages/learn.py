@@ -117,7 +117,6 @@ def batch_loss(model: NavGNN, batch: Batch, scale: float) -> torch.Tensor:
 def train_epochs(model, optimizer, data: list[dict], config: Config, epochs: int, rng: np.random.Generator, progress=None) -> list[float]:
     """E epochs of Adam over ``data``; returns the mean loss of each epoch."""
     lc = config.learn
-    scale = config.scenario.comm_range
     losses = []
     model.train()
     for _ in range(epochs):
@@ -128,7 +127,7 @@ def train_epochs(model, optimizer, data: list[dict], config: Config, epochs: int
         for idx in it:
             batch = Batch([data[i] for i in idx])
             optimizer.zero_grad()
-            loss = batch_loss(model, batch, scale)
+            loss = batch_loss(model, batch, model.position_scale)
             loss.backward()
             optimizer.step()
             total += float(loss.detach()) * len(idx)
@@ -179,7 +178,7 @@ class GNNController:
             edges.append(edges_of(N, M, g.router_edges, rr, self.target_router[b]) + self.offsets[b])
         self.model.eval()
         self.h, out = self.model.step(self.h, torch.from_numpy(np.concatenate(pos)), torch.from_numpy(np.concatenate(types)),
-                                      self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.config.scenario.comm_range)
+                                      self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale)
         w = out[self.robot_rows].numpy().astype(np.float64).reshape(x.shape)
         n = np.linalg.norm(w, axis=-1, keepdims=True)
         w = np.where(n > 1.0, w / np.maximum(n, 1e-12), w)  # outputs live in the unit disk, as labels do
@@ -230,7 +229,8 @@ def mixed_controller(model: NavGNN, beta: float):
 
 def new_model(config: Config) -> NavGNN:
     torch.manual_seed(config.learn.seed)
-    return NavGNN(config.learn.hidden, config.learn.layers, config.learn.head_layers, config.learn.passes)
+    lc = config.learn
+    return NavGNN(lc.hidden, lc.layers, lc.head_layers, lc.passes, lc.position_scale)
 
 
 def save_checkpoint(path: Path, model, optimizer, config: Config, dagger_round: int, beta: float, extra: dict | None = None) -> None:
@@ -260,7 +260,7 @@ def load_checkpoint(path: Path) -> dict:
 
 def model_from_checkpoint(ck: dict) -> NavGNN:
     lc = ck["config"]["learn"]
-    model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"])
+    model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"])
     model.load_state_dict(ck["state_dict"])
     return model
 

@@ -54,6 +54,7 @@ def test_message_passing_on_four_nodes_by_hand():
     with torch.no_grad():
         for block, w, b in ((conv.robot_block, 0.5, 0.1), (conv.router_block, -0.25, 0.2)):
             block[0].weight.fill_(w)
+            block[0].weight[1] *= -2.0  # the two hidden units differ, so LayerNorm has something to normalize
             block[0].bias.fill_(b)
     pos = np.array([[0, 0], [70, 0], [0, 140], [70, 70]], np.float32)
     types = node_types(1, 2, np.array([False]), np.array([True]))
@@ -65,9 +66,12 @@ def test_message_passing_on_four_nodes_by_hand():
     def msg(src, dst):
         z = np.concatenate([h[src], (pos[src] - pos[dst]) / 70.0, types[src]])
         w, b = (0.5, 0.1) if src == 0 else (-0.25, 0.2)
-        return np.tanh(np.full(2, w * z.sum() + b))
+        return np.array([w * z.sum() + b, -2 * w * z.sum() + b])
+
+    def update(a):  # ReLU(LayerNorm(a)) with unit weight, zero bias, eps 1e-5
+        return np.maximum((a - a.mean()) / np.sqrt(a.var() + 1e-5), 0)
 
     senders = {0: [0, 1], 1: [1, 0, 2, 3], 2: [2, 1, 3], 3: [3, 1, 2]}  # self loop + edges into each node
-    want = np.stack([sum(msg(s, d) for s in senders[d]) for d in range(4)])
+    want = np.stack([update(sum(msg(s, d) for s in senders[d])) for d in range(4)])
     assert np.allclose(got, want, atol=1e-6)
     assert "hidden=2" in repr(conv)

@@ -67,3 +67,36 @@ def test_dagger_aggregates_and_resumes(small, tmp_path):
     assert data[0]["positions"].shape == (R_, 5, 2) and data[0]["labels"].shape == (R_, 5, 2)
     assert np.linalg.norm(data[0]["labels"], axis=-1).max() <= 1 + 1e-6
     assert (tmp_path / "loss.png").exists() and (tmp_path / "checkpoint.pt").exists()
+
+
+def test_cli_dagger_rollout_dataset_and_train(invoke, tmp_path, small):
+    c, ms, gs, plans = small
+    from stages.artefacts import read_rollouts, write_maps
+
+    write_maps(tmp_path / "m.h5", ms, "x")
+    assert invoke("routers", "build", "--maps", tmp_path / "m.h5", "--out", tmp_path / "r.h5").exit_code == 0
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("learn: {pretrain_envs: 2, dagger_envs: 1, rounds: 1, epochs: 1, hidden: 8, batch: 2}\n")
+    r = invoke("dagger", "--config", cfg, "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--out", tmp_path / "run")
+    assert r.exit_code == 0, r.output
+    assert "round 1" in r.output and (tmp_path / "run" / "checkpoint.pt").exists()
+    common = ["--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--robots", "3", "--episodes", "2", "--horizon", "60"]
+    r = invoke("rollout", "--policy", "gnn", "--checkpoint", tmp_path / "run" / "checkpoint.pt", *common, "--out", tmp_path / "g.h5")
+    assert r.exit_code == 0, r.output
+    r = invoke("rollout", "--policy", "expert", *common, "--out", tmp_path / "e.h5")
+    assert r.exit_code == 0, r.output
+    g, _ = read_rollouts(tmp_path / "g.h5")
+    e, _ = read_rollouts(tmp_path / "e.h5")
+    assert [x.policy for x in g] == ["gnn", "gnn"] and [x.episode_id for x in g] == [x.episode_id for x in e]
+    for a, b in zip(g, e):  # same seeded instances for both policies
+        assert np.array_equal(a.targets, b.targets) and np.array_equal(a.positions[0], b.positions[0])
+    r = invoke("dataset", "build", "--rollouts", tmp_path / "e.h5", *common[:4], "--out", tmp_path / "d.h5")
+    assert r.exit_code == 0, r.output
+    r = invoke("train", "--config", cfg, "--dataset", tmp_path / "d.h5", "--epochs", "2", "--out", tmp_path / "t.pt")
+    assert r.exit_code == 0 and "loss per epoch" in r.output
+    r = invoke("rollout", "--policy", "gnn", *common, "--out", tmp_path / "x.h5")
+    assert r.exit_code == 2 and "needs --checkpoint" in r.output
+    r = invoke("rollout", "--policy", "gnn", "--checkpoint", tmp_path / "m.h5", *common, "--out", tmp_path / "x.h5")
+    assert r.exit_code == 2 and "not a readable checkpoint" in r.output and not (tmp_path / "x.h5").exists()
+    r = invoke("dataset", "build", "--rollouts", tmp_path / "g.h5", *common[:4], "--out", tmp_path / "d2.h5")
+    assert r.exit_code == 2 and "no expert_waypoints" in r.output

@@ -1,0 +1,163 @@
+"""`gnnnav dagger`, `gnnnav train`, `gnnnav dataset build` and `gnnnav rollout`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors, parse_shard, progress
+from gnnnav_cli.expert import parse_robots
+from stages.artefacts import read_maps, read_rollouts, read_routers, sha256_file, sha256_json, write_rollouts
+from stages.errors import GnnnavError
+
+dataset_app = typer.Typer(no_args_is_help=True, help="Imitation datasets (every H0 steps of rollouts).")
+
+
+def _plans(cfg, maps, graphs):
+    from stages.expert import plan_map
+
+    missing = [m.map_id for m in maps if m.map_id not in graphs]
+    if missing:
+        raise GnnnavError(f"routers file has no graph for map {missing[0]}; rebuild it with gnnnav routers build")
+    return {m.map_id: plan_map(m, graphs[m.map_id], cfg.robot.radius, cfg.expert.orca_buffer) for m in maps}
+
+
+@handle_errors
+def dagger(
+    maps_path: Path = typer.Option(..., "--maps", help="Training maps (.h5)."),
+    routers_path: Path = typer.Option(..., "--routers", help="Their routers file (.h5)."),
+    out: Path = typer.Option(..., "--out", help="Run folder: checkpoint.pt, dataset.h5, train_log.jsonl, loss.png."),
+    rounds: Optional[int] = typer.Option(None, "--rounds", help="DAgger rounds I after pre-training (default: learn.rounds)."),
+    config_path: Path = ConfigOpt,
+):
+    """Train the GNN: supervised pre-training on D expert episodes, then DAgger rounds (Algorithm 3).
+
+    Resumable: a run folder with a checkpoint continues after its last round."""
+    from stages import learn
+
+    cfg = config(config_path)
+    if out.exists() and not out.is_dir():
+        raise GnnnavError(f"--out {out}: expected a folder")
+    rounds = cfg.learn.rounds if rounds is None else rounds
+    if rounds < 0:
+        raise GnnnavError(f"--rounds: expected 0 or more, got {rounds}")
+    maps = read_maps(maps_path)
+    graphs = read_routers(routers_path)
+    learn.dagger(cfg, maps, graphs, _plans(cfg, maps, graphs), out, rounds, progress, typer.echo, sha256_file(maps_path))
+    typer.echo(f"checkpoint: {out / 'checkpoint.pt'}  log: {out / 'train_log.jsonl'}  curve: {out / 'loss.png'}")
+
+
+@handle_errors
+def train(
+    dataset: Path = typer.Option(..., "--dataset", help="Dataset file (.h5)."),
+    out: Path = typer.Option(..., "--out", help="Checkpoint to write (.pt)."),
+    epochs: Optional[int] = typer.Option(None, "--epochs", help="Epochs (default: learn.epochs)."),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Start from these weights instead of fresh ones."),
+    config_path: Path = ConfigOpt,
+):
+    """Supervised training of the GNN on an existing dataset (Eq. 3)."""
+    import numpy as np
+    import torch
+
+    from stages import learn
+    from stages.artefacts import read_dataset
+
+    cfg = config(config_path)
+    check_out(out, (".pt",))
+    torch.set_num_threads(cfg.learn.threads)
+    data, _ = read_dataset(dataset)
+    if not data:
+        raise GnnnavError(f"{dataset}: the file holds no episodes")
+    if checkpoint is not None:
+        model = learn.model_from_checkpoint(learn.load_checkpoint(checkpoint))
+    else:
+        model = learn.new_model(cfg)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.learn.lr)
+    losses = learn.train_epochs(model, opt, data, cfg, cfg.learn.epochs if epochs is None else epochs,
+                                np.random.default_rng(cfg.learn.seed), progress)
+    learn.save_checkpoint(out, model, opt, cfg, 0, 1.0, {"dataset_sha256": sha256_file(dataset)})
+    typer.echo(f"wrote {out}: loss per epoch {', '.join(f'{x:.4f}' for x in losses)}")
+
+
+@dataset_app.command("build")
+@handle_errors
+def build_dataset(
+    rollouts: Path = typer.Option(..., "--rollouts", help="Expert rollouts (.h5) with expert_waypoints."),
+    maps_path: Path = typer.Option(..., "--maps", help="Maps of those rollouts (.h5)."),
+    routers_path: Path = typer.Option(..., "--routers", help="Routers of those maps (.h5)."),
+    out: Path = typer.Option(..., "--out", help="Dataset file to write (.h5)."),
+    config_path: Path = ConfigOpt,
+):
+    """Down-sample rollouts every H0 steps into a GNN dataset (positions, comm edges, labels)."""
+    from stages import learn
+    from stages.artefacts import write_dataset
+
+    cfg = config(config_path)
+    check_out(out, (".h5", ".hdf5"))
+    eps, _ = read_rollouts(rollouts)
+    maps = read_maps(maps_path)
+    graphs = read_routers(routers_path)
+    plans = _plans(cfg, [m for m in maps if m.map_id in {e.map_id for e in eps}], graphs)
+    missing = sorted({e.map_id for e in eps} - set(plans))
+    if missing:
+        raise GnnnavError(f"{maps_path}: no map {missing[0]}, which the rollouts use")
+    data = [learn.dataset_episode(e, plans[e.map_id], graphs[e.map_id], cfg, 0) for e in progress(eps, len(eps), "dataset")]
+    write_dataset(out, data, sha256_json(cfg.section("learn")), {"rollouts": str(rollouts), "maps": str(maps_path), "routers": str(routers_path)},
+                  {"comm_interval": cfg.scenario.comm_interval, "rounds": learn.rounds_of(cfg), "label_reach": learn.label_reach(cfg)})
+    typer.echo(f"wrote {len(data)} episodes to {out}")
+
+
+@handle_errors
+def rollout(
+    maps_path: Path = typer.Option(..., "--maps", help="Maps file (.h5)."),
+    routers_path: Path = typer.Option(..., "--routers", help="Routers file (.h5)."),
+    out: Path = typer.Option(..., "--out", help="Rollouts file to write (.h5)."),
+    policy: str = typer.Option("gnn", "--policy", help="gnn (needs --checkpoint) or expert."),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Trained model (.pt) for --policy gnn."),
+    robots: Optional[str] = typer.Option(None, "--robots", help="Robot counts, e.g. 3,5,7 (default: expert.robots)."),
+    episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per robot count (default: expert.episodes)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: expert.seed): same instances as the expert's."),
+    horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode H (default: expert.horizon)."),
+    shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
+    config_path: Path = ConfigOpt,
+):
+    """Roll out a policy in the expert's simulator on the same seeded instances (same rollouts schema)."""
+    import torch
+
+    from stages import learn
+    from stages import rollout as ro
+
+    cfg = config(config_path)
+    check_out(out, (".h5", ".hdf5"))
+    if policy not in ("gnn", "expert"):
+        raise GnnnavError(f"--policy: expected gnn or expert, got '{policy}'")
+    counts = parse_robots(robots, cfg.expert.robots)
+    n_ep = cfg.expert.episodes if episodes is None else episodes
+    seed = cfg.expert.seed if seed is None else seed
+    horizon = cfg.expert.horizon if horizon is None else horizon
+    if n_ep < 1 or horizon < 1:
+        raise GnnnavError("--episodes and --horizon must be positive")
+    sh = parse_shard(shard)
+    inputs = {"maps": str(maps_path), "routers": str(routers_path)}
+    controller = ro.expert_controller
+    if policy == "gnn":
+        if checkpoint is None:
+            raise GnnnavError("--policy gnn needs --checkpoint (train one with gnnnav dagger)")
+        torch.set_num_threads(cfg.learn.threads)
+        model = learn.model_from_checkpoint(learn.load_checkpoint(checkpoint))
+        model.eval()
+        controller = learn.gnn_controller(model)
+        inputs["checkpoint"] = str(checkpoint)
+    maps = read_maps(maps_path)
+    graphs = read_routers(routers_path)
+    eps = []
+    for n in counts:
+        eps += ro.run(cfg, maps, graphs, n, ro.shard_episodes(n_ep, sh), seed, horizon, progress, controller=controller)
+    effective = cfg.section("expert") | {"scenario": cfg.section("scenario")["scenario"], "horizon": horizon, "policy": policy}
+    run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1", "policy": policy}
+    write_rollouts(out, eps, sha256_json(effective), inputs, run_attrs)
+    ok = sum(e.success for e in eps)
+    typer.echo(f"wrote {len(eps)} {policy} episodes to {out}: {ok} succeeded ({ok / max(len(eps), 1):.3f})")
