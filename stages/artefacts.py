@@ -48,6 +48,7 @@ dataset (``gnnnav/dataset``): the states a GNN learns from, every H0 steps
       labels         (R, N, 2) float32  expert waypoint - position, clipped to L, divided by L
       robot_router   (R, N, M) bool     communication edges (visible and within d_l)
       target_router  (N, M) bool
+      robot_target   (R, N, N) bool     targets each robot senses (learn.sense_range)
       robot_reached  (R, N) bool;  target_reached (R, N) bool
 """
 
@@ -469,7 +470,7 @@ def read_rollouts(path):
     return out, root
 
 
-DATASET_ARRAYS = ("routers", "router_edges", "targets", "positions", "labels", "robot_router", "target_router",
+DATASET_ARRAYS = ("routers", "router_edges", "targets", "positions", "labels", "robot_router", "target_router", "robot_target",
                   "robot_reached", "target_reached")
 
 

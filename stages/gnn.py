@@ -8,8 +8,10 @@ positions only, as a robot would learn them by radio:
     target <-> router   likewise,
     node   ->  itself   (our addition: Eq. 2 has no self term, so a robot out of
                          everyone's range would forget everything it knew).
-There are no robot-robot or robot-target edges (Eq. 2 sums over edges of the
-augmented graph, which has none).
+There are no robot-robot edges. Eq. 2 has no target -> robot edges either; with
+``learn.sense_range`` > 0 (our extension, on by default; 0 gives Eq. 2 exactly)
+a robot also receives from the targets it senses itself, visible and within
+that range (local sensing, d_s = 80): what the last metres to a target need.
 
 Eq. (2): h_{k+1}(x) = sum over senders s of N_{kind(s)}(h_k(s), x(s) - x, T(s)),
 with N_a for robot senders and N_r for routers and targets; T is +-e1 (robot,
@@ -91,9 +93,10 @@ class EntityConv(nn.Module):
 class NavGNN(nn.Module):
     """Shared-weight robot/router network: EntityConv per round, N_u head on robots."""
 
-    def __init__(self, hidden: int = 64, layers: int = 2, head_layers: int = 2, passes: int = 1, position_scale: float = 100.0):
+    def __init__(self, hidden: int = 64, layers: int = 2, head_layers: int = 2, passes: int = 1, position_scale: float = 100.0,
+                 sense_range: float = 0.0):
         super().__init__()
-        self.hidden, self.passes, self.position_scale = hidden, passes, position_scale
+        self.hidden, self.passes, self.position_scale, self.sense_range = hidden, passes, position_scale, sense_range
         self.conv = EntityConv(hidden, layers)
         self.head = mlp([hidden] + [hidden] * (head_layers - 1) + [2], None)  # N_u
 
@@ -124,8 +127,12 @@ def reach_flags(x: np.ndarray, targets: np.ndarray, tol: float) -> tuple[np.ndar
     return d.min(axis=1) < tol, d.min(axis=0) < tol
 
 
-def edges_of(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_router: np.ndarray, target_router: np.ndarray) -> np.ndarray:
-    """Directed edge list (2, E) of one environment (local node indices, order robots, routers, targets)."""
+def edges_of(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_router: np.ndarray, target_router: np.ndarray,
+             robot_target: np.ndarray | None = None) -> np.ndarray:
+    """Directed edge list (2, E) of one environment (local node indices, order robots, routers, targets).
+
+    ``robot_target`` (N, N) adds target -> robot edges: targets the robot senses itself.
+    """
     N, M = n_robots, n_routers
     rr = router_edges.T + N
     ri, ra = np.nonzero(robot_router)
@@ -133,9 +140,13 @@ def edges_of(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_rout
     a = ra + N
     t = ti + N + M
     selves = np.arange(2 * N + M)
-    src = np.concatenate([rr[0], rr[1], ri, a, t, ta + N, selves])
-    dst = np.concatenate([rr[1], rr[0], a, ri, ta + N, t, selves])
-    return np.stack([src, dst]).astype(np.int64)
+    src = [rr[0], rr[1], ri, a, t, ta + N, selves]
+    dst = [rr[1], rr[0], a, ri, ta + N, t, selves]
+    if robot_target is not None:
+        si, sj = np.nonzero(robot_target)
+        src.append(sj + N + M)
+        dst.append(si)
+    return np.stack([np.concatenate(src), np.concatenate(dst)]).astype(np.int64)
 
 
 def waypoint_label(waypoints: np.ndarray, x: np.ndarray, reach: float) -> np.ndarray:

@@ -38,11 +38,13 @@ def rounds_of(config: Config) -> int:
     return config.scenario.horizon_train // config.scenario.comm_interval
 
 
-def comm_edges(plan: MapPlan, points: np.ndarray, comm_range: float) -> np.ndarray:
-    """(K, M) bool: point k and router m see each other in the free space and are within d_l."""
-    routers = plan.nodes[: plan.n_routers]
-    vis = visibility_matrix(np.ascontiguousarray(points, np.float64), routers, plan.edges)
-    return vis & (np.linalg.norm(points[:, None] - routers[None], axis=-1) <= comm_range)
+def comm_edges(plan: MapPlan, points: np.ndarray, comm_range: float, others: np.ndarray | None = None) -> np.ndarray:
+    """(K, M) bool: point k and router m (or ``others[m]``) see each other in the free space and are within range."""
+    others = plan.nodes[: plan.n_routers] if others is None else np.ascontiguousarray(others, np.float64)
+    if comm_range <= 0:
+        return np.zeros((len(points), len(others)), bool)
+    vis = visibility_matrix(np.ascontiguousarray(points, np.float64), others, plan.edges)
+    return vis & (np.linalg.norm(points[:, None] - others[None], axis=-1) <= comm_range)
 
 
 # --- datasets -------------------------------------------------------------
@@ -61,12 +63,13 @@ def dataset_episode(ep, plan: MapPlan, graph, config: Config, dagger_round: int)
     x = ep.positions[steps]
     w = ep.expert_waypoints[np.minimum(steps, T - 1)]
     rr = np.stack([comm_edges(plan, xk, config.scenario.comm_range) for xk in x])
+    rt = np.stack([comm_edges(plan, xk, config.learn.sense_range, ep.targets) for xk in x])
     flags = [reach_flags(xk, ep.targets, tol) for xk in x]
     return {
         "id": f"r{dagger_round:03d}-{ep.episode_id}", "map_id": ep.map_id, "dagger_round": dagger_round, "source": ep.episode_id,
         "routers": graph.router_positions, "router_edges": graph.router_edges, "targets": ep.targets,
         "positions": x.astype(np.float32), "labels": waypoint_label(w, x, label_reach(config)),
-        "robot_router": rr, "target_router": comm_edges(plan, ep.targets, config.scenario.comm_range),
+        "robot_router": rr, "target_router": comm_edges(plan, ep.targets, config.scenario.comm_range), "robot_target": rt,
         "robot_reached": np.stack([f[0] for f in flags]), "target_reached": np.stack([f[1] for f in flags]),
     }
 
@@ -96,7 +99,7 @@ class Batch:
                 N, M = len(ep["targets"]), len(ep["routers"])
                 pos.append(np.concatenate([ep["positions"][k], ep["routers"], ep["targets"]]).astype(np.float32))
                 types.append(node_types(N, M, ep["robot_reached"][k], ep["target_reached"][k]))
-                edges.append(edges_of(N, M, ep["router_edges"], ep["robot_router"][k], ep["target_router"]) + o)
+                edges.append(edges_of(N, M, ep["router_edges"], ep["robot_router"][k], ep["target_router"], ep["robot_target"][k]) + o)
                 labels.append(ep["labels"][k])
             self.pos.append(torch.from_numpy(np.concatenate(pos)))
             self.types.append(torch.from_numpy(np.concatenate(types)))
@@ -151,6 +154,7 @@ class GNNController:
 
     def __init__(self, model: NavGNN, config: Config, plans: list[MapPlan], targets: np.ndarray, graphs):
         self.model, self.config, self.plans, self.graphs = model, config, plans, graphs
+        self.sense_range = model.sense_range
         self.targets = targets
         self.H0 = config.scenario.comm_interval
         self.L = label_reach(config)
@@ -172,10 +176,11 @@ class GNNController:
         for b, (p, g) in enumerate(zip(self.plans, self.graphs)):
             M = p.n_routers
             rr = comm_edges(p, x[b], self.config.scenario.comm_range)
+            rt = comm_edges(p, x[b], self.sense_range, self.targets[b])
             rf, tf = reach_flags(x[b], self.targets[b], self.tol)
             pos.append(np.concatenate([x[b], p.nodes[:M], self.targets[b]]).astype(np.float32))
             types.append(node_types(N, M, rf, tf))
-            edges.append(edges_of(N, M, g.router_edges, rr, self.target_router[b]) + self.offsets[b])
+            edges.append(edges_of(N, M, g.router_edges, rr, self.target_router[b], rt) + self.offsets[b])
         self.model.eval()
         self.h, out = self.model.step(self.h, torch.from_numpy(np.concatenate(pos)), torch.from_numpy(np.concatenate(types)),
                                       self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale)
@@ -230,7 +235,7 @@ def mixed_controller(model: NavGNN, beta: float):
 def new_model(config: Config) -> NavGNN:
     torch.manual_seed(config.learn.seed)
     lc = config.learn
-    return NavGNN(lc.hidden, lc.layers, lc.head_layers, lc.passes, lc.position_scale)
+    return NavGNN(lc.hidden, lc.layers, lc.head_layers, lc.passes, lc.position_scale, lc.sense_range)
 
 
 def save_checkpoint(path: Path, model, optimizer, config: Config, dagger_round: int, beta: float, extra: dict | None = None) -> None:
@@ -260,7 +265,7 @@ def load_checkpoint(path: Path) -> dict:
 
 def model_from_checkpoint(ck: dict) -> NavGNN:
     lc = ck["config"]["learn"]
-    model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"])
+    model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"])
     model.load_state_dict(ck["state_dict"])
     return model
 

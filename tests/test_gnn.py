@@ -75,3 +75,11 @@ def test_message_passing_on_four_nodes_by_hand():
     want = np.stack([update(sum(msg(s, d) for s in senders[d])) for d in range(4)])
     assert np.allclose(got, want, atol=1e-6)
     assert "hidden=2" in repr(conv)
+
+
+def test_sensed_targets_add_target_to_robot_edges_only():
+    base = edges_of(2, 1, np.zeros((0, 2), int), np.zeros((2, 1), bool), np.zeros((2, 1), bool))
+    sensed = edges_of(2, 1, np.zeros((0, 2), int), np.zeros((2, 1), bool), np.zeros((2, 1), bool),
+                      np.array([[False, True], [False, False]]))
+    extra = {tuple(e) for e in sensed.T.tolist()} - {tuple(e) for e in base.T.tolist()}
+    assert extra == {(4, 0)}  # target 1 (node 2 + 1 + 1) -> robot 0, and nothing back
