@@ -131,6 +131,7 @@ class LearnConfig:
     layers: int = 2  # depth of N_a and N_r
     head_layers: int = 2  # depth of N_u
     passes: int = 1  # message exchanges per communication round (paper: 1)
+    warmup_passes: int = 6  # exchanges before the first move, so target news reaches robots first
     position_scale: float = 100.0  # relative positions enter the blocks divided by this
     sense_range: float = 80.0  # robots also hear targets they sense within this range (d_s); 0: Eq. 2 only
     pretrain_envs: int = 500  # D

@@ -94,18 +94,19 @@ class NavGNN(nn.Module):
     """Shared-weight robot/router network: EntityConv per round, N_u head on robots."""
 
     def __init__(self, hidden: int = 64, layers: int = 2, head_layers: int = 2, passes: int = 1, position_scale: float = 100.0,
-                 sense_range: float = 0.0):
+                 sense_range: float = 0.0, warmup_passes: int = 1):
         super().__init__()
         self.hidden, self.passes, self.position_scale, self.sense_range = hidden, passes, position_scale, sense_range
+        self.warmup_passes = warmup_passes  # exchanges before the first move (round 0)
         self.conv = EntityConv(hidden, layers)
         self.head = mlp([hidden] + [hidden] * (head_layers - 1) + [2], None)  # N_u
 
     def initial_state(self, n_nodes: int) -> torch.Tensor:
         return torch.zeros(n_nodes, self.hidden)
 
-    def step(self, h, pos, types, is_robot, edge_index, scale: float):
+    def step(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None):
         """One communication round: new hidden states and every node's N_u output (use robots' rows)."""
-        for _ in range(self.passes):
+        for _ in range(self.passes if passes is None else passes):
             h = self.conv(h, pos, types, is_robot, edge_index, scale)
         return h, self.head(h)
 

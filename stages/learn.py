@@ -112,7 +112,8 @@ def batch_loss(model: NavGNN, batch: Batch, scale: float) -> torch.Tensor:
     h = model.initial_state(batch.n_nodes)
     total = 0.0
     for k in range(len(batch.pos)):
-        h, out = model.step(h, batch.pos[k], batch.types[k], batch.is_robot, batch.edges[k], scale)
+        h, out = model.step(h, batch.pos[k], batch.types[k], batch.is_robot, batch.edges[k], scale,
+                            model.warmup_passes if k == 0 else None)
         total = total + ((out[batch.robot_rows] - batch.labels[k]) ** 2).sum(dim=1).mean()
     return total / len(batch.pos)
 
@@ -183,7 +184,8 @@ class GNNController:
             edges.append(edges_of(N, M, g.router_edges, rr, self.target_router[b], rt) + self.offsets[b])
         self.model.eval()
         self.h, out = self.model.step(self.h, torch.from_numpy(np.concatenate(pos)), torch.from_numpy(np.concatenate(types)),
-                                      self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale)
+                                      self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale,
+                                      self.model.warmup_passes if self.steps == 0 else None)
         w = out[self.robot_rows].numpy().astype(np.float64).reshape(x.shape)
         n = np.linalg.norm(w, axis=-1, keepdims=True)
         w = np.where(n > 1.0, w / np.maximum(n, 1e-12), w)  # outputs live in the unit disk, as labels do
@@ -235,7 +237,7 @@ def mixed_controller(model: NavGNN, beta: float):
 def new_model(config: Config) -> NavGNN:
     torch.manual_seed(config.learn.seed)
     lc = config.learn
-    return NavGNN(lc.hidden, lc.layers, lc.head_layers, lc.passes, lc.position_scale, lc.sense_range)
+    return NavGNN(lc.hidden, lc.layers, lc.head_layers, lc.passes, lc.position_scale, lc.sense_range, lc.warmup_passes)
 
 
 def save_checkpoint(path: Path, model, optimizer, config: Config, dagger_round: int, beta: float, extra: dict | None = None) -> None:
@@ -265,7 +267,8 @@ def load_checkpoint(path: Path) -> dict:
 
 def model_from_checkpoint(ck: dict) -> NavGNN:
     lc = ck["config"]["learn"]
-    model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"])
+    model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"],
+                   lc["warmup_passes"])
     model.load_state_dict(ck["state_dict"])
     return model
 
