@@ -8,26 +8,12 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors, parse_shard, progress
-from stages.artefacts import (
-    ROLLOUTS, atomic_write_text, open_artefact, provenance, read_maps, read_rollouts, read_routers, sha256_json, write_rollouts,
-)
+from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors
+from stages.artefacts import ROLLOUTS, atomic_write_text, open_artefact, provenance, read_maps, read_rollouts, write_rollouts
 from stages.errors import GnnnavError
 
 app = typer.Typer(no_args_is_help=True, help="The centralized expert: Graph-CAPT (Algorithm 2) + ORCA.")
 rollouts_app = typer.Typer(no_args_is_help=True, help="Rollouts files: merge shards.")
-
-
-def parse_robots(text: Optional[str], default: list[int]) -> list[int]:
-    if text is None:
-        return list(default)
-    try:
-        counts = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise GnnnavError(f"--robots: expected comma-separated integers such as 3,5,7, got '{text}'") from None
-    if not counts or min(counts) < 1:
-        raise GnnnavError(f"--robots: need positive robot counts, got '{text}'")
-    return counts
 
 
 @app.command("rollout")
@@ -44,30 +30,9 @@ def rollout(
     config_path: Path = ConfigOpt,
 ):
     """Run seeded expert episodes over the maps (cycling through them) and write a rollouts file."""
-    from stages import rollout as ro
+    from gnnnav_cli.learn import run_rollouts
 
-    cfg = config(config_path)
-    check_out(out, (".h5", ".hdf5"))
-    counts = parse_robots(robots, cfg.expert.robots)
-    n_ep = cfg.expert.episodes if episodes is None else episodes
-    if n_ep < 1:
-        raise GnnnavError(f"--episodes: expected a positive number, got {n_ep}")
-    seed = cfg.expert.seed if seed is None else seed
-    horizon = cfg.expert.horizon if horizon is None else horizon
-    if horizon < 1:
-        raise GnnnavError(f"--horizon: expected a positive number, got {horizon}")
-    sh = parse_shard(shard)
-    maps = read_maps(maps_path)
-    graphs = read_routers(routers_path)
-    ids = ro.shard_episodes(n_ep, sh)
-    eps = []
-    for n in counts:
-        eps += ro.run(cfg, maps, graphs, n, ids, seed, horizon, progress)
-    effective = cfg.section("expert") | {"scenario": cfg.section("scenario")["scenario"], "horizon": horizon}
-    run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1", "policy": "expert"}
-    write_rollouts(out, eps, sha256_json(effective), {"maps": str(maps_path), "routers": str(routers_path)}, run_attrs)
-    ok = sum(e.success for e in eps)
-    typer.echo(f"wrote {len(eps)} episodes to {out}: {ok} succeeded ({ok / max(len(eps), 1):.3f})")
+    run_rollouts(config_path, maps_path, routers_path, out, "expert", None, robots, episodes, seed, horizon, shard)
 
 
 @rollouts_app.command("merge")

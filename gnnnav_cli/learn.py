@@ -9,9 +9,20 @@ from typing import Optional
 import typer
 
 from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors, parse_shard, progress
-from gnnnav_cli.expert import parse_robots
 from stages.artefacts import read_maps, read_rollouts, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.errors import GnnnavError
+
+def parse_robots(text: Optional[str], default: list[int]) -> list[int]:
+    if text is None:
+        return list(default)
+    try:
+        counts = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise GnnnavError(f"--robots: expected comma-separated integers such as 3,5,7, got '{text}'") from None
+    if not counts or min(counts) < 1:
+        raise GnnnavError(f"--robots: need positive robot counts, got '{text}'")
+    return counts
+
 
 dataset_app = typer.Typer(no_args_is_help=True, help="Imitation datasets (every H0 steps of rollouts).")
 
@@ -125,9 +136,11 @@ def rollout(
     config_path: Path = ConfigOpt,
 ):
     """Roll out a policy in the expert's simulator on the same seeded instances (same rollouts schema)."""
-    import torch
+    run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard)
 
-    from stages import learn
+
+def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard) -> None:
+    """Shared by `gnnnav rollout` and `gnnnav expert rollout`."""
     from stages import rollout as ro
 
     cfg = config(config_path)
@@ -138,12 +151,18 @@ def rollout(
     n_ep = cfg.expert.episodes if episodes is None else episodes
     seed = cfg.expert.seed if seed is None else seed
     horizon = cfg.expert.horizon if horizon is None else horizon
-    if n_ep < 1 or horizon < 1:
-        raise GnnnavError("--episodes and --horizon must be positive")
+    if n_ep < 1:
+        raise GnnnavError(f"--episodes: expected a positive number, got {n_ep}")
+    if horizon < 1:
+        raise GnnnavError(f"--horizon: expected a positive number, got {horizon}")
     sh = parse_shard(shard)
     inputs = {"maps": str(maps_path), "routers": str(routers_path)}
     controller = ro.expert_controller
     if policy == "gnn":
+        import torch
+
+        from stages import learn
+
         if checkpoint is None:
             raise GnnnavError("--policy gnn needs --checkpoint (train one with gnnnav dagger)")
         torch.set_num_threads(cfg.learn.threads)
