@@ -58,12 +58,18 @@ def _orient(ax, ay, bx, by, cx, cy):
 
 @nb.njit(cache=True)
 def segment_free(px, py, qx, qy, edges):
-    """True if segment p-q touches no blocking edge. Shapes: edges (K, 4)."""
+    """True if segment p-q touches no blocking edge.
+
+    Shapes: edges (K, 4), sorted by their smaller x (``plan_map`` sorts them), so
+    the scan stops at the first edge that starts right of the segment.
+    """
     lox, hix = min(px, qx), max(px, qx)
     loy, hiy = min(py, qy), max(py, qy)
     for k in range(edges.shape[0]):
         ax, ay, bx, by = edges[k, 0], edges[k, 1], edges[k, 2], edges[k, 3]
-        if max(ax, bx) < lox or min(ax, bx) > hix or max(ay, by) < loy or min(ay, by) > hiy:
+        if min(ax, bx) > hix:
+            break
+        if max(ax, bx) < lox or max(ay, by) < loy or min(ay, by) > hiy:
             continue
         d1 = _orient(ax, ay, bx, by, px, py)
         d2 = _orient(ax, ay, bx, by, qx, qy)
@@ -109,6 +115,7 @@ def plan_map(m: MapData, g: RouterGraph, radius: float, buffer: float, eps: floa
     for part in getattr(space, "geoms", [space]):
         rings += [np.asarray(part.exterior.coords)] + [np.asarray(h.coords) for h in part.interiors]
     edges = np.concatenate([np.concatenate([r[:-1], r[1:]], axis=1) for r in rings])
+    edges = edges[np.argsort(np.minimum(edges[:, 0], edges[:, 2]), kind="stable")]
     nodes = [g.router_positions]
     M = len(g.router_positions)
     rows, cols, w = [], [], []
