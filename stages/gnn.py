@@ -25,8 +25,8 @@ with this update and positions / 100).
 
 What N_u predicts (the paper leaves it open): the robot's next waypoint, i.e.
 the expert's "next position on path" relative to the robot, clipped to the
-distance the robot can cover in one communication interval (L = speed x H0) and
-divided by L. The robot holds that point for H0 steps and drives toward it;
+distance the robot can cover in one communication interval (L = speed x H0),
+mapped into the unit disk with a square-rooted radius. The robot holds that point for H0 steps and drives toward it;
 ORCA modulates every step. The same clipping and scale are used for labels,
 loss and rollout (``waypoint_label`` / ``GNNController``).
 
@@ -151,7 +151,21 @@ def edges_of(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_rout
 
 
 def waypoint_label(waypoints: np.ndarray, x: np.ndarray, reach: float) -> np.ndarray:
-    """Expert waypoint relative to the robot, clipped to ``reach`` = speed x H0, divided by it."""
+    """Expert waypoint relative to the robot, clipped to ``reach`` = speed x H0, in the unit disk.
+
+    The radius is square-rooted (a displacement of r maps to sqrt(r / reach)):
+    squared errors then weigh the last metres to a target, where success is
+    decided (reach tolerance 10 against reach 60), as much as far-away headings.
+    ``label_to_displacement`` inverts it.
+    """
     d = waypoints - x
     n = np.linalg.norm(d, axis=-1, keepdims=True)
-    return (d * np.minimum(1.0, reach / np.maximum(n, 1e-12)) / reach).astype(np.float32)
+    r = np.minimum(n, reach) / reach
+    return (d / np.maximum(n, 1e-12) * np.sqrt(r)).astype(np.float32)
+
+
+def label_to_displacement(v: np.ndarray, reach: float) -> np.ndarray:
+    """Inverse of ``waypoint_label``: unit-disk output (..., 2) -> displacement of length <= reach."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    v = np.where(n > 1.0, v / np.maximum(n, 1e-12), v)
+    return v * np.minimum(n, 1.0) * reach

@@ -26,7 +26,7 @@ from stages.artefacts import GNNNAV_VERSION, atomic_write_bytes, read_dataset, w
 from stages.config import Config
 from stages.errors import GnnnavError
 from stages.expert import CaptParams, ExpertBatch, MapPlan, visibility_matrix
-from stages.gnn import NavGNN, edges_of, node_types, reach_flags, waypoint_label
+from stages.gnn import NavGNN, edges_of, label_to_displacement, node_types, reach_flags, waypoint_label
 
 
 def label_reach(config: Config) -> float:
@@ -187,9 +187,7 @@ class GNNController:
                                       self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale,
                                       self.model.warmup_passes if self.steps == 0 else None)
         w = out[self.robot_rows].numpy().astype(np.float64).reshape(x.shape)
-        n = np.linalg.norm(w, axis=-1, keepdims=True)
-        w = np.where(n > 1.0, w / np.maximum(n, 1e-12), w)  # outputs live in the unit disk, as labels do
-        self.hold = x + w * self.L
+        self.hold = x + label_to_displacement(w, self.L)
 
     def controls(self, x: np.ndarray, active: np.ndarray):
         if self.steps % self.H0 == 0:
@@ -299,7 +297,8 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
     data: list[dict] = []
     if ckpt.exists():
         ck = load_checkpoint(ckpt)
-        if ck["config"]["learn"] != asdict(lc):
+        same = lambda d: {k: v for k, v in d.items() if k != "threads"}  # threads change speed, not results
+        if same(ck["config"]["learn"]) != same(asdict(lc)):
             raise GnnnavError(f"{ckpt}: trained with other learn settings; use another --out or delete {out_dir}")
         model.load_state_dict(ck["state_dict"])
         optimizer.load_state_dict(ck["optimizer"])

@@ -3,7 +3,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from stages.gnn import EntityConv, NavGNN, edges_of, node_types  # noqa: E402
+from stages.gnn import EntityConv, NavGNN, edges_of, label_to_displacement, node_types, waypoint_label  # noqa: E402
 
 
 def graph(N, M, rng):
@@ -83,3 +83,13 @@ def test_sensed_targets_add_target_to_robot_edges_only():
                       np.array([[False, True], [False, False]]))
     extra = {tuple(e) for e in sensed.T.tolist()} - {tuple(e) for e in base.T.tolist()}
     assert extra == {(4, 0)}  # target 1 (node 2 + 1 + 1) -> robot 0, and nothing back
+
+
+def test_label_round_trip_and_clipping():
+    x = np.zeros((3, 2))
+    w = np.array([[6.0, 8.0], [0.0, 15.0], [300.0, 400.0]])
+    lab = waypoint_label(w, x, 60.0)
+    assert np.all(np.linalg.norm(lab, axis=1) <= 1 + 1e-6)
+    assert np.linalg.norm(lab[1]) == pytest.approx(0.5)  # 15 of 60: radius sqrt(1/4)
+    back = label_to_displacement(lab.astype(np.float64), 60.0)
+    assert np.allclose(back[:2], w[:2], atol=1e-4) and np.allclose(back[2], [36.0, 48.0], atol=1e-4)  # clipped to 60
