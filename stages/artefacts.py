@@ -475,7 +475,7 @@ DATASET_ARRAYS = ("routers", "router_edges", "targets", "positions", "labels", "
 
 
 def write_dataset(path, episodes: list[dict], config_sha256: str, inputs: dict[str, str], run_attrs: dict,
-                  append: bool = False) -> None:
+                  append: bool = False, input_sha256: dict[str, str] | None = None) -> None:
     """Write dataset episodes (dicts of DATASET_ARRAYS plus 'id', 'map_id', 'dagger_round', 'source').
 
     With ``append`` the existing file's episodes are kept untouched and the new
@@ -500,7 +500,7 @@ def write_dataset(path, episodes: list[dict], config_sha256: str, inputs: dict[s
                 os.unlink(tmp)
             raise
         return
-    with atomic_h5(path, DATASET, config_sha256, inputs) as f:
+    with atomic_h5(path, DATASET, config_sha256, inputs, input_sha256) as f:
         for k, v in run_attrs.items():
             f.attrs[k] = v
         _dataset_groups(f.create_group("episodes", track_order=True), episodes)

@@ -6,7 +6,7 @@ from collections import Counter
 
 import numpy as np
 
-from stages.artefacts import MAPS, ROLLOUTS, ROUTERS, SCHEMAS, open_artefact, provenance
+from stages.artefacts import DATASET, MAPS, ROLLOUTS, ROUTERS, SCHEMAS, open_artefact, provenance
 
 
 def _stats(values) -> str:
@@ -34,6 +34,13 @@ def summarize(path) -> tuple[dict, list[tuple[str, str]]]:
                 rows.append(("failures", ", ".join(f"{k}: {v}" for k, v in sorted(fails.items()))))
             rows.append(("steps", _stats(int(g.attrs["steps"]) for g in eps)))
             rows.append(("episode ids", _ids([g.name.rsplit("/", 1)[-1] for g in eps])))
+        elif name == DATASET.name and "episodes" in f:
+            eps = list(f["episodes"].values())
+            rows.append(("episodes", str(len(eps))))
+            rows.append(("per DAgger round", ", ".join(f"{r}: {n}" for r, n in sorted(Counter(int(g.attrs["dagger_round"]) for g in eps).items()))))
+            if eps:
+                rows.append(("rounds x robots", f"{eps[0]['positions'].shape[0]} x {_stats(g['positions'].shape[1] for g in eps)}"))
+            rows.append(("run", ", ".join(f"{k} {prov[k]}" for k in ("comm_interval", "rounds", "label_reach") if k in prov)))
         elif name not in SCHEMAS:
             rows.append(("note", f"unknown schema '{name}'; top-level entries: {', '.join(f.keys())}"))
         elif "maps" in f:

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from stages import rollout as ro
-from stages.artefacts import GNNNAV_VERSION, atomic_write_bytes, read_dataset, write_dataset
+from stages.artefacts import GNNNAV_VERSION, atomic_write_bytes, read_dataset, sha256_json, write_dataset
 from stages.config import Config
 from stages.errors import GnnnavError
 from stages.expert import CaptParams, ExpertBatch, MapPlan, visibility_matrix
@@ -315,8 +315,9 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
         eps = ro.run(config, maps, graphs, lc.robots, round_episodes(config, r), lc.seed + 1000 * r,
                      config.scenario.horizon_train, progress, controller=controller)
         new = [dataset_episode(e, plans[e.map_id], graphs[e.map_id], config, r) for e in eps]
-        write_dataset(data_path, new, "", {}, {"comm_interval": config.scenario.comm_interval, "rounds": rounds_of(config),
-                                              "label_reach": label_reach(config)}, append=r > 0 or data_path.exists())
+        write_dataset(data_path, new, sha256_json(config.section("learn")), {},
+                      {"comm_interval": config.scenario.comm_interval, "rounds": rounds_of(config), "label_reach": label_reach(config)},
+                      append=r > 0 or data_path.exists(), input_sha256={"maps": maps_sha})
         data += new
         t1 = time.perf_counter()
         rng = np.random.default_rng([lc.seed, r])
