@@ -186,16 +186,27 @@ class ExpertBatch:
         self.stalled = np.zeros((B, N), np.int64)
         self.frozen_until = np.zeros(B, np.int64)  # a hand-off holds the assignment for a while
         self.steps = 0
+        self._last = None  # (positions, cost, via) of the previous distances() call
 
     def distances(self, x: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Graph distances e_ij (B, N, N) robot -> target, and each path's first router (-1: straight to the target)."""
+        """Graph distances e_ij (B, N, N) robot -> target, and each path's first router (-1: straight to the target).
+
+        A robot exactly where it was at the previous call (parked on a target,
+        or held still) keeps its row: e_ij depends only on its position.
+        """
         B, N = x.shape[:2]
+        x = np.ascontiguousarray(x, np.float64)
         active = np.ones(B, np.bool_) if active is None else active
-        cost = np.full((B, N, N), np.inf)
-        via = np.full((B, N, N), -2, np.int64)
-        _batch_costs(np.ascontiguousarray(x, np.float64), self.targets, self.nodes, self.node_off, self.n_routers,
-                     self.edges, self.edge_off, self.to_target, self.p.direct, active, cost, via)
-        return cost, via
+        if self._last is None:
+            self._last = (np.full_like(x, np.nan), np.full((B, N, N), np.inf), np.full((B, N, N), -2, np.int64))
+        last_x, cost, via = self._last
+        moved = np.any(x != last_x, axis=-1)
+        cost[moved] = np.inf
+        via[moved] = -2
+        _batch_costs(x, self.targets, self.nodes, self.node_off, self.n_routers, self.edges, self.edge_off,
+                     self.to_target, self.p.direct, active, moved, cost, via)
+        self._last = (x.copy(), cost, via)
+        return cost.copy(), via.copy()
 
     def controls(self, x: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Unmodulated controls u (B, N, 2) and the assignment (B, N) for the active environments."""
@@ -300,7 +311,7 @@ def _target_trees(plan: MapPlan, targets: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 @nb.njit(cache=True)
-def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, to_target, direct, active, cost, via):
+def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, to_target, direct, active, todo, cost, via):
     """e_ij over the augmented graph for every environment; via: first router, -1 straight to the target.
 
     Routers are tried nearest first and the (costly) visibility test is skipped
@@ -316,6 +327,8 @@ def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, to_tar
         M = n_routers[b]
         d = np.empty(M)
         for i in range(N):
+            if not todo[b, i]:
+                continue
             px, py = x[b, i, 0], x[b, i, 1]
             if direct:
                 for j in range(N):
