@@ -83,6 +83,59 @@ def segment_free(px, py, qx, qy, edges):
     return True
 
 
+@nb.njit(cache=True, inline="always")
+def _crosses(px, py, qx, qy, ax, ay, bx, by):
+    d1 = _orient(ax, ay, bx, by, px, py)
+    d2 = _orient(ax, ay, bx, by, qx, qy)
+    if (d1 > 0 and d2 > 0) or (d1 < 0 and d2 < 0):
+        return False
+    d3 = _orient(px, py, qx, qy, ax, ay)
+    d4 = _orient(px, py, qx, qy, bx, by)
+    if (d3 > 0 and d4 > 0) or (d3 < 0 and d4 < 0):
+        return False
+    return True
+
+
+@nb.njit(cache=True)
+def segment_free_grid(px, py, qx, qy, edges, meta, start, items):
+    """``segment_free`` through an ``EdgeGrid``: walk the cells the segment crosses
+    (Amanatides-Woo) and test only their edges. Same answers, far fewer tests."""
+    x0, y0, cell, nx, ny = meta[0], meta[1], meta[2], int(meta[3]), int(meta[4])
+    ix = min(max(int((px - x0) / cell), 0), nx - 1)
+    iy = min(max(int((py - y0) / cell), 0), ny - 1)
+    jx = min(max(int((qx - x0) / cell), 0), nx - 1)
+    jy = min(max(int((qy - y0) / cell), 0), ny - 1)
+    dx, dy = qx - px, qy - py
+    sx = 1 if dx > 0 else -1
+    sy = 1 if dy > 0 else -1
+    inf = np.inf
+    tdx = cell / abs(dx) if dx != 0 else inf
+    tdy = cell / abs(dy) if dy != 0 else inf
+    tx = ((x0 + (ix + (1 if dx > 0 else 0)) * cell) - px) / dx if dx != 0 else inf
+    ty = ((y0 + (iy + (1 if dy > 0 else 0)) * cell) - py) / dy if dy != 0 else inf
+    lox, hix, loy, hiy = min(px, qx), max(px, qx), min(py, qy), max(py, qy)
+    for _ in range(nx + ny + 2):
+        c = iy * nx + ix
+        for t in range(start[c], start[c + 1]):
+            k = items[t]
+            ax, ay, bx, by = edges[k, 0], edges[k, 1], edges[k, 2], edges[k, 3]
+            if max(ax, bx) < lox or min(ax, bx) > hix or max(ay, by) < loy or min(ay, by) > hiy:
+                continue
+            if _crosses(px, py, qx, qy, ax, ay, bx, by):
+                return False
+        if ix == jx and iy == jy:
+            break
+        if tx < ty:
+            tx += tdx
+            ix += sx
+        else:
+            ty += tdy
+            iy += sy
+        if ix < 0 or iy < 0 or ix >= nx or iy >= ny:
+            break
+    return True
+
+
 @nb.njit(cache=True)
 def visibility_matrix(p, q, edges):
     """vis[i, j]: segment p[i]-q[j] is free. Shapes: p (n, 2), q (m, 2) -> (n, m)."""
@@ -105,6 +158,42 @@ class MapPlan:
     n_routers: int
     graph: object
     edges: np.ndarray
+    grid: "EdgeGrid"
+
+
+@dataclass
+class EdgeGrid:
+    """Uniform grid over the blocking edges, so a segment test looks only at the
+    edges of the cells the segment crosses.
+
+    Shapes: meta (5,) = x0, y0, cell, nx, ny; start (nx * ny + 1,) CSR offsets
+    into items, the edge indices of each cell (row-major, x fastest).
+    """
+
+    meta: np.ndarray
+    start: np.ndarray
+    items: np.ndarray
+
+    @staticmethod
+    def build(edges: np.ndarray, cell: float) -> "EdgeGrid":
+        x0 = min(edges[:, 0].min(), edges[:, 2].min()) - 1.0
+        y0 = min(edges[:, 1].min(), edges[:, 3].min()) - 1.0
+        x1 = max(edges[:, 0].max(), edges[:, 2].max()) + 1.0
+        y1 = max(edges[:, 1].max(), edges[:, 3].max()) + 1.0
+        nx, ny = max(1, int(np.ceil((x1 - x0) / cell))), max(1, int(np.ceil((y1 - y0) / cell)))
+        pad = 1e-6  # an edge touching a cell border is listed on both sides
+        lo_x = np.floor((np.minimum(edges[:, 0], edges[:, 2]) - pad - x0) / cell).astype(int).clip(0, nx - 1)
+        hi_x = np.floor((np.maximum(edges[:, 0], edges[:, 2]) + pad - x0) / cell).astype(int).clip(0, nx - 1)
+        lo_y = np.floor((np.minimum(edges[:, 1], edges[:, 3]) - pad - y0) / cell).astype(int).clip(0, ny - 1)
+        hi_y = np.floor((np.maximum(edges[:, 1], edges[:, 3]) + pad - y0) / cell).astype(int).clip(0, ny - 1)
+        cells: list[list[int]] = [[] for _ in range(nx * ny)]
+        for k in range(len(edges)):
+            for iy in range(lo_y[k], hi_y[k] + 1):
+                for ix in range(lo_x[k], hi_x[k] + 1):
+                    cells[iy * nx + ix].append(k)
+        start = np.cumsum([0] + [len(c) for c in cells]).astype(np.int64)
+        items = np.array([k for c in cells for k in c], np.int64)
+        return EdgeGrid(np.array([x0, y0, cell, nx, ny], np.float64), start, items)
 
 
 def plan_map(m: MapData, g: RouterGraph, radius: float, buffer: float, eps: float = 0.05) -> MapPlan:
@@ -133,7 +222,8 @@ def plan_map(m: MapData, g: RouterGraph, radius: float, buffer: float, eps: floa
     nodes = np.concatenate(nodes)
     G = len(nodes)
     graph = coo_matrix((w, (rows, cols)), shape=(G, G)).tocsr()
-    return MapPlan(nodes, M, graph, np.ascontiguousarray(edges))
+    edges = np.ascontiguousarray(edges)
+    return MapPlan(nodes, M, graph, edges, EdgeGrid.build(edges, cell=50.0))
 
 
 @dataclass
@@ -175,6 +265,11 @@ class ExpertBatch:
         self.nodes = np.ascontiguousarray(np.concatenate([pl.nodes for pl in plans]))
         self.edges = np.ascontiguousarray(np.concatenate([pl.edges for pl in plans]))
         self.n_routers = np.array([pl.n_routers for pl in plans], np.int64)
+        self.grid_meta = np.stack([pl.grid.meta for pl in plans])
+        self.grid_start = np.concatenate([pl.grid.start for pl in plans])
+        self.grid_items = np.concatenate([pl.grid.items for pl in plans])
+        self.gs_off = np.cumsum([0] + [len(pl.grid.start) for pl in plans]).astype(np.int64)
+        self.gi_off = np.cumsum([0] + [len(pl.grid.items) for pl in plans]).astype(np.int64)
         to_target, next_hop = zip(*(_target_trees(pl, t) for pl, t in zip(plans, self.targets)))
         self.to_target = np.ascontiguousarray(np.concatenate(to_target))  # (sum G, N)
         self.next_hop = np.ascontiguousarray(np.concatenate(next_hop))  # (sum G, N): local node, -1 target, -2 none
@@ -203,7 +298,7 @@ class ExpertBatch:
         moved = np.any(x != last_x, axis=-1)
         cost[moved] = np.inf
         via[moved] = -2
-        _batch_costs(x, self.targets, self.nodes, self.node_off, self.n_routers, self.edges, self.edge_off,
+        _batch_costs(x, self.targets, self.nodes, self.node_off, self.n_routers, self.edges, self.edge_off, self.grids(),
                      self.to_target, self.p.direct, active, moved, cost, via)
         self._last = (x.copy(), cost, via)
         return cost.copy(), via.copy()
@@ -233,7 +328,7 @@ class ExpertBatch:
             self.waypoints = np.array(x, np.float64)
         keep = (self.assignment == before) & (self.first >= 0)
         _batch_waypoints(np.ascontiguousarray(x, np.float64), self.targets, self.assignment, keep, cost, via, self.first,
-                         self.nodes, self.node_off, self.edges, self.edge_off, self.to_target, self.next_hop,
+                         self.nodes, self.node_off, self.edges, self.edge_off, self.grids(), self.to_target, self.next_hop,
                          p.lookahead, p.via_hold, active, self.waypoints)
         self.steps += 1
         u = self.waypoints - x
@@ -241,6 +336,9 @@ class ExpertBatch:
         u = np.where(n > p.speed, u * (p.speed / np.maximum(n, 1e-12)), u)
         u[~active] = 0.0
         return u, self.assignment.copy()
+
+    def grids(self) -> tuple:
+        return self.grid_meta, self.grid_start, self.gs_off, self.grid_items, self.gi_off
 
     @property
     def expert_waypoints(self) -> np.ndarray:
@@ -311,7 +409,7 @@ def _target_trees(plan: MapPlan, targets: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 @nb.njit(cache=True)
-def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, to_target, direct, active, todo, cost, via):
+def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, grids, to_target, direct, active, todo, cost, via):
     """e_ij over the augmented graph for every environment; via: first router, -1 straight to the target.
 
     Routers are tried nearest first and the (costly) visibility test is skipped
@@ -323,6 +421,7 @@ def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, to_tar
         if not active[b]:
             continue
         e = edges[edge_off[b]:edge_off[b + 1]]
+        meta, st, it = grids[0][b], grids[1][grids[2][b]:grids[2][b + 1]], grids[3][grids[4][b]:grids[4][b + 1]]
         o = node_off[b]
         M = n_routers[b]
         d = np.empty(M)
@@ -333,7 +432,7 @@ def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, to_tar
             if direct:
                 for j in range(N):
                     tx, ty = targets[b, j, 0], targets[b, j, 1]
-                    if segment_free(px, py, tx, ty, e):
+                    if segment_free_grid(px, py, tx, ty, e, meta, st, it):
                         cost[b, i, j] = np.sqrt((px - tx) ** 2 + (py - ty) ** 2)
                         via[b, i, j] = -1
             for a in range(M):
@@ -344,7 +443,7 @@ def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, to_tar
                     if d[a] + to_target[o + a, j] < cost[b, i, j] - 1e-9:
                         useful = True
                         break
-                if not useful or not segment_free(px, py, nodes[o + a, 0], nodes[o + a, 1], e):
+                if not useful or not segment_free_grid(px, py, nodes[o + a, 0], nodes[o + a, 1], e, meta, st, it):
                     continue
                 for j in range(N):
                     c = d[a] + to_target[o + a, j]
@@ -354,7 +453,7 @@ def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, to_tar
 
 
 @nb.njit(cache=True)
-def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off, edges, edge_off, to_target, next_hop,
+def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off, edges, edge_off, grids, to_target, next_hop,
                      lookahead, via_hold, active, waypoints):
     """Next position on each robot's assigned path (Algorithm 2, line 12), with via hold and lookahead."""
     B, N = x.shape[0], x.shape[1]
@@ -364,6 +463,7 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
         if not active[b]:
             continue
         e = edges[edge_off[b]:edge_off[b + 1]]
+        meta, st, it = grids[0][b], grids[1][grids[2][b]:grids[2][b + 1]], grids[3][grids[4][b]:grids[4][b + 1]]
         o = node_off[b]
         for i in range(N):
             px, py = x[b, i, 0], x[b, i, 1]
@@ -373,7 +473,7 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
             if keep[b, i] and f >= 0 and prev != f:
                 rx, ry = nodes[o + prev, 0], nodes[o + prev, 1]
                 if (np.sqrt((px - rx) ** 2 + (py - ry) ** 2) + to_target[o + prev, j] <= cost[b, i, j] + via_hold
-                        and segment_free(px, py, rx, ry, e)):
+                        and segment_free_grid(px, py, rx, ry, e, meta, st, it)):
                     f = prev
             if f == -2:
                 continue  # sees nothing (not expected inside the free space): keep the last waypoint
@@ -397,6 +497,6 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
             k = n - 1
             # The farthest visible of the next nodes, even past one it does not
             # see: it lies on the path, so heading there never lengthens it.
-            while k > 0 and not segment_free(px, py, cx[k], cy[k], e):
+            while k > 0 and not segment_free_grid(px, py, cx[k], cy[k], e, meta, st, it):
                 k -= 1
             waypoints[b, i, 0], waypoints[b, i, 1] = cx[k], cy[k]

@@ -151,3 +151,18 @@ def test_cli_rollout_bad_inputs(invoke, tmp_path, scene):
     r = invoke("expert", "rollout", "--maps", tmp_path / "m.h5", "--routers", junk, "--shard", "2/2", "--out", out)
     assert r.exit_code == 2 and "--shard" in r.output
     assert not out.exists()
+
+
+def test_grid_segment_test_matches_linear_scan(scene):
+    from stages.expert import segment_free, segment_free_grid
+
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.expert.orca_buffer)
+    rng = np.random.default_rng(0)
+    seg = rng.uniform(0, 700, (3000, 4))
+    seg[:300, 1] = seg[:300, 3]  # horizontal
+    seg[300:600, 0] = seg[300:600, 2]  # vertical
+    seg[600:700] = [1.0, 1.0, 699.0, 699.0]  # through grid corners
+    gr = plan.grid
+    for a in seg:
+        assert segment_free(*a, plan.edges) == segment_free_grid(*a, plan.edges, gr.meta, gr.start, gr.items)
