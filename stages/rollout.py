@@ -2,8 +2,9 @@
 
 Episode e with N robots uses map ``e % len(maps)`` and the generator
 ``SeedSequence([seed, N, e])`` for its starts and targets, so a given
-(maps, seed, N, e) is the same instance for every policy and every shard. Environments are simulated in lockstep batches:
-ORCA runs once per step for the whole batch.
+(maps, seed, N, e) is the same instance for every policy and every shard.
+Environments are simulated in lockstep batches: ORCA runs once per step for the
+whole batch.
 """
 
 from __future__ import annotations
