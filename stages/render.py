@@ -10,24 +10,42 @@ import numpy as np
 from stages.artefacts import MapData, RouterGraph
 
 
-def render_maps(maps: list[MapData], graphs: dict[str, RouterGraph] | None = None, dpi: int = 110) -> bytes:
-    """PNG bytes with one panel per map: obstacles, configuration free space,
-    triangulation, skeleton, routers and router edges (when ``graphs`` is given)."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection, PolyCollection
 
-    n = len(maps)
+    return plt
+
+
+def _panels(n: int):
+    """A figure with n map panels, three per row; unused panels hidden."""
+    plt = _pyplot()
     cols = min(n, 3)
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 5.4 * rows), squeeze=False)
     for ax in axes.flat[n:]:
         ax.axis("off")
-    for ax, m in zip(axes.flat, maps):
-        ax.add_collection(PolyCollection([r for r in m.obstacles], facecolors="0.55", edgecolors="0.35", lw=0.5))
-        ax.plot([0, m.width, m.width, 0, 0], [0, 0, m.height, m.height, 0], color="0.2", lw=1.0)
+    return fig, axes.flat[:n]
+
+
+def _png(fig, dpi: int) -> bytes:
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    _pyplot().close(fig)
+    return buf.getvalue()
+
+
+def render_maps(maps: list[MapData], graphs: dict[str, RouterGraph] | None = None, dpi: int = 110) -> bytes:
+    """PNG bytes with one panel per map: obstacles, configuration free space,
+    triangulation, skeleton, routers and router edges (when ``graphs`` is given)."""
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    fig, axes = _panels(len(maps))
+    for ax, m in zip(axes, maps):
+        _draw_map(ax, m)
         g = graphs.get(m.map_id) if graphs else None
         title = f"{m.map_id} ({m.kind}, {len(m.obstacles)} obstacles)"
         if g is not None:
@@ -44,15 +62,7 @@ def render_maps(maps: list[MapData], graphs: dict[str, RouterGraph] | None = Non
             ax.scatter(p[:, 0], p[:, 1], s=42, c="#f0ad4e", edgecolors="black", zorder=5, lw=0.8)
             title += f": {len(p)} routers, {len(g.router_edges)} edges"
         ax.set_title(title, fontsize=9)
-        ax.set_xlim(-0.02 * m.width, 1.02 * m.width)
-        ax.set_ylim(-0.02 * m.height, 1.02 * m.height)
-        ax.set_aspect("equal")
-        ax.tick_params(labelsize=7)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    plt.close(fig)
-    return buf.getvalue()
+    return _png(fig, dpi)
 
 
 def _draw_map(ax, m: MapData):
@@ -68,20 +78,11 @@ def _draw_map(ax, m: MapData):
 
 def render_trajectories(episodes, maps: dict[str, MapData], graphs: dict[str, RouterGraph] | None = None, dpi: int = 110) -> bytes:
     """PNG with one panel per episode: start (dot), path (line), end (ring), targets (red squares)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
 
-    n = len(episodes)
-    cols = min(n, 3)
-    rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 5.4 * rows), squeeze=False)
-    for ax in axes.flat[n:]:
-        ax.axis("off")
-    cmap = plt.get_cmap("tab20")
-    for ax, ep in zip(axes.flat, episodes):
+    fig, axes = _panels(len(episodes))
+    cmap = _pyplot().get_cmap("tab20")
+    for ax, ep in zip(axes, episodes):
         m = maps[ep.map_id]
         _draw_map(ax, m)
         g = graphs.get(ep.map_id) if graphs else None
@@ -98,24 +99,18 @@ def render_trajectories(episodes, maps: dict[str, MapData], graphs: dict[str, Ro
             ax.add_patch(Circle(xy[-1], ep.radius, fill=False, ec=c, lw=1.2))
         status = "success" if ep.success else ep.failure
         ax.set_title(f"episode {ep.episode_id} on map {ep.map_id}: {ep.policy}, N={len(t)}, {len(ep.controls)} steps, {status}", fontsize=8)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    plt.close(fig)
-    return buf.getvalue()
+    return _png(fig, dpi)
 
 
 def render_gif(ep, m: MapData, every: int = 2, dpi: int = 70) -> bytes:
     """Animated GIF of one episode (Pillow writer), one frame every ``every`` steps."""
-    import matplotlib
+    import os
+    import tempfile
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation, PillowWriter
     from matplotlib.patches import Circle
-    import tempfile
-    import os
 
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5, 5))
     _draw_map(ax, m)
     t = ep.targets
