@@ -30,5 +30,6 @@ learn:
   rounds: 100            # I
   gamma: 0.94
   epochs: 5              # E
+  pretrain_epochs: 5     # round 0 trains E epochs too
   lr: 0.001
   batch: 2

@@ -130,6 +130,7 @@ class LearnConfig:
     hidden: int = 64  # |h|
     layers: int = 2  # depth of N_a and N_r
     head_layers: int = 2  # depth of N_u
+    head: Literal["pointer", "mlp"] = "pointer"  # how N_u names the waypoint (stages/gnn.py)
     passes: int = 1  # message exchanges per communication round (paper: 1)
     warmup_passes: int = 6  # exchanges before the first move, so target news reaches robots first
     position_scale: float = 100.0  # relative positions enter the blocks divided by this
@@ -139,6 +140,7 @@ class LearnConfig:
     rounds: int = 100  # I
     gamma: float = 0.94  # beta <- beta * gamma after each round
     epochs: int = 5  # E
+    pretrain_epochs: int = 5  # epochs of the supervised pre-training (round 0); the paper uses E
     lr: float = 1e-3
     batch: int = 2  # environments per gradient step (small: many steps per epoch)
     threads: int = 2  # torch intra-op threads

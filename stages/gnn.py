@@ -30,6 +30,18 @@ mapped into the unit disk with a square-rooted radius. The robot holds that poin
 ORCA modulates every step. The same clipping and scale are used for labels,
 loss and rollout (``waypoint_label`` / ``GNNController``).
 
+Two heads produce that waypoint (``learn.head``):
+    mlp      N_u(h) directly, the plain reading of the paper;
+    pointer  (default) a soft choice among the senders a robot heard this round
+             (the routers it sees, the targets it senses, itself) plus one free
+             point N_u(h): displacement = sum_s a_s (x(s) - x) + a_0 L N_u(h),
+             a = softmax over s of N_p(h(x), h(s), x(s) - x, T(s)). The expert's
+             waypoint is always a router on its path or its target, i.e. one of
+             those senders once the target is sensed, so the head can name it
+             exactly; the mlp head has to regress it from a sum of messages and
+             missed targets by ~13 px against a reach tolerance of 10.
+Both only read the robot's own state and its incoming edges (decentralized).
+
 Shapes: batched graphs concatenate the nodes of many environments; edge_index
 (2, E) holds (source, destination) node indices into the concatenation.
 """
@@ -90,16 +102,49 @@ class EntityConv(nn.Module):
         return f"{type(self).__name__}(hidden={self.hidden}, layers={self.layers}, blocks=N_a, N_r)"
 
 
+class PointerHead(nn.Module):
+    """N_u as a soft pointer over a robot's senders plus one free point (see the module docstring)."""
+
+    def __init__(self, hidden: int, head_layers: int, reach: float):
+        super().__init__()
+        self.hidden, self.reach = hidden, reach
+        self.score = mlp([2 * hidden + 5] + [hidden] * (head_layers - 1) + [1], None)  # N_p
+        self.free = mlp([hidden] + [hidden] * (head_layers - 1) + [3], None)  # N_u: free logit, free point
+
+    def forward(self, h, pos, types, is_robot, edge_index, scale: float):
+        """Shapes: h (V, H), pos (V, 2) -> (V, 2) label-space outputs (zero on non-robot rows)."""
+        src, dst = edge_index
+        keep = is_robot[dst]
+        src, dst = src[keep], dst[keep]
+        rel = pos[src] - pos[dst]
+        logit = self.score(torch.cat([h[dst], h[src], rel / scale, types[src]], dim=1))[:, 0]
+        free = self.free(h)
+        free_logit, free_point = free[:, 0], free[:, 1:] * self.reach
+        m = free_logit.detach().clone().scatter_reduce(0, dst, logit.detach(), "amax", include_self=True)
+        w = torch.exp(logit - m[dst])
+        w0 = torch.exp(free_logit - m)
+        den = w0.index_add(0, dst, w)
+        disp = (w0[:, None] * free_point).index_add(0, dst, w[:, None] * rel) / den[:, None]
+        return torch.where(is_robot[:, None], displacement_to_label(disp, self.reach), torch.zeros_like(disp))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(hidden={self.hidden}, reach={self.reach:g})"
+
+
 class NavGNN(nn.Module):
     """Shared-weight robot/router network: EntityConv per round, N_u head on robots."""
 
     def __init__(self, hidden: int = 64, layers: int = 2, head_layers: int = 2, passes: int = 1, position_scale: float = 100.0,
-                 sense_range: float = 0.0, warmup_passes: int = 1):
+                 sense_range: float = 0.0, warmup_passes: int = 1, head: str = "mlp", reach: float = 60.0):
         super().__init__()
         self.hidden, self.passes, self.position_scale, self.sense_range = hidden, passes, position_scale, sense_range
         self.warmup_passes = warmup_passes  # exchanges before the first move (round 0)
+        self.head_kind = head
         self.conv = EntityConv(hidden, layers)
-        self.head = mlp([hidden] + [hidden] * (head_layers - 1) + [2], None)  # N_u
+        if head == "pointer":
+            self.head = PointerHead(hidden, head_layers, reach)
+        else:
+            self.head = mlp([hidden] + [hidden] * (head_layers - 1) + [2], None)  # N_u
 
     def initial_state(self, n_nodes: int) -> torch.Tensor:
         return torch.zeros(n_nodes, self.hidden)
@@ -108,6 +153,8 @@ class NavGNN(nn.Module):
         """One communication round: new hidden states and every node's N_u output (use robots' rows)."""
         for _ in range(self.passes if passes is None else passes):
             h = self.conv(h, pos, types, is_robot, edge_index, scale)
+        if self.head_kind == "pointer":
+            return h, self.head(h, pos, types, is_robot, edge_index, scale)
         return h, self.head(h)
 
 
@@ -162,6 +209,13 @@ def waypoint_label(waypoints: np.ndarray, x: np.ndarray, reach: float) -> np.nda
     n = np.linalg.norm(d, axis=-1, keepdims=True)
     r = np.minimum(n, reach) / reach
     return (d / np.maximum(n, 1e-12) * np.sqrt(r)).astype(np.float32)
+
+
+def displacement_to_label(d: torch.Tensor, reach: float) -> torch.Tensor:
+    """``waypoint_label`` in torch, differentiable: (..., 2) displacement -> unit-disk label."""
+    # The floor keeps the gradient of sqrt bounded for a robot pointing at itself.
+    n = d.norm(dim=-1, keepdim=True).clamp_min(1e-4)
+    return d / n * torch.sqrt(n.clamp_max(reach) / reach)
 
 
 def label_to_displacement(v: np.ndarray, reach: float) -> np.ndarray:

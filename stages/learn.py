@@ -235,7 +235,8 @@ def mixed_controller(model: NavGNN, beta: float):
 def new_model(config: Config) -> NavGNN:
     torch.manual_seed(config.learn.seed)
     lc = config.learn
-    return NavGNN(lc.hidden, lc.layers, lc.head_layers, lc.passes, lc.position_scale, lc.sense_range, lc.warmup_passes)
+    return NavGNN(lc.hidden, lc.layers, lc.head_layers, lc.passes, lc.position_scale, lc.sense_range, lc.warmup_passes, lc.head,
+                  label_reach(config))
 
 
 def save_checkpoint(path: Path, model, optimizer, config: Config, dagger_round: int, beta: float, extra: dict | None = None) -> None:
@@ -264,9 +265,11 @@ def load_checkpoint(path: Path) -> dict:
 
 
 def model_from_checkpoint(ck: dict) -> NavGNN:
-    lc = ck["config"]["learn"]
+    c = ck["config"]
+    lc = c["learn"]
+    reach = c["expert"]["speed"] * c["expert"]["dt"] * c["scenario"]["comm_interval"]  # label_reach of that config
     model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"],
-                   lc["warmup_passes"])
+                   lc["warmup_passes"], lc.get("head", "mlp"), reach)  # older checkpoints predate learn.head
     model.load_state_dict(ck["state_dict"])
     return model
 
@@ -321,7 +324,7 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
         data += new
         t1 = time.perf_counter()
         rng = np.random.default_rng([lc.seed, r])
-        losses = train_epochs(model, optimizer, data, config, lc.epochs, rng, progress)
+        losses = train_epochs(model, optimizer, data, config, lc.pretrain_epochs if r == 0 else lc.epochs, rng, progress)
         t2 = time.perf_counter()
         sr = float(np.mean([e.success for e in eps]))
         save_checkpoint(ckpt, model, optimizer, config, r, beta, {"maps_sha256": maps_sha})
@@ -351,9 +354,8 @@ def plot_log(log_path: Path, png: Path) -> None:
     ys = [l for r in rows for l in r["epoch_losses"]]
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot(np.arange(1, len(ys) + 1), ys, lw=1.2)
-    per = len(rows[0]["epoch_losses"]) if rows else 1
-    for k in range(1, len(rows)):
-        ax.axvline(k * per + 0.5, color="0.85", lw=0.6)
+    for end in np.cumsum([len(r["epoch_losses"]) for r in rows])[:-1]:
+        ax.axvline(end + 0.5, color="0.85", lw=0.6)
     ax.set_xlabel("epoch (grey lines: DAgger rounds)")
     ax.set_ylabel("loss (Eq. 3, mean)")
     ax.set_yscale("log")

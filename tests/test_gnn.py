@@ -3,7 +3,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from stages.gnn import EntityConv, NavGNN, edges_of, label_to_displacement, node_types, waypoint_label  # noqa: E402
+from stages.gnn import EntityConv, NavGNN, PointerHead, edges_of, label_to_displacement, node_types, waypoint_label  # noqa: E402
 
 
 def graph(N, M, rng):
@@ -25,12 +25,13 @@ def run(model, N, M, pos, types, router_edges, rr, tr, rounds=3):
     return out[:N].numpy()
 
 
-def test_permutation_equivariance_over_robots_and_routers():
+@pytest.mark.parametrize("head", ["mlp", "pointer"])
+def test_permutation_equivariance_over_robots_and_routers(head):
     rng = np.random.default_rng(0)
     N, M = 4, 6
     pos, types, router_edges, rr, tr = graph(N, M, rng)
     torch.manual_seed(0)
-    model = NavGNN(hidden=16, layers=2)
+    model = NavGNN(hidden=16, layers=2, head=head)
     base = run(model, N, M, pos, types, router_edges, rr, tr)
     p_rob = rng.permutation(N)
     p_rou = rng.permutation(M)
@@ -40,9 +41,10 @@ def test_permutation_equivariance_over_robots_and_routers():
     assert np.allclose(out, base[p_rob], atol=1e-5)
 
 
-def test_runs_on_more_robots_and_routers_than_trained():
+@pytest.mark.parametrize("head", ["mlp", "pointer"])
+def test_runs_on_more_robots_and_routers_than_trained(head):
     rng = np.random.default_rng(1)
-    model = NavGNN(hidden=16, layers=2)
+    model = NavGNN(hidden=16, layers=2, head=head)
     for N, M in ((5, 8), (100, 40)):
         out = run(model, N, M, *graph(N, M, rng))
         assert out.shape == (N, 2) and np.all(np.isfinite(out))
@@ -75,6 +77,43 @@ def test_message_passing_on_four_nodes_by_hand():
     want = np.stack([update(sum(msg(s, d) for s in senders[d])) for d in range(4)])
     assert np.allclose(got, want, atol=1e-6)
     assert "hidden=2" in repr(conv)
+
+
+def test_pointer_head_on_four_nodes_by_hand():
+    """Robot 0 hears itself, router 1 and target 3; equal scores average those senders and the free point."""
+    head = PointerHead(hidden=2, head_layers=1, reach=60.0)
+    with torch.no_grad():
+        head.score[0].weight.zero_()
+        head.score[0].bias.fill_(0.7)
+        head.free[0].weight.zero_()
+        head.free[0].bias.copy_(torch.tensor([0.7, 0.5, 0.0]))  # free logit 0.7 (= the others), free point (0.5 L, 0)
+    pos = torch.tensor([[0, 0], [40, 0], [0, 140], [0, 20]], dtype=torch.float32)
+    types = torch.from_numpy(node_types(1, 2, np.array([False]), np.array([False])))
+    edges = torch.from_numpy(edges_of(1, 2, np.array([[0, 1]]), np.array([[True, False]]), np.array([[True, True]]),
+                                      np.array([[True]])))
+    is_robot = torch.tensor([True, False, False, False])
+    out = head(torch.zeros(4, 2), pos, types, is_robot, edges, 70.0).detach().numpy()
+    disp = (np.array([0, 0]) + np.array([40, 0]) + np.array([0, 20]) + np.array([30, 0])) / 4  # self, router, target, free
+    assert np.allclose(out[0], waypoint_label(disp[None], np.zeros((1, 2)), 60.0)[0], atol=1e-6)
+    assert np.all(out[1:] == 0)  # only robots have an output
+
+
+def test_pointer_head_names_a_sender_exactly():
+    """A dominant score on one sender gives that sender's position: the expert's waypoint is such a sender."""
+    head = PointerHead(hidden=2, head_layers=1, reach=60.0)
+    with torch.no_grad():
+        head.score[0].weight.zero_()
+        head.score[0].weight[0, 4 + 2 + 2] = 50.0  # type column e3: targets
+        head.score[0].bias.zero_()
+        head.free[0].weight.zero_()
+        head.free[0].bias.copy_(torch.tensor([-50.0, 0.3, 0.3]))
+    pos = torch.tensor([[5, 5], [40, 0], [0, 140], [12, 9]], dtype=torch.float32)
+    types = torch.from_numpy(node_types(1, 2, np.array([False]), np.array([True])))  # target occupied: type +e3
+    edges = torch.from_numpy(edges_of(1, 2, np.array([[0, 1]]), np.array([[True, True]]), np.array([[True, True]]),
+                                      np.array([[True]])))
+    out = head(torch.zeros(4, 2), pos, types, torch.tensor([True, False, False, False]), edges, 70.0).detach().numpy()
+    back = label_to_displacement(out[:1].astype(np.float64), 60.0)[0]
+    assert np.allclose(back, [7.0, 4.0], atol=1e-3)
 
 
 def test_sensed_targets_add_target_to_robot_edges_only():
