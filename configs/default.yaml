@@ -24,8 +24,9 @@ expert:
 learn:
   robots: 5
   hidden: 64
-  pretrain_envs: 32      # D
+  pretrain_envs: 96      # D
   dagger_envs: 8         # D'
   rounds: 3              # I
   epochs: 5              # E
-  batch: 2
+  pretrain_epochs: 40    # the loss falls to about a third of its start in ~1 minute
+  batch: 8               # 2.2x the samples/s of batch 2 on one core
