@@ -32,11 +32,12 @@ $(STAMP): pyproject.toml constraints.txt
 install: $(STAMP) ## Create .venv and install gnnnav with pinned dependencies
 
 all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) \
-     $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json $(DATA)/metrics/$(s)-gnn.json $(DATA)/render/$(s)-rollouts.png) ## Whole pipeline on CONFIG; prints where the results are
-	@for s in $(ROLL_SETS); do $(GNNNAV) metrics $(DATA)/rollouts/$$s.h5; $(GNNNAV) metrics $(DATA)/rollouts/$$s-gnn.h5; done
+     $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json $(DATA)/metrics/$(s)-gnn.json $(DATA)/render/$(s)-rollouts.png $(DATA)/eval/$(s)/metrics.json) ## Whole pipeline on CONFIG; prints where the results are
+	@for s in $(ROLL_SETS); do echo "== $$s: GNN, expert and greedy baseline on the same instances ($(DATA)/eval/$$s/)"; cat $(DATA)/eval/$$s/table.txt; done
 	@echo "router checks:  $(DATA)/checks/*.json"
 	@echo "expert metrics: $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json)"
 	@echo "GNN:            $(DATA)/model/ (checkpoint.pt, train_log.jsonl, loss.png); $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s)-gnn.json)"
+	@echo "evaluation:     $(foreach s,$(ROLL_SETS),$(DATA)/eval/$(s)/) (gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt)"
 	@echo "pictures:       $(foreach s,$(SETS),$(DATA)/render/$(s).png) $(foreach s,$(ROLL_SETS),$(DATA)/render/$(s)-rollouts.png $(DATA)/render/$(s)-rollouts.gif)"
 
 paper: ## The paper-scale pipeline under data/paper (configs/paper.yaml)
@@ -73,6 +74,9 @@ $(DATA)/model/checkpoint.pt: $(DATA)/maps/train.h5 $(DATA)/routers/train.h5 ## T
 $(DATA)/rollouts/%-gnn.h5: $(DATA)/model/checkpoint.pt $(DATA)/maps/%.h5 $(DATA)/routers/%.h5 ## GNN rollouts on maps set %, same instances as the expert's
 	$(GNNNAV) rollout --config $(CONFIG) --policy gnn --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --out $@
 
+$(DATA)/eval/%/metrics.json: $(DATA)/model/checkpoint.pt $(DATA)/maps/%.h5 $(DATA)/routers/%.h5 ## GNN vs expert vs greedy on maps set % (SR / RR / TO)
+	$(GNNNAV) evaluate --config $(CONFIG) --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --out $(@D)
+
 $(DATA)/metrics/%.json: $(DATA)/rollouts/%.h5 ## SR / RR / path length / collisions of rollouts %
 	$(GNNNAV) metrics $< --out $@
 
@@ -91,6 +95,6 @@ bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs R
 	$(PY) benchmarks/bench_learn.py
 
 clean: ## Remove pipeline artefacts under DATA (keeps .venv)
-	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics $(DATA)/model
+	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics $(DATA)/model $(DATA)/eval
 
 .PHONY: help install all paper test test-fast bench clean

@@ -126,7 +126,7 @@ def rollout(
     maps_path: Path = typer.Option(..., "--maps", help="Maps file (.h5)."),
     routers_path: Path = typer.Option(..., "--routers", help="Routers file (.h5)."),
     out: Path = typer.Option(..., "--out", help="Rollouts file to write (.h5)."),
-    policy: str = typer.Option("gnn", "--policy", help="gnn (needs --checkpoint) or expert."),
+    policy: str = typer.Option("gnn", "--policy", help="gnn (needs --checkpoint), expert or greedy (no-communication baseline)."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Trained model (.pt) for --policy gnn."),
     robots: Optional[str] = typer.Option(None, "--robots", help="Robot counts, e.g. 3,5,7 (default: expert.robots)."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per robot count (default: expert.episodes)."),
@@ -145,8 +145,8 @@ def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, 
 
     cfg = config(config_path)
     check_out(out, (".h5", ".hdf5"))
-    if policy not in ("gnn", "expert"):
-        raise GnnnavError(f"--policy: expected gnn or expert, got '{policy}'")
+    if policy not in ("gnn", "expert", "greedy"):
+        raise GnnnavError(f"--policy: expected gnn, expert or greedy, got '{policy}'")
     counts = parse_robots(robots, cfg.expert.robots)
     n_ep = cfg.expert.episodes if episodes is None else episodes
     seed = cfg.expert.seed if seed is None else seed
@@ -158,6 +158,10 @@ def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, 
     sh = parse_shard(shard)
     inputs = {"maps": str(maps_path), "routers": str(routers_path)}
     controller = ro.expert_controller
+    if policy == "greedy":
+        from stages.evaluate import greedy_controller
+
+        controller = greedy_controller
     if policy == "gnn":
         import torch
 

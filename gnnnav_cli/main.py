@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli import expert, learn, maps, routers
+from gnnnav_cli import evaluate, expert, learn, maps, routers
 from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors
 from stages.errors import GnnnavError
 
@@ -25,6 +25,7 @@ app.add_typer(learn.dataset_app, name="dataset")
 app.command("dagger")(learn.dagger)
 app.command("train")(learn.train)
 app.command("rollout")(learn.rollout)
+app.command("evaluate")(evaluate.evaluate)
 
 
 @app.command("render")

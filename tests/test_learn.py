@@ -15,6 +15,7 @@ from stages.expert import plan_map  # noqa: E402
 def small():
     c = Config()
     c.learn.pretrain_envs, c.learn.dagger_envs, c.learn.epochs, c.learn.hidden, c.learn.batch = 4, 2, 1, 8, 4
+    c.learn.pretrain_epochs = 1
     ms = M.generate(c, "grid", 2, 3)
     gs = {m.map_id: R.build(m, c) for m in ms}
     plans = {m.map_id: plan_map(m, gs[m.map_id], c.robot.radius, c.expert.orca_buffer) for m in ms}
@@ -76,7 +77,7 @@ def test_cli_dagger_rollout_dataset_and_train(invoke, tmp_path, small):
     write_maps(tmp_path / "m.h5", ms, "x")
     assert invoke("routers", "build", "--maps", tmp_path / "m.h5", "--out", tmp_path / "r.h5").exit_code == 0
     cfg = tmp_path / "c.yaml"
-    cfg.write_text("learn: {pretrain_envs: 2, dagger_envs: 1, rounds: 1, epochs: 1, hidden: 8, batch: 2}\n")
+    cfg.write_text("learn: {pretrain_envs: 2, dagger_envs: 1, rounds: 1, epochs: 1, pretrain_epochs: 1, hidden: 8, batch: 2}\n")
     r = invoke("dagger", "--config", cfg, "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--out", tmp_path / "run")
     assert r.exit_code == 0, r.output
     assert "round 1" in r.output and (tmp_path / "run" / "checkpoint.pt").exists()

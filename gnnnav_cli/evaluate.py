@@ -1,0 +1,69 @@
+"""`gnnnav evaluate`: GNN, expert and greedy baseline on the same instances, compared."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from gnnnav_cli.common import ConfigOpt, config, handle_errors, parse_shard, progress
+from gnnnav_cli.learn import parse_robots
+from stages.artefacts import atomic_write_text, read_maps, read_routers, sha256_file, sha256_json, write_rollouts
+from stages.errors import GnnnavError
+
+
+@handle_errors
+def evaluate(
+    checkpoint: Path = typer.Option(..., "--checkpoint", help="Trained GNN (.pt)."),
+    maps_path: Path = typer.Option(..., "--maps", help="Maps file (.h5)."),
+    routers_path: Path = typer.Option(..., "--routers", help="Routers file of those maps (.h5)."),
+    out: Path = typer.Option(..., "--out", help="Folder: gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt."),
+    robots: Optional[str] = typer.Option(None, "--robots", help="Robot counts, e.g. 3,5,7 (default: expert.robots)."),
+    episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per robot count (default: expert.episodes)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: expert.seed)."),
+    horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode (default: scenario.horizon_eval, 600)."),
+    shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
+    config_path: Path = ConfigOpt,
+):
+    """Roll out the GNN, the expert and the greedy baseline on the same seeded instances; SR / RR / TO per robot count."""
+    import torch
+
+    from stages import evaluate as ev
+    from stages import learn
+    from stages import rollout as ro
+
+    cfg = config(config_path)
+    if out.exists() and not out.is_dir():
+        raise GnnnavError(f"--out {out}: expected a folder")
+    counts = parse_robots(robots, cfg.expert.robots)
+    n_ep = cfg.expert.episodes if episodes is None else episodes
+    seed = cfg.expert.seed if seed is None else seed
+    horizon = cfg.scenario.horizon_eval if horizon is None else horizon
+    if n_ep < 1:
+        raise GnnnavError(f"--episodes: expected a positive number, got {n_ep}")
+    if horizon < 1:
+        raise GnnnavError(f"--horizon: expected a positive number, got {horizon}")
+    sh = parse_shard(shard)
+    torch.set_num_threads(cfg.learn.threads)
+    model = learn.model_from_checkpoint(learn.load_checkpoint(checkpoint))
+    model.eval()
+    maps = read_maps(maps_path)
+    graphs = read_routers(routers_path)
+    runs = ev.run(cfg, maps, graphs, model, counts, ro.shard_episodes(n_ep, sh), seed, horizon, progress)
+    result = ev.compare(runs)
+    out.mkdir(parents=True, exist_ok=True)
+    inputs = {"maps": str(maps_path), "routers": str(routers_path), "checkpoint": str(checkpoint)}
+    hashes = {"maps": sha256_file(maps_path), "routers": sha256_file(routers_path), "checkpoint": sha256_file(checkpoint)}
+    run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1"}
+    for name, eps in runs.items():
+        effective = cfg.section("expert") | {"scenario": cfg.section("scenario")["scenario"], "horizon": horizon, "policy": name}
+        write_rollouts(out / f"{name}.h5", eps, sha256_json(effective), inputs, run_attrs | {"policy": name}, hashes)
+    summary = {"schema": "gnnnav/evaluation", "schema_version": 1, "horizon": horizon, "seed": seed, "robots": counts,
+               "episodes_per_count": len(ro.shard_episodes(n_ep, sh)), "shard": shard or "0/1", "inputs": hashes,
+               "policies": {name: {str(n): row for n, row in s.items()} for name, s in result.items()}}
+    atomic_write_text(out / "metrics.json", json.dumps(summary, indent=1, allow_nan=True) + "\n")
+    atomic_write_text(out / "table.txt", ev.table(result) + "\n")
+    typer.echo(ev.table(result))
+    typer.echo(f"wrote {out}/gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt")

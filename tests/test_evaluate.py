@@ -1,0 +1,101 @@
+import json
+
+import numpy as np
+import pytest
+
+from stages.evaluate import GreedyController, compare, table, trajectory_optimality
+from stages.rollout import Episode
+
+
+def episode(eid, positions, targets, policy, failure="", collisions=None):
+    positions = np.asarray(positions, float)
+    T, n = len(positions) - 1, positions.shape[1]
+    return Episode(
+        eid, "000000", "disk", 10.0, 1.0, 600, 10.0, policy, np.asarray(targets, float), positions,
+        np.zeros((T, n, 2)), np.zeros((T, n, 2)), np.zeros((T, n), np.int64),
+        np.zeros((T, 2), np.int64) if collisions is None else np.asarray(collisions), failure=failure,
+    )
+
+
+T2 = [[0, 0], [100, 0]]
+
+
+def hand_runs():
+    """Three instances a, b, c of two robots; the expert solves all three with paths 30 and 40 (mean 35)."""
+    expert = [episode(i, [[[0, 30], [100, 40]], [[0, 0], [100, 0]]], T2, "expert") for i in "abc"]
+    gnn = [
+        episode("a", [[[0, 30], [100, 40]], [[0, 60], [100, 60]], [[0, 0], [100, 0]]], T2, "gnn"),  # solved, paths 90 and 80
+        episode("b", [[[0, 30], [100, 40]], [[0, 0], [100, 40]]], T2, "gnn", failure="timeout"),  # one of two reached
+        episode("c", [[[0, 30], [100, 40]], [[0, 0], [100, 0]]], T2, "gnn", failure="collision", collisions=[[1, 0]]),
+    ]
+    return {"gnn": gnn, "expert": expert}
+
+
+def test_known_sr_rr_to_with_a_collision_and_a_timeout():
+    res = compare(hand_runs())
+    g, e = res["gnn"][2], res["expert"][2]
+    assert g["success_rate"] == pytest.approx(1 / 3)
+    assert g["reach_rate"] == pytest.approx((1.0 + 0.5) / 2)  # the collided episode is left out of RR
+    assert g["trajectory_optimality"] == pytest.approx(85.0 / 35.0) and g["both_solved"] == 1  # only "a" solved by both
+    assert g["collision_rate"] == pytest.approx(1 / 3)
+    assert g["failures"] == {"timeout": 1, "deadlock": 0, "collision": 1}
+    assert e["success_rate"] == 1.0 and e["trajectory_optimality"] == pytest.approx(1.0) and e["collision_rate"] == 0
+    text = table(res)
+    assert "gnn" in text and "2.429" in text
+
+
+def test_trajectory_optimality_needs_the_same_instances():
+    runs = hand_runs()
+    with pytest.raises(ValueError, match="no expert episode"):
+        trajectory_optimality([episode("zz", [[[0, 0], [100, 0]]], T2, "gnn")], runs["expert"])
+    assert np.isnan(trajectory_optimality(runs["gnn"][1:], runs["expert"])[2]["trajectory_optimality"])  # none solved by both
+
+
+def test_greedy_heads_to_the_nearest_visible_target():
+    from stages.config import Config
+    from stages.expert import plan_map
+    from stages.routers import build
+    from tests.conftest import box_ring, room
+
+    c = Config()
+    m = room([box_ring(140, 0, 160, 250)])  # a wall from the floor: x < 140 and x > 160 see each other only above 250
+    g = build(m, c)
+    plan = plan_map(m, g, c.robot.radius, c.expert.orca_buffer)
+    targets = np.array([[[180.0, 50.0], [60.0, 280.0]]])
+    x = np.array([[[100.0, 50.0], [60.0, 200.0]]])  # robot 0: nearest target (80 px) is behind the wall
+    ctl = GreedyController(c, [plan], targets, [g])
+    u, choice = ctl.controls(x, np.array([True]))
+    assert choice.tolist() == [[1, 1]]  # both pick the target they see, no coordination
+    assert np.allclose(np.linalg.norm(u, axis=-1), c.expert.speed * c.expert.dt)
+    u, choice = ctl.controls(x, np.array([False]))
+    assert np.all(u == 0)
+
+
+def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
+    import torch
+
+    from stages import learn as L
+    from stages import maps as M
+    from stages.artefacts import read_rollouts, write_maps
+    from stages.config import Config
+
+    c = Config()
+    c.learn.hidden = 8
+    write_maps(tmp_path / "m.h5", M.generate(c, "grid", 2, 3), "x")
+    assert invoke("routers", "build", "--maps", tmp_path / "m.h5", "--out", tmp_path / "r.h5").exit_code == 0
+    model = L.new_model(c)
+    L.save_checkpoint(tmp_path / "c.pt", model, torch.optim.Adam(model.parameters()), c, 0, 1.0)
+    args = ["evaluate", "--checkpoint", tmp_path / "c.pt", "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5",
+            "--robots", "3", "--episodes", "2", "--horizon", "40", "--out", tmp_path / "ev"]
+    r = invoke(*args)
+    assert r.exit_code == 0, r.output
+    runs = {p: read_rollouts(tmp_path / "ev" / f"{p}.h5")[0] for p in ("gnn", "expert", "greedy")}
+    ids = [e.episode_id for e in runs["expert"]]
+    for p, eps in runs.items():
+        assert [e.policy for e in eps] == [p, p] and [e.episode_id for e in eps] == ids
+        assert all(np.array_equal(a.positions[0], b.positions[0]) for a, b in zip(eps, runs["expert"]))
+    summary = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert summary["schema"] == "gnnnav/evaluation" and summary["policies"]["expert"]["3"]["episodes"] == 2 and "greedy" in (tmp_path / "ev" / "table.txt").read_text()
+    assert summary["policies"]["gnn"]["3"]["success_rate"] == compare(runs)["gnn"][3]["success_rate"]
+    r = invoke(*args[:2], tmp_path / "m.h5", *args[3:])
+    assert r.exit_code == 2 and "not a readable checkpoint" in r.output
