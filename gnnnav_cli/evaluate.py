@@ -8,8 +8,8 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, config, handle_errors, parse_shard, progress
-from gnnnav_cli.learn import parse_robots
+from gnnnav_cli.common import ConfigOpt, config, handle_errors, progress
+from gnnnav_cli.learn import run_options
 from stages.artefacts import atomic_write_text, read_maps, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.errors import GnnnavError
 
@@ -37,15 +37,7 @@ def evaluate(
     cfg = config(config_path)
     if out.exists() and not out.is_dir():
         raise GnnnavError(f"--out {out}: expected a folder")
-    counts = parse_robots(robots, cfg.expert.robots)
-    n_ep = cfg.expert.episodes if episodes is None else episodes
-    seed = cfg.expert.seed if seed is None else seed
-    horizon = cfg.scenario.horizon_eval if horizon is None else horizon
-    if n_ep < 1:
-        raise GnnnavError(f"--episodes: expected a positive number, got {n_ep}")
-    if horizon < 1:
-        raise GnnnavError(f"--horizon: expected a positive number, got {horizon}")
-    sh = parse_shard(shard)
+    counts, n_ep, seed, horizon, sh = run_options(cfg, robots, episodes, seed, horizon, cfg.scenario.horizon_eval, shard)
     torch.set_num_threads(cfg.learn.threads)
     model = learn.model_from_checkpoint(learn.load_checkpoint(checkpoint))
     model.eval()

@@ -139,6 +139,19 @@ def rollout(
     run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard)
 
 
+def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shard):
+    """The rollout overrides with their config defaults, checked: (counts, episodes, seed, horizon, shard)."""
+    counts = parse_robots(robots, cfg.expert.robots)
+    n_ep = cfg.expert.episodes if episodes is None else episodes
+    seed = cfg.expert.seed if seed is None else seed
+    horizon = default_horizon if horizon is None else horizon
+    if n_ep < 1:
+        raise GnnnavError(f"--episodes: expected a positive number, got {n_ep}")
+    if horizon < 1:
+        raise GnnnavError(f"--horizon: expected a positive number, got {horizon}")
+    return counts, n_ep, seed, horizon, parse_shard(shard)
+
+
 def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard) -> None:
     """Shared by `gnnnav rollout` and `gnnnav expert rollout`."""
     from stages import rollout as ro
@@ -147,15 +160,7 @@ def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, 
     check_out(out, (".h5", ".hdf5"))
     if policy not in ("gnn", "expert", "greedy"):
         raise GnnnavError(f"--policy: expected gnn, expert or greedy, got '{policy}'")
-    counts = parse_robots(robots, cfg.expert.robots)
-    n_ep = cfg.expert.episodes if episodes is None else episodes
-    seed = cfg.expert.seed if seed is None else seed
-    horizon = cfg.expert.horizon if horizon is None else horizon
-    if n_ep < 1:
-        raise GnnnavError(f"--episodes: expected a positive number, got {n_ep}")
-    if horizon < 1:
-        raise GnnnavError(f"--horizon: expected a positive number, got {horizon}")
-    sh = parse_shard(shard)
+    counts, n_ep, seed, horizon, sh = run_options(cfg, robots, episodes, seed, horizon, cfg.expert.horizon, shard)
     inputs = {"maps": str(maps_path), "routers": str(routers_path)}
     controller = ro.expert_controller
     if policy == "greedy":
