@@ -9,6 +9,7 @@ GNNNAV := $(VENV)/bin/gnnnav
 STAMP := $(VENV)/.installed
 SETS := train test irregular movingai
 ROLL_SETS := test irregular
+EVAL_SETS := train test irregular
 NSHARDS ?= 2
 SHARD_IDS := $(shell seq 0 $$(($(NSHARDS) - 1)))
 MOVINGAI := $(sort $(wildcard tests/fixtures/*.map))
@@ -32,13 +33,15 @@ $(STAMP): pyproject.toml constraints.txt
 install: $(STAMP) ## Create .venv and install gnnnav with pinned dependencies
 
 all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) \
-     $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json $(DATA)/metrics/$(s)-gnn.json $(DATA)/render/$(s)-rollouts.png $(DATA)/eval/$(s)/metrics.json) ## Whole pipeline on CONFIG; prints where the results are
-	@for s in $(ROLL_SETS); do echo "== $$s: GNN, expert and greedy baseline on the same instances ($(DATA)/eval/$$s/)"; cat $(DATA)/eval/$$s/table.txt; done
+     $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json $(DATA)/render/$(s)-rollouts.png) \
+     $(DATA)/report/report.md ## Whole pipeline on CONFIG; prints where the results are
+	@for s in $(EVAL_SETS); do echo "== $$s: GNN, expert and greedy baseline on the same instances ($(DATA)/eval/$$s/)"; cat $(DATA)/eval/$$s/table.txt; done
 	@echo "router checks:  $(DATA)/checks/*.json"
 	@echo "expert metrics: $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json)"
-	@echo "GNN:            $(DATA)/model/ (checkpoint.pt, train_log.jsonl, loss.png); $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s)-gnn.json)"
-	@echo "evaluation:     $(foreach s,$(ROLL_SETS),$(DATA)/eval/$(s)/) (gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt)"
+	@echo "GNN:            $(DATA)/model/ (checkpoint.pt, train_log.jsonl, loss.png)"
+	@echo "evaluation:     $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/) (gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt)"
 	@echo "pictures:       $(foreach s,$(SETS),$(DATA)/render/$(s).png) $(foreach s,$(ROLL_SETS),$(DATA)/render/$(s)-rollouts.png $(DATA)/render/$(s)-rollouts.gif)"
+	@echo "report:         $(DATA)/report/report.md"
 
 paper: ## The paper-scale pipeline under data/paper (configs/paper.yaml)
 	$(MAKE) all CONFIG=configs/paper.yaml DATA=$(DATA)/paper
@@ -77,6 +80,9 @@ $(DATA)/rollouts/%-gnn.h5: $(DATA)/model/checkpoint.pt $(DATA)/maps/%.h5 $(DATA)
 $(DATA)/eval/%/metrics.json: $(DATA)/model/checkpoint.pt $(DATA)/maps/%.h5 $(DATA)/routers/%.h5 ## GNN vs expert vs greedy on maps set % (SR / RR / TO)
 	$(GNNNAV) evaluate --config $(CONFIG) --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --out $(@D)
 
+$(DATA)/report/report.md: $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/metrics.json) ## Markdown report: Tables III-V beside the paper's, plots, GIFs
+	$(GNNNAV) report --config $(CONFIG) --eval seen=$(DATA)/eval/train --eval unseen=$(DATA)/eval/test --eval irregular=$(DATA)/eval/irregular --out $(@D)
+
 $(DATA)/metrics/%.json: $(DATA)/rollouts/%.h5 ## SR / RR / path length / collisions of rollouts %
 	$(GNNNAV) metrics $< --out $@
 
@@ -95,6 +101,6 @@ bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs R
 	$(PY) benchmarks/bench_learn.py
 
 clean: ## Remove pipeline artefacts under DATA (keeps .venv)
-	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics $(DATA)/model $(DATA)/eval
+	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics $(DATA)/model $(DATA)/eval $(DATA)/report
 
 .PHONY: help install all paper test test-fast bench clean

@@ -53,9 +53,63 @@ def evaluate(
         effective = cfg.section("expert") | {"scenario": cfg.section("scenario")["scenario"], "horizon": horizon, "policy": name}
         write_rollouts(out / f"{name}.h5", eps, sha256_json(effective), inputs, run_attrs | {"policy": name}, hashes)
     summary = {"schema": "gnnnav/evaluation", "schema_version": 1, "horizon": horizon, "seed": seed, "robots": counts,
-               "episodes_per_count": len(ro.shard_episodes(n_ep, sh)), "shard": shard or "0/1", "inputs": hashes,
+               "episodes_per_count": len(ro.shard_episodes(n_ep, sh)), "shard": shard or "0/1", "inputs": hashes, "paths": inputs,
                "policies": {name: {str(n): row for n, row in s.items()} for name, s in result.items()}}
     atomic_write_text(out / "metrics.json", json.dumps(summary, indent=1, allow_nan=True) + "\n")
     atomic_write_text(out / "table.txt", ev.table(result) + "\n")
     typer.echo(ev.table(result))
     typer.echo(f"wrote {out}/gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt")
+
+
+@handle_errors
+def report(
+    evals: list[str] = typer.Option(..., "--eval", help="LABEL=DIR of a gnnnav evaluate folder (repeatable); "
+                                    "labels seen / unseen / irregular sit beside the paper's Tables III / IV / V."),
+    out: Path = typer.Option(..., "--out", help="Report folder: report.md, metrics.png, GIFs."),
+    gifs: bool = typer.Option(True, "--gifs/--no-gifs", help="Animate one GNN success and one failure per scenario."),
+    title: str = typer.Option("gnnnav evaluation report", "--title", help="Report title."),
+    config_path: Path = ConfigOpt,
+):
+    """Render the Markdown report: Tables III-V with the paper's numbers beside ours, plots, rollout GIFs."""
+    from stages import report as rp
+    from stages.artefacts import atomic_write_bytes, read_rollouts
+    from stages import render as rd
+
+    cfg = config(config_path)
+    if out.exists() and not out.is_dir():
+        raise GnnnavError(f"--out {out}: expected a folder")
+    summaries, dirs = {}, {}
+    for item in evals:
+        label, sep, folder = item.partition("=")
+        if not sep or not label or not folder:
+            raise GnnnavError(f"--eval: expected LABEL=DIR such as unseen=data/eval/test, got '{item}'")
+        path = Path(folder) / "metrics.json"
+        if not path.exists():
+            raise GnnnavError(f"--eval {item}: no {path}; run gnnnav evaluate --out {folder} first")
+        try:
+            s = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise GnnnavError(f"{path}: not JSON ({e.msg} at line {e.lineno})") from None
+        if s.get("schema") != "gnnnav/evaluation" or s.get("schema_version") != 1:
+            raise GnnnavError(f"{path}: expected schema gnnnav/evaluation v1; regenerate it with gnnnav evaluate")
+        summaries[label], dirs[label] = s, Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    images = ["metrics.png"]
+    atomic_write_bytes(out / "metrics.png", rp.plot(summaries))
+    notes = [f"`{label}`: {dirs[label]} (maps {summaries[label].get('paths', {}).get('maps', '?')}, "
+             f"checkpoint {summaries[label].get('paths', {}).get('checkpoint', '?')})" for label in summaries]
+    if gifs:
+        for label, folder in dirs.items():
+            maps_path = Path(summaries[label].get("paths", {}).get("maps", ""))
+            if not maps_path.is_file():
+                notes.append(f"no GIFs for `{label}`: maps file {maps_path} not found")
+                continue
+            by_id = {m.map_id: m for m in read_maps(maps_path)}
+            eps, _ = read_rollouts(folder / "gnn.h5")
+            for kind, pick in (("success", [e for e in eps if e.success]), ("failure", [e for e in eps if not e.success])):
+                if pick:
+                    name = f"{label}-{kind}-{pick[0].episode_id}.gif"
+                    atomic_write_bytes(out / name, rd.render_gif(pick[0], by_id[pick[0].map_id]))
+                    images.append(name)
+    atomic_write_text(out / "report.md", rp.markdown(summaries, title, notes, images))
+    typer.echo(f"report: {out / 'report.md'}")

@@ -26,6 +26,7 @@ app.command("dagger")(learn.dagger)
 app.command("train")(learn.train)
 app.command("rollout")(learn.rollout)
 app.command("evaluate")(evaluate.evaluate)
+app.command("report")(evaluate.report)
 
 
 @app.command("render")

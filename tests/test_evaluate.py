@@ -99,3 +99,27 @@ def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
     assert summary["policies"]["gnn"]["3"]["success_rate"] == compare(runs)["gnn"][3]["success_rate"]
     r = invoke(*args[:2], tmp_path / "m.h5", *args[3:])
     assert r.exit_code == 2 and "not a readable checkpoint" in r.output
+    r = invoke("report", "--eval", f"unseen={tmp_path / 'ev'}", "--out", tmp_path / "rep")
+    assert r.exit_code == 0, r.output
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "Table IV" in md and (tmp_path / "rep" / "metrics.png").stat().st_size > 0
+    assert any(p.suffix == ".gif" for p in (tmp_path / "rep").iterdir())
+    r = invoke("report", "--eval", str(tmp_path / "ev"), "--out", tmp_path / "rep2")
+    assert r.exit_code == 2 and "LABEL=DIR" in r.output and not (tmp_path / "rep2").exists()
+
+
+def test_report_tables_put_the_paper_beside_ours():
+    from stages.report import markdown, paper_value, scenario_table
+
+    runs = hand_runs()
+    res = compare(runs)
+    summary = {"policies": {p: {str(n): r for n, r in s.items()} for p, s in res.items()}, "episodes_per_count": 3,
+               "horizon": 600, "seed": 0}
+    text = scenario_table("irregular", summary)
+    assert "| SR | paper | 0.830 |" not in text  # the paper has no 2-robot column
+    summary5 = {"policies": {p: {"5": s["2"]} for p, s in summary["policies"].items()}, "episodes_per_count": 3}
+    text = scenario_table("irregular", summary5)
+    assert f"| SR | paper | {paper_value('irregular', 'SR', 5):.3f} |" in text and "| SR | **GNN (ours)** | 0.333 |" in text
+    assert "| TO | **GNN (ours)** | 2.429 |" in text
+    md = markdown({"irregular": summary5}, "t", [], ["metrics.png"])
+    assert "Table V" in md and "![metrics.png](metrics.png)" in md and "1/0/1" in md
