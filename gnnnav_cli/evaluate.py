@@ -25,6 +25,8 @@ def evaluate(
     seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: expert.seed)."),
     horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode (default: scenario.horizon_eval, 600)."),
     shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
+    comm_range: Optional[float] = typer.Option(None, "--comm-range", help="d_l for the GNN's communication graph "
+                                               "(default: scenario.comm_range); sweep it for Fig. 6."),
     config_path: Path = ConfigOpt,
 ):
     """Roll out the GNN, the expert and the greedy baseline on the same seeded instances; SR / RR / TO per robot count."""
@@ -38,6 +40,10 @@ def evaluate(
     if out.exists() and not out.is_dir():
         raise GnnnavError(f"--out {out}: expected a folder")
     counts, n_ep, seed, horizon, sh = run_options(cfg, robots, episodes, seed, horizon, cfg.scenario.horizon_eval, shard)
+    if comm_range is not None:
+        if comm_range < 0:
+            raise GnnnavError(f"--comm-range: expected 0 or more, got {comm_range}")
+        cfg.scenario.comm_range = comm_range  # only the GNN reads it: the expert is centralized, greedy silent
     torch.set_num_threads(cfg.learn.threads)
     model = learn.model_from_checkpoint(learn.load_checkpoint(checkpoint))
     model.eval()
@@ -53,6 +59,7 @@ def evaluate(
         effective = cfg.section("expert") | {"scenario": cfg.section("scenario")["scenario"], "horizon": horizon, "policy": name}
         write_rollouts(out / f"{name}.h5", eps, sha256_json(effective), inputs, run_attrs | {"policy": name}, hashes)
     summary = {"schema": "gnnnav/evaluation", "schema_version": 1, "horizon": horizon, "seed": seed, "robots": counts,
+               "comm_range": cfg.scenario.comm_range,
                "episodes_per_count": len(ro.shard_episodes(n_ep, sh)), "shard": shard or "0/1", "inputs": hashes, "paths": inputs,
                "policies": {name: {str(n): row for n, row in s.items()} for name, s in result.items()}}
     atomic_write_text(out / "metrics.json", json.dumps(summary, indent=1, allow_nan=True) + "\n")
@@ -61,11 +68,26 @@ def evaluate(
     typer.echo(f"wrote {out}/gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt")
 
 
+def read_evaluation(folder: Path) -> dict:
+    """metrics.json of a gnnnav evaluate folder, checked."""
+    path = folder / "metrics.json"
+    if not path.exists():
+        raise GnnnavError(f"{folder}: no metrics.json; run gnnnav evaluate --out {folder} first")
+    try:
+        s = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise GnnnavError(f"{path}: not JSON ({e.msg} at line {e.lineno})") from None
+    if s.get("schema") != "gnnnav/evaluation" or s.get("schema_version") != 1:
+        raise GnnnavError(f"{path}: expected schema gnnnav/evaluation v1; regenerate it with gnnnav evaluate")
+    return s
+
+
 @handle_errors
 def report(
     evals: list[str] = typer.Option(..., "--eval", help="LABEL=DIR of a gnnnav evaluate folder (repeatable); "
                                     "labels seen / unseen / irregular sit beside the paper's Tables III / IV / V."),
     out: Path = typer.Option(..., "--out", help="Report folder: report.md, metrics.png, GIFs."),
+    sweep: Optional[list[Path]] = typer.Option(None, "--sweep", help="Evaluate folders that differ only in --comm-range (repeatable): SR vs d_l."),
     gifs: bool = typer.Option(True, "--gifs/--no-gifs", help="Animate one GNN success and one failure per scenario."),
     title: str = typer.Option("gnnnav evaluation report", "--title", help="Report title."),
     config_path: Path = ConfigOpt,
@@ -83,17 +105,11 @@ def report(
         label, sep, folder = item.partition("=")
         if not sep or not label or not folder:
             raise GnnnavError(f"--eval: expected LABEL=DIR such as unseen=data/eval/test, got '{item}'")
-        path = Path(folder) / "metrics.json"
-        if not path.exists():
-            raise GnnnavError(f"--eval {item}: no {path}; run gnnnav evaluate --out {folder} first")
-        try:
-            s = json.loads(path.read_text())
-        except json.JSONDecodeError as e:
-            raise GnnnavError(f"{path}: not JSON ({e.msg} at line {e.lineno})") from None
-        if s.get("schema") != "gnnnav/evaluation" or s.get("schema_version") != 1:
-            raise GnnnavError(f"{path}: expected schema gnnnav/evaluation v1; regenerate it with gnnnav evaluate")
-        summaries[label], dirs[label] = s, Path(folder)
+        summaries[label], dirs[label] = read_evaluation(Path(folder)), Path(folder)
+    swept = [read_evaluation(f) for f in sweep or []]
     out.mkdir(parents=True, exist_ok=True)
+    if swept:
+        atomic_write_bytes(out / "sweep.png", rp.sweep_plot(swept))
     images = ["metrics.png"]
     atomic_write_bytes(out / "metrics.png", rp.plot(summaries))
     notes = [f"`{label}`: {dirs[label]} (maps {summaries[label].get('paths', {}).get('maps', '?')}, "
@@ -111,5 +127,5 @@ def report(
                     name = f"{label}-{kind}-{pick[0].episode_id}.gif"
                     atomic_write_bytes(out / name, rd.render_gif(pick[0], by_id[pick[0].map_id]))
                     images.append(name)
-    atomic_write_text(out / "report.md", rp.markdown(summaries, title, notes, images))
+    atomic_write_text(out / "report.md", rp.markdown(summaries, title, notes, images, swept))
     typer.echo(f"report: {out / 'report.md'}")

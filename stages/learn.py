@@ -303,6 +303,8 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
         same = lambda d: {k: v for k, v in d.items() if k != "threads"}  # threads change speed, not results
         if same(ck["config"]["learn"]) != same(asdict(lc)):
             raise GnnnavError(f"{ckpt}: trained with other learn settings; use another --out or delete {out_dir}")
+        if maps_sha and ck.get("maps_sha256") not in (None, maps_sha):
+            raise GnnnavError(f"{ckpt}: trained on other maps than these; use another --out or delete {out_dir}")
         model.load_state_dict(ck["state_dict"])
         optimizer.load_state_dict(ck["optimizer"])
         start = ck["round"] + 1
@@ -310,6 +312,9 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
         data, _ = read_dataset(data_path, max_round=ck["round"])
         say(f"resuming after round {ck['round']} ({len(data)} dataset episodes)")
     schedule = betas(lc.gamma, rounds)
+    if start > rounds:
+        say(f"already trained through round {start - 1}")
+        ckpt.touch()  # up to date with its inputs: make need not run it again
     for r in range(start, rounds + 1):
         beta = schedule[r]
         t0 = time.perf_counter()

@@ -56,8 +56,8 @@ def scenario_table(scenario: str, summary: dict) -> str:
     return "\n".join(rows)
 
 
-def markdown(summaries: dict[str, dict], title: str, notes: list[str], images: list[str]) -> str:
-    """The whole report. ``summaries``: scenario label -> metrics.json contents."""
+def markdown(summaries: dict[str, dict], title: str, notes: list[str], images: list[str], sweep: list[dict] | None = None) -> str:
+    """The whole report. ``summaries``: scenario label -> metrics.json contents; ``sweep``: evaluations over d_l."""
     out = [f"# {title}", ""]
     out += [f"* {n}" for n in notes] + [""]
     out += ["Definitions (section VII): SR = episodes where every robot ended within d_s/8 of a target without any "
@@ -74,6 +74,10 @@ def markdown(summaries: dict[str, dict], title: str, notes: list[str], images: l
         if fails:
             out += ["GNN failures per robot count (timeout / deadlock / collision): " + ", ".join(
                 f"{n}: {r['failures']['timeout']}/{r['failures']['deadlock']}/{r['failures']['collision']}" for n, r in fails.items()), ""]
+    if sweep:
+        out += ["## Communication range (Fig. 6)", "", "The GNN with its communication graph built at range d_l; "
+                "the expert and the greedy baseline do not depend on it.", "", sweep_table(sweep), "",
+                "![sweep.png](sweep.png)", ""]
     out += [f"![{i}]({i})" for i in images]
     return "\n".join(out) + "\n"
 
@@ -97,4 +101,34 @@ def plot(summaries: dict[str, dict], dpi: int = 100) -> bytes:
         ax.set_title(metric)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7, ncol=2)
+    return _png(fig, dpi)
+
+
+def sweep_rows(summaries: list[dict]) -> list[tuple[float, int, dict]]:
+    """(d_l, robots, GNN metrics) of evaluations that differ in comm_range, sorted by d_l."""
+    rows = [(float(s["comm_range"]), int(n), r) for s in summaries for n, r in s["policies"]["gnn"].items()]
+    return sorted(rows, key=lambda t: (t[1], t[0]))
+
+
+def sweep_table(summaries: list[dict]) -> str:
+    """Markdown: GNN SR / RR against the communication range d_l (Fig. 6 of the paper plots this)."""
+    rows = ["| robots | d_l | SR | RR | TO |", "|---|---|---|---|---|"]
+    for dl, n, r in sweep_rows(summaries):
+        rows.append(f"| {n} | {dl:g} | {_fmt(r['success_rate'])} | {_fmt(r['reach_rate'])} | {_fmt(r['trajectory_optimality'])} |")
+    return "\n".join(rows)
+
+
+def sweep_plot(summaries: list[dict], dpi: int = 100) -> bytes:
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    rows = sweep_rows(summaries)
+    for n in sorted({n for _, n, _ in rows}):
+        pts = [(dl, r) for dl, m, r in rows if m == n]
+        for ax, key in zip(axes, ("success_rate", "reach_rate")):
+            ax.plot([p[0] for p in pts], [p[1][key] for p in pts], marker="o", label=f"{n} robots")
+    for ax, name in zip(axes, ("SR", "RR")):
+        ax.set_xlabel("communication range d_l")
+        ax.set_title(f"GNN {name} vs d_l")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
     return _png(fig, dpi)

@@ -99,10 +99,10 @@ def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
     assert summary["policies"]["gnn"]["3"]["success_rate"] == compare(runs)["gnn"][3]["success_rate"]
     r = invoke(*args[:2], tmp_path / "m.h5", *args[3:])
     assert r.exit_code == 2 and "not a readable checkpoint" in r.output
-    r = invoke("report", "--eval", f"unseen={tmp_path / 'ev'}", "--out", tmp_path / "rep")
+    r = invoke("report", "--eval", f"unseen={tmp_path / 'ev'}", "--sweep", tmp_path / "ev", "--out", tmp_path / "rep")
     assert r.exit_code == 0, r.output
     md = (tmp_path / "rep" / "report.md").read_text()
-    assert "Table IV" in md and (tmp_path / "rep" / "metrics.png").stat().st_size > 0
+    assert "Table IV" in md and "| 3 | 700 |" in md and (tmp_path / "rep" / "sweep.png").stat().st_size > 0
     assert any(p.suffix == ".gif" for p in (tmp_path / "rep").iterdir())
     r = invoke("report", "--eval", str(tmp_path / "ev"), "--out", tmp_path / "rep2")
     assert r.exit_code == 2 and "LABEL=DIR" in r.output and not (tmp_path / "rep2").exists()
