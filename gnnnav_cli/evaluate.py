@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Optional
 
@@ -60,12 +61,49 @@ def evaluate(
         write_rollouts(out / f"{name}.h5", eps, sha256_json(effective), inputs, run_attrs | {"policy": name}, hashes)
     summary = {"schema": "gnnnav/evaluation", "schema_version": 1, "horizon": horizon, "seed": seed, "robots": counts,
                "comm_range": cfg.scenario.comm_range,
-               "episodes_per_count": len(ro.shard_episodes(n_ep, sh)), "shard": shard or "0/1", "inputs": hashes, "paths": inputs,
-               "policies": {name: {str(n): row for n, row in s.items()} for name, s in result.items()}}
+               "episodes_per_count": len(ro.shard_episodes(n_ep, sh)), "shard": shard or "0/1", "inputs": hashes, "paths": inputs}
+    write_summary(out, summary, result)
+
+
+def write_summary(out: Path, summary: dict, result: dict) -> None:
+    """metrics.json (``summary`` plus the per-policy metrics) and table.txt of an evaluation folder."""
+    from stages import evaluate as ev
+
+    summary = summary | {"policies": {name: {str(n): row for n, row in s.items()} for name, s in result.items()}}
     atomic_write_text(out / "metrics.json", json.dumps(summary, indent=1, allow_nan=True) + "\n")
     atomic_write_text(out / "table.txt", ev.table(result) + "\n")
     typer.echo(ev.table(result))
     typer.echo(f"wrote {out}/gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt")
+
+
+@handle_errors
+def merge(
+    shards: list[Path] = typer.Argument(..., help="gnnnav evaluate --shard i/n folders of one run."),
+    out: Path = typer.Option(..., "--out", help="Merged evaluation folder."),
+):
+    """Join the shards of one evaluation (gnn.h5, expert.h5, greedy.h5) and recompute its metrics."""
+    from gnnnav_cli.expert import merge_shards
+    from stages import evaluate as ev
+
+    if out.exists() and not out.is_dir():
+        raise GnnnavError(f"--out {out}: expected a folder")
+    parts = [read_evaluation(d) for d in shards]
+    keep = ("horizon", "seed", "robots", "comm_range", "inputs")
+    for d, p in zip(shards[1:], parts[1:]):
+        if any(p.get(k) != parts[0].get(k) for k in keep):
+            raise GnnnavError(f"{d}: another evaluation than {shards[0]} (horizon, seed, robots, d_l or inputs differ)")
+    fresh = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        runs = {p: merge_shards([d / f"{p}.h5" for d in shards], out / f"{p}.h5") for p in ev.POLICIES}
+    except GnnnavError:
+        if fresh:
+            shutil.rmtree(out)  # no half-merged folder
+        raise
+    summary = {k: v for k, v in parts[0].items() if k != "policies"}
+    summary |= {"shard": "0/1", "episodes_per_count": sum(p["episodes_per_count"] for p in parts),
+                "merged_from": [str(d) for d in shards]}
+    write_summary(out, summary, ev.compare(runs))
 
 
 def read_evaluation(folder: Path) -> dict:

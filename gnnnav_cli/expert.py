@@ -43,6 +43,12 @@ def merge(
 ):
     """Join the shards of one rollout run into one file (episodes sorted by id)."""
     check_out(out, (".h5", ".hdf5"))
+    eps = merge_shards(files, out)
+    typer.echo(f"merged {len(files)} shards, {len(eps)} episodes, into {out}")
+
+
+def merge_shards(files: list[Path], out: Path) -> list:
+    """Check that ``files`` are shards of one run, write them as one rollouts file; the merged episodes."""
     eps, first, root = [], None, {}
     for f in files:
         with open_artefact(f, ROLLOUTS) as h:
@@ -62,7 +68,7 @@ def merge(
     stamp = ("schema", "schema_version", "config_sha256", "inputs", "gnnnav_version")
     run_attrs = {k: v for k, v in root.items() if k not in stamp} | {"shard": "0/1", "merged_from": json.dumps([str(f) for f in files])}
     write_rollouts(out, eps, first[0], {}, run_attrs, input_sha256=first[1])
-    typer.echo(f"merged {len(files)} shards, {len(eps)} episodes, into {out}")
+    return eps
 
 
 def metrics(

@@ -27,6 +27,7 @@ app.command("train")(learn.train)
 app.command("rollout")(learn.rollout)
 app.command("evaluate")(evaluate.evaluate)
 app.command("report")(evaluate.report)
+app.command("evaluate-merge")(evaluate.merge)
 
 
 @app.command("render")

@@ -99,6 +99,15 @@ def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
     assert summary["policies"]["gnn"]["3"]["success_rate"] == compare(runs)["gnn"][3]["success_rate"]
     r = invoke(*args[:2], tmp_path / "m.h5", *args[3:])
     assert r.exit_code == 2 and "not a readable checkpoint" in r.output
+    for i in (0, 1):
+        assert invoke(*args[:-1], tmp_path / f"sh{i}", "--shard", f"{i}/2").exit_code == 0
+    r = invoke("evaluate-merge", tmp_path / "sh0", tmp_path / "sh1", "--out", tmp_path / "merged")
+    assert r.exit_code == 0, r.output
+    merged = json.loads((tmp_path / "merged" / "metrics.json").read_text())
+    assert merged["episodes_per_count"] == 2 and merged["policies"]["expert"] == summary["policies"]["expert"]
+    assert [e.episode_id for e in read_rollouts(tmp_path / "merged" / "greedy.h5")[0]] == ids
+    r = invoke("evaluate-merge", tmp_path / "sh0", tmp_path / "sh0", "--out", tmp_path / "bad")
+    assert r.exit_code == 2 and "more than one shard" in r.output and not (tmp_path / "bad").exists()
     r = invoke("report", "--eval", f"unseen={tmp_path / 'ev'}", "--sweep", tmp_path / "ev", "--out", tmp_path / "rep")
     assert r.exit_code == 0, r.output
     md = (tmp_path / "rep" / "report.md").read_text()
