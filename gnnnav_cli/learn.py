@@ -117,7 +117,7 @@ def build_dataset(
         raise GnnnavError(f"{maps_path}: no map {missing[0]}, which the rollouts use")
     data = [learn.dataset_episode(e, plans[e.map_id], graphs[e.map_id], cfg, 0) for e in progress(eps, len(eps), "dataset")]
     write_dataset(out, data, sha256_json(cfg.section("learn")), {"rollouts": str(rollouts), "maps": str(maps_path), "routers": str(routers_path)},
-                  {"comm_interval": cfg.scenario.comm_interval, "rounds": learn.rounds_of(cfg), "label_reach": learn.label_reach(cfg)})
+                  learn.dataset_attrs(cfg))
     typer.echo(f"wrote {len(data)} episodes to {out}")
 
 

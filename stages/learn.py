@@ -288,6 +288,20 @@ def round_episodes(config: Config, r: int) -> list[int]:
     return list(range(start, start + lc.dagger_envs))
 
 
+def dataset_attrs(config: Config) -> dict:
+    return {"comm_interval": config.scenario.comm_interval, "rounds": rounds_of(config), "label_reach": label_reach(config)}
+
+
+def collect_round(config: Config, maps, graphs, plans: dict, model, r: int, beta: float, progress):
+    """Round r's rollouts (the expert for r = 0, else the mixed policy at ``beta``) as dataset episodes."""
+    lc = config.learn
+    controller = ro.expert_controller if r == 0 else mixed_controller(model, beta)
+    model.eval()
+    eps = ro.run(config, maps, graphs, lc.robots, round_episodes(config, r), lc.seed + 1000 * r,
+                 config.scenario.horizon_train, progress, controller=controller)
+    return [dataset_episode(e, plans[e.map_id], graphs[e.map_id], config, r) for e in eps], eps
+
+
 def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int, progress, say, maps_sha: str = "") -> None:
     """Algorithm 3, resumable: ``out_dir`` holds checkpoint.pt, dataset.h5, train_log.jsonl, loss.png."""
     lc = config.learn
@@ -308,8 +322,19 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
         model.load_state_dict(ck["state_dict"])
         optimizer.load_state_dict(ck["optimizer"])
         start = ck["round"] + 1
-        # Rounds after the checkpoint (a crash between dataset append and checkpoint) are ignored.
-        data, _ = read_dataset(data_path, max_round=ck["round"])
+        if data_path.exists():
+            # Rounds after the checkpoint (a crash between dataset append and checkpoint) are ignored.
+            data, _ = read_dataset(data_path, max_round=ck["round"])
+        else:
+            # A checkpoint travels (it is small and committed); its dataset does not. Rebuild it:
+            # round 0 exactly (pure expert), later rounds re-rolled on their own episodes and beta
+            # with the checkpoint's weights: a valid DAgger aggregate, not byte for byte the lost one.
+            say(f"{data_path} is missing: rebuilding rounds 0..{ck['round']} (round 0 exactly, later rounds with these weights)")
+            for r in range(start):
+                new, _ = collect_round(config, maps, graphs, plans, model, r, betas(lc.gamma, r)[r], progress)
+                write_dataset(data_path, new, sha256_json(config.section("learn")), {}, dataset_attrs(config), append=r > 0,
+                              input_sha256={"maps": maps_sha})
+                data += new
         say(f"resuming after round {ck['round']} ({len(data)} dataset episodes)")
     schedule = betas(lc.gamma, rounds)
     if start > rounds:
@@ -318,13 +343,8 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
     for r in range(start, rounds + 1):
         beta = schedule[r]
         t0 = time.perf_counter()
-        controller = ro.expert_controller if r == 0 else mixed_controller(model, beta)
-        model.eval()
-        eps = ro.run(config, maps, graphs, lc.robots, round_episodes(config, r), lc.seed + 1000 * r,
-                     config.scenario.horizon_train, progress, controller=controller)
-        new = [dataset_episode(e, plans[e.map_id], graphs[e.map_id], config, r) for e in eps]
-        write_dataset(data_path, new, sha256_json(config.section("learn")), {},
-                      {"comm_interval": config.scenario.comm_interval, "rounds": rounds_of(config), "label_reach": label_reach(config)},
+        new, eps = collect_round(config, maps, graphs, plans, model, r, beta, progress)
+        write_dataset(data_path, new, sha256_json(config.section("learn")), {}, dataset_attrs(config),
                       append=r > 0 or data_path.exists(), input_sha256={"maps": maps_sha})
         data += new
         t1 = time.perf_counter()

@@ -101,3 +101,21 @@ def test_cli_dagger_rollout_dataset_and_train(invoke, tmp_path, small):
     assert r.exit_code == 2 and "not a readable checkpoint" in r.output and not (tmp_path / "x.h5").exists()
     r = invoke("dataset", "build", "--rollouts", tmp_path / "g.h5", *common[:4], "--out", tmp_path / "d2.h5")
     assert r.exit_code == 2 and "no expert_waypoints" in r.output
+
+
+def test_dagger_rebuilds_a_missing_dataset(small, tmp_path):
+    """A checkpoint without its dataset (it was committed, the data was not) resumes on rebuilt data."""
+    c, ms, gs, plans = small
+    quiet = lambda it, n, d: it
+    said = []
+    L.dagger(c, ms, gs, plans, tmp_path, 1, quiet, said.append)
+    first, _ = read_dataset(tmp_path / "dataset.h5")
+    (tmp_path / "dataset.h5").unlink()
+    L.dagger(c, ms, gs, plans, tmp_path, 2, quiet, said.append)
+    assert any("rebuilding rounds 0..1" in s for s in said)
+    data, _ = read_dataset(tmp_path / "dataset.h5")
+    assert [e["id"] for e in data[:len(first)]] == [e["id"] for e in first] and len(data) == 8
+    for a, b in zip(data, first):
+        if a["dagger_round"] == 0:  # the expert's round comes back exactly
+            assert np.array_equal(a["positions"], b["positions"]) and np.array_equal(a["labels"], b["labels"])
+    assert [r["round"] for r in L.read_log(tmp_path / "train_log.jsonl")] == [0, 1, 2]
