@@ -47,6 +47,12 @@ all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) \
 paper: ## The paper-scale pipeline under data/paper (configs/paper.yaml)
 	$(MAKE) all CONFIG=configs/paper.yaml DATA=$(DATA)/paper
 
+paper-resume: ## Continue the committed paper-scale training (models/point-paper.pt) under data/paper, then the rest of `make paper`
+	mkdir -p $(DATA)/paper/model
+	test -f $(DATA)/paper/model/checkpoint.pt || { cp models/point-paper.pt $(DATA)/paper/model/checkpoint.pt && \
+	  cp models/point-paper/train_log.jsonl $(DATA)/paper/model/train_log.jsonl; }
+	$(MAKE) paper
+
 $(DATA)/maps/movingai.h5: $(MOVINGAI) $(CONFIG) | $(STAMP)
 	$(GNNNAV) maps import $(MOVINGAI) --config $(CONFIG) --out $@
 
@@ -108,4 +114,4 @@ bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs R
 clean: ## Remove pipeline artefacts under DATA (keeps .venv)
 	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics $(DATA)/model $(DATA)/eval $(DATA)/report
 
-.PHONY: help install all paper test test-fast bench clean
+.PHONY: help install all paper paper-resume test test-fast bench clean
