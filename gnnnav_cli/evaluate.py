@@ -163,7 +163,7 @@ def report(
             for kind, pick in (("success", [e for e in eps if e.success]), ("failure", [e for e in eps if not e.success])):
                 if pick:
                     name = f"{label}-{kind}-{pick[0].episode_id}.gif"
-                    atomic_write_bytes(out / name, rd.render_gif(pick[0], by_id[pick[0].map_id]))
+                    atomic_write_bytes(out / name, rd.render_gif(pick[0], by_id[pick[0].map_id], every=4))
                     images.append(name)
     atomic_write_text(out / "report.md", rp.markdown(summaries, title, notes, images, swept))
     typer.echo(f"report: {out / 'report.md'}")
