@@ -97,6 +97,11 @@ def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
     summary = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert summary["schema"] == "gnnnav/evaluation" and summary["policies"]["expert"]["3"]["episodes"] == 2 and "greedy" in (tmp_path / "ev" / "table.txt").read_text()
     assert summary["policies"]["gnn"]["3"]["success_rate"] == compare(runs)["gnn"][3]["success_rate"]
+    for p in ("gnn", "greedy"):  # gnnnav metrics judges the same rollouts the same way
+        assert invoke("metrics", tmp_path / "ev" / f"{p}.h5", "--out", tmp_path / f"{p}.json").exit_code == 0
+        alone = json.loads((tmp_path / f"{p}.json").read_text())["by_robots"]["3"]
+        for key in ("success_rate", "reach_rate", "collision_episodes", "failures"):
+            assert alone[key] == summary["policies"][p]["3"][key]
     r = invoke(*args[:2], tmp_path / "m.h5", *args[3:])
     assert r.exit_code == 2 and "not a readable checkpoint" in r.output
     for i in (0, 1):
