@@ -30,3 +30,4 @@ learn:
   epochs: 5              # E
   pretrain_epochs: 40    # the loss falls to about a third of its start in ~1 minute
   batch: 8               # 2.2x the samples/s of batch 2 on one core
+  val_episodes: 20       # GNN alone on unseen instances after every round (train_log.jsonl, best.pt)

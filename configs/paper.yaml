@@ -33,3 +33,4 @@ learn:
   pretrain_epochs: 5     # round 0 trains E epochs too
   lr: 0.001
   batch: 2
+  val_episodes: 50       # GNN alone on unseen instances after every round (train_log.jsonl, best.pt)

@@ -144,6 +144,7 @@ class LearnConfig:
     lr: float = 1e-3
     batch: int = 2  # environments per gradient step (small: many steps per epoch)
     threads: int = 2  # torch intra-op threads
+    val_episodes: int = 50  # after every round, the GNN alone on this many unseen instances of the training maps; best.pt keeps the best
     seed: int = 0
 
 

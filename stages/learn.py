@@ -314,7 +314,8 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
     data: list[dict] = []
     if ckpt.exists():
         ck = load_checkpoint(ckpt)
-        same = lambda d: {k: v for k, v in d.items() if k != "threads"}  # threads change speed, not results
+        # Threads change speed and validation only reports: neither changes the weights.
+        same = lambda d: {k: v for k, v in d.items() if k not in ("threads", "val_episodes")}
         if same(ck["config"]["learn"]) != same(asdict(lc)):
             raise GnnnavError(f"{ckpt}: trained with other learn settings; use another --out or delete {out_dir}")
         if maps_sha and ck.get("maps_sha256") not in (None, maps_sha):
@@ -352,14 +353,41 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
         losses = train_epochs(model, optimizer, data, config, lc.pretrain_epochs if r == 0 else lc.epochs, rng, progress)
         t2 = time.perf_counter()
         sr = float(np.mean([e.success for e in eps]))
+        val = validate(config, maps, graphs, model, progress)
+        t3 = time.perf_counter()
         save_checkpoint(ckpt, model, optimizer, config, r, beta, {"maps_sha256": maps_sha})
         line = {"round": r, "beta": beta, "new_episodes": len(new), "dataset_episodes": len(data), "rollout_success_rate": sr,
-                "epoch_losses": losses, "loss": losses[-1], "seconds_rollout": t1 - t0, "seconds_train": t2 - t1}
+                "epoch_losses": losses, "loss": losses[-1], "seconds_rollout": t1 - t0, "seconds_train": t2 - t1,
+                **val, "seconds_validation": t3 - t2}
+        if val and _better(val, read_log(log_path) if log_path.exists() else []):
+            save_checkpoint(out_dir / "best.pt", model, optimizer, config, r, beta, {"maps_sha256": maps_sha, **val})
         with open(log_path, "a") as f:
             f.write(json.dumps(line) + "\n")
-        say(f"round {r}: beta {beta:.3f}, {len(data)} episodes, loss {losses[-1]:.4f}, rollout SR {sr:.2f}, "
+        shown = f", GNN alone SR {val['val_success_rate']:.2f} RR {val['val_reach_rate']:.2f}" if val else ""
+        say(f"round {r}: beta {beta:.3f}, {len(data)} episodes, loss {losses[-1]:.4f}, rollout SR {sr:.2f}{shown}, "
             f"{t1 - t0:.0f}s rollout + {t2 - t1:.0f}s training")
         plot_log(log_path, out_dir / "loss.png")
+
+
+VAL_SEED = 7919  # instance seed of validation episodes: none of them is a training instance (those use seed + 1000 r)
+
+
+def validate(config: Config, maps, graphs, model, progress) -> dict:
+    """The GNN alone (no expert mixing) on ``learn.val_episodes`` fixed instances of the training maps, H = horizon_eval."""
+    lc = config.learn
+    if lc.val_episodes <= 0:
+        return {}
+    model.eval()
+    eps = ro.run(config, maps, graphs, lc.robots, list(range(lc.val_episodes)), lc.seed + VAL_SEED,
+                 config.scenario.horizon_eval, progress, controller=gnn_controller(model))
+    return {"val_success_rate": float(np.mean([e.success for e in eps])), "val_reach_rate": float(np.mean([e.reached.mean() for e in eps]))}
+
+
+def _better(val: dict, earlier: list[dict]) -> bool:
+    """Best by validation SR, then RR, over the rounds logged so far."""
+    key = lambda d: (d["val_success_rate"], d["val_reach_rate"])
+    scores = [key(d) for d in earlier if "val_success_rate" in d]
+    return not scores or key(val) > max(scores)
 
 
 def read_log(log_path: Path) -> list[dict]:
@@ -384,6 +412,15 @@ def plot_log(log_path: Path, png: Path) -> None:
     ax.set_xlabel("epoch (grey lines: DAgger rounds)")
     ax.set_ylabel("loss (Eq. 3, mean)")
     ax.set_yscale("log")
+    ends = np.cumsum([len(r["epoch_losses"]) for r in rows])
+    val = [(e, r) for e, r in zip(ends, rows) if "val_success_rate" in r]
+    if val:
+        right = ax.twinx()
+        right.plot([e for e, _ in val], [r["val_success_rate"] for _, r in val], "o-", color="tab:green", ms=3, lw=1, label="validation SR")
+        right.plot([e for e, _ in val], [r["val_reach_rate"] for _, r in val], "s-", color="tab:orange", ms=3, lw=1, label="validation RR")
+        right.set_ylim(0, 1)
+        right.set_ylabel("GNN alone, unseen instances")
+        right.legend(fontsize=7, loc="upper right")
     ax.set_title(f"training loss, {len(rows)} rounds", fontsize=9)
     fig.tight_layout()
     buf = io.BytesIO()

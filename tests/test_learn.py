@@ -15,7 +15,7 @@ from stages.expert import plan_map  # noqa: E402
 def small():
     c = Config()
     c.learn.pretrain_envs, c.learn.dagger_envs, c.learn.epochs, c.learn.hidden, c.learn.batch = 4, 2, 1, 8, 4
-    c.learn.pretrain_epochs = 1
+    c.learn.pretrain_epochs, c.learn.val_episodes = 1, 2
     ms = M.generate(c, "grid", 2, 3)
     gs = {m.map_id: R.build(m, c) for m in ms}
     plans = {m.map_id: plan_map(m, gs[m.map_id], c.robot.radius, c.expert.orca_buffer) for m in ms}
@@ -68,6 +68,10 @@ def test_dagger_aggregates_and_resumes(small, tmp_path):
     assert data[0]["positions"].shape == (R_, 5, 2) and data[0]["labels"].shape == (R_, 5, 2)
     assert np.linalg.norm(data[0]["labels"], axis=-1).max() <= 1 + 1e-6
     assert (tmp_path / "loss.png").exists() and (tmp_path / "checkpoint.pt").exists()
+    log = L.read_log(tmp_path / "train_log.jsonl")
+    assert all(0 <= r["val_success_rate"] <= 1 and 0 <= r["val_reach_rate"] <= 1 for r in log)
+    best = max(log, key=lambda r: (r["val_success_rate"], r["val_reach_rate"]))
+    assert L.load_checkpoint(tmp_path / "best.pt")["round"] == best["round"]  # the first of the best rounds
 
 
 def test_cli_dagger_rollout_dataset_and_train(invoke, tmp_path, small):
@@ -77,7 +81,7 @@ def test_cli_dagger_rollout_dataset_and_train(invoke, tmp_path, small):
     write_maps(tmp_path / "m.h5", ms, "x")
     assert invoke("routers", "build", "--maps", tmp_path / "m.h5", "--out", tmp_path / "r.h5").exit_code == 0
     cfg = tmp_path / "c.yaml"
-    cfg.write_text("learn: {pretrain_envs: 2, dagger_envs: 1, rounds: 1, epochs: 1, pretrain_epochs: 1, hidden: 8, batch: 2}\n")
+    cfg.write_text("learn: {pretrain_envs: 2, dagger_envs: 1, rounds: 1, epochs: 1, pretrain_epochs: 1, hidden: 8, batch: 2, val_episodes: 2}\n")
     r = invoke("dagger", "--config", cfg, "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--out", tmp_path / "run")
     assert r.exit_code == 0, r.output
     assert "round 1" in r.output and (tmp_path / "run" / "checkpoint.pt").exists()
