@@ -516,6 +516,12 @@ def _dataset_groups(root, episodes: list[dict]) -> None:
             g.create_dataset(name, data=ep[name], compression="gzip", compression_opts=4, shuffle=True)
 
 
+def dataset_rounds(path) -> list[int]:
+    """dagger_round of every episode of a dataset file (cheap: attributes only)."""
+    with open_artefact(path, DATASET) as f:
+        return [int(g.attrs.get("dagger_round", 0)) for g in f["episodes"].values()] if "episodes" in f else []
+
+
 def read_dataset(path, max_round: int | None = None) -> tuple[list[dict], dict]:
     """Episodes (dicts as written) with dagger_round <= ``max_round``, and the root attributes."""
     out = []

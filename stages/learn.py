@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from stages import rollout as ro
-from stages.artefacts import GNNNAV_VERSION, atomic_write_bytes, read_dataset, sha256_json, write_dataset
+from stages.artefacts import GNNNAV_VERSION, atomic_write_bytes, dataset_rounds, read_dataset, sha256_json, write_dataset
 from stages.config import Config
 from stages.errors import GnnnavError
 from stages.expert import CaptParams, ExpertBatch, MapPlan, visibility_matrix
@@ -324,8 +324,12 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
         optimizer.load_state_dict(ck["optimizer"])
         start = ck["round"] + 1
         if data_path.exists():
-            # Rounds after the checkpoint (a crash between dataset append and checkpoint) are ignored.
             data, _ = read_dataset(data_path, max_round=ck["round"])
+            if max(dataset_rounds(data_path), default=0) > ck["round"]:
+                # Stopped between the dataset append and the checkpoint: that round starts over.
+                say(f"{data_path}: dropping the episodes of unfinished round {ck['round'] + 1}")
+                write_dataset(data_path, data, sha256_json(config.section("learn")), {}, dataset_attrs(config),
+                              input_sha256={"maps": maps_sha})
         else:
             # A checkpoint travels (it is small and committed); its dataset does not. Rebuild it:
             # round 0 exactly (pure expert), later rounds re-rolled on their own episodes and beta

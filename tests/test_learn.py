@@ -123,3 +123,19 @@ def test_dagger_rebuilds_a_missing_dataset(small, tmp_path):
         if a["dagger_round"] == 0:  # the expert's round comes back exactly
             assert np.array_equal(a["positions"], b["positions"]) and np.array_equal(a["labels"], b["labels"])
     assert [r["round"] for r in L.read_log(tmp_path / "train_log.jsonl")] == [0, 1, 2]
+
+
+def test_dagger_resumes_after_a_stop_between_dataset_append_and_checkpoint(small, tmp_path):
+    from stages.artefacts import dataset_rounds, sha256_json, write_dataset
+
+    c, ms, gs, plans = small
+    quiet = lambda it, n, d: it
+    L.dagger(c, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
+    model = L.model_from_checkpoint(L.load_checkpoint(tmp_path / "checkpoint.pt"))
+    new, _ = L.collect_round(c, ms, gs, plans, model, 2, 0.94**2, quiet)  # round 2 appended, then the process died
+    write_dataset(tmp_path / "dataset.h5", new, sha256_json(c.section("learn")), {}, L.dataset_attrs(c), append=True)
+    said = []
+    L.dagger(c, ms, gs, plans, tmp_path, 2, quiet, said.append)
+    assert any("dropping the episodes of unfinished round 2" in s for s in said)
+    assert sorted(dataset_rounds(tmp_path / "dataset.h5")) == [0] * 4 + [1] * 2 + [2] * 2
+    assert [r["round"] for r in L.read_log(tmp_path / "train_log.jsonl")] == [0, 1, 2]
