@@ -146,6 +146,17 @@ def visibility_matrix(p, q, edges):
     return out
 
 
+@nb.njit(cache=True)
+def visibility_where(p, q, mask, edges):
+    """visibility_matrix on the pairs ``mask`` selects (False elsewhere): range tests first, then segments."""
+    out = np.zeros((p.shape[0], q.shape[0]), np.bool_)
+    for i in range(p.shape[0]):
+        for j in range(q.shape[0]):
+            if mask[i, j]:
+                out[i, j] = segment_free(p[i, 0], p[i, 1], q[j, 0], q[j, 1], edges)
+    return out
+
+
 @dataclass
 class MapPlan:
     """Per-map static data: blocking edges and the router graph with pass-through nodes.

@@ -25,7 +25,7 @@ from stages import rollout as ro
 from stages.artefacts import GNNNAV_VERSION, atomic_write_bytes, dataset_rounds, read_dataset, sha256_json, write_dataset
 from stages.config import Config
 from stages.errors import GnnnavError
-from stages.expert import CaptParams, ExpertBatch, MapPlan, visibility_matrix
+from stages.expert import CaptParams, ExpertBatch, MapPlan, visibility_where
 from stages.gnn import NavGNN, edges_of, label_to_displacement, node_types, reach_flags, waypoint_label
 
 
@@ -43,8 +43,8 @@ def comm_edges(plan: MapPlan, points: np.ndarray, comm_range: float, others: np.
     others = plan.nodes[: plan.n_routers] if others is None else np.ascontiguousarray(others, np.float64)
     if comm_range <= 0:
         return np.zeros((len(points), len(others)), bool)
-    vis = visibility_matrix(np.ascontiguousarray(points, np.float64), others, plan.edges)
-    return vis & (np.linalg.norm(points[:, None] - others[None], axis=-1) <= comm_range)
+    near = np.linalg.norm(points[:, None] - others[None], axis=-1) <= comm_range
+    return visibility_where(np.ascontiguousarray(points, np.float64), others, near, plan.edges)
 
 
 # --- datasets -------------------------------------------------------------

@@ -139,3 +139,18 @@ def test_dagger_resumes_after_a_stop_between_dataset_append_and_checkpoint(small
     assert any("dropping the episodes of unfinished round 2" in s for s in said)
     assert sorted(dataset_rounds(tmp_path / "dataset.h5")) == [0] * 4 + [1] * 2 + [2] * 2
     assert [r["round"] for r in L.read_log(tmp_path / "train_log.jsonl")] == [0, 1, 2]
+
+
+def test_comm_edges_test_range_before_visibility(small):
+    """Same edges as visibility on every pair masked by range afterwards."""
+    from stages.expert import visibility_matrix
+
+    c, ms, gs, plans = small
+    plan = plans[ms[0].map_id]
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(0, 700, (40, 2))
+    routers = plan.nodes[: plan.n_routers]
+    full = visibility_matrix(pts, np.ascontiguousarray(routers, np.float64), plan.edges)
+    for d in (0.0, 80.0, 300.0, 700.0):
+        near = np.linalg.norm(pts[:, None] - routers[None], axis=-1) <= d
+        assert np.array_equal(L.comm_edges(plan, pts, d), full & near if d > 0 else np.zeros_like(full))
