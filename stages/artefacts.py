@@ -511,7 +511,8 @@ def _dataset_groups(root, episodes: list[dict]) -> None:
         if ep["id"] in root:
             raise GnnnavError(f"dataset already holds episode {ep['id']}")
         g = root.create_group(ep["id"])
-        g.attrs.update({"map_id": ep["map_id"], "dagger_round": int(ep["dagger_round"]), "source": ep["source"]})
+        g.attrs.update({"map_id": ep["map_id"], "dagger_round": int(ep["dagger_round"]), "source": ep["source"],
+                        "live_rounds": int(ep.get("live_rounds", len(ep["positions"])))})
         for name in DATASET_ARRAYS:
             g.create_dataset(name, data=ep[name], compression="gzip", compression_opts=4, shuffle=True)
 
@@ -538,7 +539,8 @@ def read_dataset(path, max_round: int | None = None) -> tuple[list[dict], dict]:
                 if missing:
                     raise GnnnavError(f"{path}:/episodes/{eid}: missing dataset '{missing[0]}'")
                 ep = {n: g[n][()] for n in DATASET_ARRAYS}
-                ep.update(id=eid, map_id=_attr_str(g, "map_id"), dagger_round=r, source=_attr_str(g, "source") or "")
+                ep.update(id=eid, map_id=_attr_str(g, "map_id"), dagger_round=r, source=_attr_str(g, "source") or "",
+                          live_rounds=int(g.attrs.get("live_rounds", len(ep["positions"]))))
                 out.append(ep)
         except (OSError, KeyError, ValueError) as e:
             raise GnnnavError(f"{path}: corrupt or truncated HDF5 data: {_first_line(e)}") from None

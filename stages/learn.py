@@ -53,7 +53,10 @@ def dataset_episode(ep, plan: MapPlan, graph, config: Config, dagger_round: int)
     """Down-sample one rollout every H0 steps into what the GNN needs.
 
     After an episode ends early (all targets reached) its last state repeats,
-    with the expert's last waypoint as label, so every episode has R rounds.
+    with the expert's last waypoint as label, so every episode has R rounds;
+    ``live_rounds`` counts the rounds up to and including the first at the final
+    state: the loss skips the rest (an expert episode ends after ~165 of 500
+    steps, so most of its padded rounds would teach "stay" 15 more times).
     """
     if ep.expert_waypoints is None:
         raise GnnnavError(f"episode {ep.episode_id} has no expert_waypoints; roll out with the expert or DAgger")
@@ -67,6 +70,7 @@ def dataset_episode(ep, plan: MapPlan, graph, config: Config, dagger_round: int)
     flags = [reach_flags(xk, ep.targets, tol) for xk in x]
     return {
         "id": f"r{dagger_round:03d}-{ep.episode_id}", "map_id": ep.map_id, "dagger_round": dagger_round, "source": ep.episode_id,
+        "live_rounds": int(min(R, -(-T // H0) + 1)),
         "routers": graph.router_positions, "router_edges": graph.router_edges, "targets": ep.targets,
         "positions": x.astype(np.float32), "labels": waypoint_label(w, x, label_reach(config)),
         "robot_router": rr, "target_router": comm_edges(plan, ep.targets, config.scenario.comm_range), "robot_target": rt,
@@ -78,11 +82,13 @@ class Batch:
     """Per-round tensors of several environments, nodes concatenated (robots, routers, targets each).
 
     Shapes per round k: pos[k] (V, 2), types[k] (V, 3), edges[k] (2, E_k),
-    labels[k] (sum N, 2); robot_rows (sum N,) rows of robot nodes; is_robot (V,).
+    labels[k] (sum N, 2), live[k] (sum N,) bool (the robot's episode still runs);
+    robot_rows (sum N,) rows of robot nodes; is_robot (V,). Rounds after every
+    episode's ``live_rounds`` are left out.
     """
 
     def __init__(self, episodes: list[dict]):
-        R = episodes[0]["positions"].shape[0]
+        R = max(int(ep.get("live_rounds", len(ep["positions"]))) for ep in episodes)
         offsets, rows, robot = [0], [], []
         for ep in episodes:
             N, M = len(ep["targets"]), len(ep["routers"])
@@ -92,8 +98,10 @@ class Batch:
         self.n_nodes = offsets[-1]
         self.robot_rows = torch.from_numpy(np.concatenate(rows))
         self.is_robot = torch.from_numpy(np.concatenate(robot))
-        self.pos, self.types, self.edges, self.labels = [], [], [], []
+        self.pos, self.types, self.edges, self.labels, self.live = [], [], [], [], []
         for k in range(R):
+            self.live.append(torch.from_numpy(np.concatenate(
+                [np.full(len(ep["targets"]), k < ep.get("live_rounds", len(ep["positions"]))) for ep in episodes])))
             pos, types, edges, labels = [], [], [], []
             for ep, o in zip(episodes, offsets):
                 N, M = len(ep["targets"]), len(ep["routers"])
@@ -108,14 +116,16 @@ class Batch:
 
 
 def batch_loss(model: NavGNN, batch: Batch, scale: float) -> torch.Tensor:
-    """Eq. (3), averaged over robots and rounds: the recurrent unroll over all R rounds."""
+    """Eq. (3), averaged over the live (robot, round) pairs of a recurrent unroll."""
     h = model.initial_state(batch.n_nodes)
-    total = 0.0
+    total, count = 0.0, 0
     for k in range(len(batch.pos)):
         h, out = model.step(h, batch.pos[k], batch.types[k], batch.is_robot, batch.edges[k], scale,
                             model.warmup_passes if k == 0 else None)
-        total = total + ((out[batch.robot_rows] - batch.labels[k]) ** 2).sum(dim=1).mean()
-    return total / len(batch.pos)
+        err = ((out[batch.robot_rows] - batch.labels[k]) ** 2).sum(dim=1)
+        total = total + err[batch.live[k]].sum()
+        count += int(batch.live[k].sum())
+    return total / max(count, 1)
 
 
 def train_epochs(model, optimizer, data: list[dict], config: Config, epochs: int, rng: np.random.Generator, progress=None) -> list[float]:
