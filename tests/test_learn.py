@@ -5,6 +5,7 @@ torch = pytest.importorskip("torch")
 
 from stages import learn as L  # noqa: E402
 from stages import maps as M  # noqa: E402
+from stages import rollout as RO  # noqa: E402
 from stages import routers as R  # noqa: E402
 from stages.artefacts import read_dataset  # noqa: E402
 from stages.config import Config  # noqa: E402
@@ -154,3 +155,21 @@ def test_comm_edges_test_range_before_visibility(small):
     for d in (0.0, 80.0, 300.0, 700.0):
         near = np.linalg.norm(pts[:, None] - routers[None], axis=-1) <= d
         assert np.array_equal(L.comm_edges(plan, pts, d), full & near if d > 0 else np.zeros_like(full))
+
+
+def test_loss_ignores_rounds_after_an_episode_ended(small):
+    c, ms, gs, plans = small
+    eps = RO.run(c, ms, gs, 3, [0, 1], 0, c.scenario.horizon_train)
+    data = [L.dataset_episode(e, plans[e.map_id], gs[e.map_id], c, 0) for e in eps]
+    for d, e in zip(data, eps):
+        assert d["live_rounds"] == min(L.rounds_of(c), -(-len(e.controls) // c.scenario.comm_interval) + 1)
+    data[0]["live_rounds"], data[1]["live_rounds"] = 2, 4
+    model = L.new_model(c)
+    loss = lambda ds: float(L.batch_loss(model, L.Batch(ds), model.position_scale).detach())
+    base = loss(data)
+    assert len(L.Batch(data).pos) == 4  # the unroll stops after the longest live episode
+    dead = [dict(d, labels=d["labels"].copy()) for d in data]
+    dead[0]["labels"][2:] += 0.5  # rounds 2.. of episode 0 are past its end
+    assert loss(dead) == pytest.approx(base)
+    dead[0]["labels"][1] += 0.5
+    assert loss(dead) != pytest.approx(base)
