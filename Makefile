@@ -47,9 +47,10 @@ all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) \
 paper: ## The paper-scale pipeline under data/paper (configs/paper.yaml)
 	$(MAKE) all CONFIG=configs/paper.yaml DATA=$(DATA)/paper
 
-paper-resume: ## Continue the committed paper-scale training (models/point-paper.pt) under data/paper, then the rest of `make paper`
+paper-resume: ## Continue the committed paper-scale training (models/point-paper/last.pt) under data/paper, then the rest of `make paper`
 	mkdir -p $(DATA)/paper/model
-	test -f $(DATA)/paper/model/checkpoint.pt || { cp models/point-paper.pt $(DATA)/paper/model/checkpoint.pt && \
+	test -f $(DATA)/paper/model/checkpoint.pt || { cp models/point-paper/last.pt $(DATA)/paper/model/checkpoint.pt && \
+	  cp models/point-paper.pt $(DATA)/paper/model/best.pt && \
 	  cp models/point-paper/train_log.jsonl $(DATA)/paper/model/train_log.jsonl; }
 	$(MAKE) paper
 
