@@ -33,4 +33,5 @@ learn:
   pretrain_epochs: 5     # round 0 trains E epochs too
   lr: 0.001
   batch: 2
+  ema_decay: 0.999      # rollouts, validation and best.pt use the weights' moving average
   val_episodes: 50       # GNN alone on unseen instances after every round (train_log.jsonl, best.pt)

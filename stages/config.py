@@ -144,6 +144,7 @@ class LearnConfig:
     lr: float = 1e-3
     batch: int = 2  # environments per gradient step (small: many steps per epoch)
     threads: int = 2  # torch intra-op threads
+    ema_decay: float = 0.999  # rollouts, validation and the shipped policy use this moving average of the weights; 0: the raw weights
     val_episodes: int = 50  # after every round, the GNN alone on this many unseen instances of the training maps; best.pt keeps the best
     seed: int = 0
 

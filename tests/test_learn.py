@@ -173,3 +173,24 @@ def test_loss_ignores_rounds_after_an_episode_ended(small):
     assert loss(dead) == pytest.approx(base)
     dead[0]["labels"][1] += 0.5
     assert loss(dead) != pytest.approx(base)
+
+
+def test_policy_is_the_moving_average_and_old_checkpoints_resume(small, tmp_path):
+    import torch
+
+    c, ms, gs, plans = small
+    quiet = lambda it, n, d: it
+    L.dagger(c, ms, gs, plans, tmp_path, 0, quiet, lambda s: None)
+    ck = L.load_checkpoint(tmp_path / "checkpoint.pt")
+    policy = L.model_from_checkpoint(ck)
+    raw, avg = ck["state_dict"], ck["ema_state_dict"]
+    assert all(torch.equal(p, avg[k]) for k, p in policy.state_dict().items())
+    assert any(not torch.equal(raw[k], avg[k]) for k in raw)
+    # With the warm-up a short run's average moved away from the random start, though less than the weights.
+    start = L.new_model(c).state_dict()
+    k = next(k for k in raw if k.endswith("weight"))
+    assert 0.3 * (raw[k] - start[k]).norm() < (avg[k] - start[k]).norm() < (raw[k] - start[k]).norm()
+    del ck["config"]["learn"]["ema_decay"]  # a checkpoint written before learn.ema_decay existed
+    torch.save(ck, tmp_path / "checkpoint.pt")
+    L.dagger(c, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
+    assert [r["round"] for r in L.read_log(tmp_path / "train_log.jsonl")] == [0, 1]
