@@ -50,7 +50,8 @@ def evaluate(
     model.eval()
     maps = read_maps(maps_path)
     graphs = read_routers(routers_path)
-    runs = ev.run(cfg, maps, graphs, model, counts, ro.shard_episodes(n_ep, sh), seed, horizon, progress)
+    ids = ro.shard_episodes(n_ep, sh)
+    runs = ev.run(cfg, maps, graphs, model, counts, ids, seed, horizon, progress)
     result = ev.compare(runs)
     out.mkdir(parents=True, exist_ok=True)
     inputs = {"maps": str(maps_path), "routers": str(routers_path), "checkpoint": str(checkpoint)}
@@ -61,7 +62,7 @@ def evaluate(
         write_rollouts(out / f"{name}.h5", eps, sha256_json(effective), inputs, run_attrs | {"policy": name}, hashes)
     summary = {"schema": "gnnnav/evaluation", "schema_version": 1, "horizon": horizon, "seed": seed, "robots": counts,
                "comm_range": cfg.scenario.comm_range,
-               "episodes_per_count": len(ro.shard_episodes(n_ep, sh)), "shard": shard or "0/1", "inputs": hashes, "paths": inputs}
+               "episodes_per_count": len(ids), "shard": shard or "0/1", "inputs": hashes, "paths": inputs}
     write_summary(out, summary, result)
 
 

@@ -512,7 +512,7 @@ def _dataset_groups(root, episodes: list[dict]) -> None:
             raise GnnnavError(f"dataset already holds episode {ep['id']}")
         g = root.create_group(ep["id"])
         g.attrs.update({"map_id": ep["map_id"], "dagger_round": int(ep["dagger_round"]), "source": ep["source"],
-                        "live_rounds": int(ep.get("live_rounds", len(ep["positions"])))})
+                        "live_rounds": int(ep["live_rounds"])})
         for name in DATASET_ARRAYS:
             g.create_dataset(name, data=ep[name], compression="gzip", compression_opts=4, shuffle=True)
 

@@ -89,7 +89,7 @@ class Batch:
     """
 
     def __init__(self, episodes: list[dict]):
-        R = max(int(ep.get("live_rounds", len(ep["positions"]))) for ep in episodes)
+        R = max(ep["live_rounds"] for ep in episodes)
         offsets, rows, robot = [0], [], []
         for ep in episodes:
             N, M = len(ep["targets"]), len(ep["routers"])
@@ -102,7 +102,7 @@ class Batch:
         self.pos, self.types, self.edges, self.labels, self.live = [], [], [], [], []
         for k in range(R):
             self.live.append(torch.from_numpy(np.concatenate(
-                [np.full(len(ep["targets"]), k < ep.get("live_rounds", len(ep["positions"]))) for ep in episodes])))
+                [np.full(len(ep["targets"]), k < ep["live_rounds"]) for ep in episodes])))
             pos, types, edges, labels = [], [], [], []
             for ep, o in zip(episodes, offsets):
                 N, M = len(ep["targets"]), len(ep["routers"])
@@ -340,6 +340,11 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
     policy = copy.deepcopy(model) if lc.ema_decay > 0 else model
     start = 0
     data: list[dict] = []
+
+    def store(episodes: list[dict], append: bool) -> None:
+        write_dataset(data_path, episodes, sha256_json(config.section("learn")), {}, dataset_attrs(config), append=append,
+                      input_sha256={"maps": maps_sha})
+
     if ckpt.exists():
         ck = load_checkpoint(ckpt)
         # Threads change speed and validation only reports: neither changes the weights.
@@ -359,8 +364,7 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
             if max(dataset_rounds(data_path), default=0) > ck["round"]:
                 # Stopped between the dataset append and the checkpoint: that round starts over.
                 say(f"{data_path}: dropping the episodes of unfinished round {ck['round'] + 1}")
-                write_dataset(data_path, data, sha256_json(config.section("learn")), {}, dataset_attrs(config),
-                              input_sha256={"maps": maps_sha})
+                store(data, append=False)
         else:
             # A checkpoint travels (it is small and committed); its dataset does not. Rebuild it:
             # round 0 exactly (pure expert), later rounds re-rolled on their own episodes and beta
@@ -368,8 +372,7 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
             say(f"{data_path} is missing: rebuilding rounds 0..{ck['round']} (round 0 exactly, later rounds with these weights)")
             for r in range(start):
                 new, _ = collect_round(config, maps, graphs, plans, policy, r, betas(lc.gamma, r)[r], progress)
-                write_dataset(data_path, new, sha256_json(config.section("learn")), {}, dataset_attrs(config), append=r > 0,
-                              input_sha256={"maps": maps_sha})
+                store(new, append=r > 0)
                 data += new
         say(f"resuming after round {ck['round']} ({len(data)} dataset episodes)")
     schedule = betas(lc.gamma, rounds)
@@ -380,8 +383,7 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
         beta = schedule[r]
         t0 = time.perf_counter()
         new, eps = collect_round(config, maps, graphs, plans, policy, r, beta, progress)
-        write_dataset(data_path, new, sha256_json(config.section("learn")), {}, dataset_attrs(config),
-                      append=r > 0 or data_path.exists(), input_sha256={"maps": maps_sha})
+        store(new, append=r > 0 or data_path.exists())
         data += new
         t1 = time.perf_counter()
         rng = np.random.default_rng([lc.seed, r])
@@ -444,12 +446,12 @@ def plot_log(log_path: Path, png: Path) -> None:
     ys = [l for r in rows for l in r["epoch_losses"]]
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot(np.arange(1, len(ys) + 1), ys, lw=1.2)
-    for end in np.cumsum([len(r["epoch_losses"]) for r in rows])[:-1]:
+    ends = np.cumsum([len(r["epoch_losses"]) for r in rows])
+    for end in ends[:-1]:
         ax.axvline(end + 0.5, color="0.85", lw=0.6)
     ax.set_xlabel("epoch (grey lines: DAgger rounds)")
     ax.set_ylabel("loss (Eq. 3, mean)")
     ax.set_yscale("log")
-    ends = np.cumsum([len(r["epoch_losses"]) for r in rows])
     val = [(e, r) for e, r in zip(ends, rows) if "val_success_rate" in r]
     if val:
         right = ax.twinx()
