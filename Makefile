@@ -10,7 +10,6 @@ STAMP := $(VENV)/.installed
 SETS := train test irregular movingai
 ROLL_SETS := test irregular
 EVAL_SETS := train test irregular
-DL_SWEEP ?= 100 200 400 700
 NSHARDS ?= 2
 SHARD_IDS := $(shell seq 0 $$(($(NSHARDS) - 1)))
 MOVINGAI := $(sort $(wildcard tests/fixtures/*.map))
@@ -88,12 +87,12 @@ $(DATA)/rollouts/%-gnn.h5: $(DATA)/model/checkpoint.pt $(DATA)/maps/%.h5 $(DATA)
 $(DATA)/eval/%/metrics.json: $(DATA)/model/checkpoint.pt $(DATA)/maps/%.h5 $(DATA)/routers/%.h5 ## GNN vs expert vs greedy on maps set % (SR / RR / TO)
 	$(GNNNAV) evaluate --config $(CONFIG) --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --out $(@D)
 
-$(DATA)/eval/dl%/metrics.json: $(DATA)/model/checkpoint.pt $(DATA)/maps/test.h5 $(DATA)/routers/test.h5 ## Test set with the GNN's communication range d_l = % (Fig. 6)
-	$(GNNNAV) evaluate --config $(CONFIG) --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --comm-range $* --out $(@D)
+$(DATA)/eval/sweep/sweep.json: $(DATA)/model/checkpoint.pt $(DATA)/maps/test.h5 $(DATA)/routers/test.h5 ## Test set at every d_l of evaluate.comm_ranges (Fig. 6)
+	$(GNNNAV) evaluate --config $(CONFIG) --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --sweep --out $(@D)
 
-$(DATA)/report/report.md: $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/metrics.json) $(foreach d,$(DL_SWEEP),$(DATA)/eval/dl$(d)/metrics.json) ## Markdown report: Tables III-V beside the paper's, d_l sweep, plots, GIFs
+$(DATA)/report/report.md: $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/metrics.json) $(DATA)/eval/sweep/sweep.json ## Markdown report: Tables III-V beside the paper's, d_l sweep, plots, GIFs
 	$(GNNNAV) report --config $(CONFIG) --eval seen=$(DATA)/eval/train --eval unseen=$(DATA)/eval/test --eval irregular=$(DATA)/eval/irregular \
-	  $(foreach d,$(DL_SWEEP),--sweep $(DATA)/eval/dl$(d)) --out $(@D)
+	  --sweep $(DATA)/eval/sweep --out $(@D)
 
 $(DATA)/metrics/%.json: $(DATA)/rollouts/%.h5 ## SR / RR / path length / collisions of rollouts %
 	$(GNNNAV) metrics $< --out $@

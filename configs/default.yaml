@@ -32,3 +32,9 @@ learn:
   batch: 8               # 2.2x the samples/s of batch 2 on one core
   ema_decay: 0.0        # a one-minute run is too short for a weight average to help (RR 0.51 with 0.999, 0.60 without)
   val_episodes: 20       # GNN alone on unseen instances after every round (train_log.jsonl, best.pt)
+evaluate:
+  robots: [5]
+  episodes: 20
+  seed: 0
+  comm_ranges: [100, 200, 400, 700]   # d_l values of `gnnnav evaluate --sweep` (Fig. 6)
+  sweep_robots: [5]

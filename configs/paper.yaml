@@ -35,3 +35,9 @@ learn:
   batch: 2
   ema_decay: 0.999      # rollouts, validation and best.pt use the weights' moving average
   val_episodes: 50       # GNN alone on unseen instances after every round (train_log.jsonl, best.pt)
+evaluate:                # Tables III-V and Fig. 6 (section VII)
+  robots: [3, 5, 7, 9, 11, 13, 15]
+  episodes: 100
+  seed: 7
+  comm_ranges: [100, 200, 400, 700]
+  sweep_robots: [5]

@@ -21,41 +21,67 @@ def evaluate(
     maps_path: Path = typer.Option(..., "--maps", help="Maps file (.h5)."),
     routers_path: Path = typer.Option(..., "--routers", help="Routers file of those maps (.h5)."),
     out: Path = typer.Option(..., "--out", help="Folder: gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt."),
-    robots: Optional[str] = typer.Option(None, "--robots", help="Robot counts, e.g. 3,5,7 (default: expert.robots)."),
-    episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per robot count (default: expert.episodes)."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: expert.seed)."),
+    robots: Optional[str] = typer.Option(None, "--robots", help="Robot counts, e.g. 3,5,7 (default: evaluate.robots, "
+                                         "with --sweep evaluate.sweep_robots)."),
+    episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per robot count (default: evaluate.episodes)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: evaluate.seed)."),
     horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode (default: scenario.horizon_eval, 600)."),
     shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
     comm_range: Optional[float] = typer.Option(None, "--comm-range", help="d_l for the GNN's communication graph "
-                                               "(default: scenario.comm_range); sweep it for Fig. 6."),
+                                               "(default: scenario.comm_range)."),
+    sweep: bool = typer.Option(False, "--sweep", help="Fig. 6: one evaluation per d_l in evaluate.comm_ranges, "
+                               "in OUT/dl<d_l>/, listed in OUT/sweep.json."),
     config_path: Path = ConfigOpt,
 ):
     """Roll out the GNN, the expert and the greedy baseline on the same seeded instances; SR / RR / TO per robot count."""
     import torch
 
-    from stages import evaluate as ev
     from stages import learn
-    from stages import rollout as ro
 
     cfg = config(config_path)
     if out.exists() and not out.is_dir():
         raise GnnnavError(f"--out {out}: expected a folder")
-    counts, n_ep, seed, horizon, sh = run_options(cfg, robots, episodes, seed, horizon, cfg.scenario.horizon_eval, shard)
-    if comm_range is not None:
-        if comm_range < 0:
-            raise GnnnavError(f"--comm-range: expected 0 or more, got {comm_range}")
-        cfg.scenario.comm_range = comm_range  # only the GNN reads it: the expert is centralized, greedy silent
+    ec = cfg.evaluate
+    if sweep and (comm_range is not None or shard is not None):
+        raise GnnnavError("--sweep runs every evaluate.comm_ranges value whole; for shards run --comm-range D --shard i/n per value")
+    if robots is None and sweep:
+        robots = ",".join(map(str, ec.sweep_robots))
+    counts, n_ep, seed, horizon, sh = run_options(cfg, robots, episodes, seed, horizon, cfg.scenario.horizon_eval, shard, ec)
+    ranges = ec.comm_ranges if sweep else [cfg.scenario.comm_range if comm_range is None else comm_range]
+    for d in ranges:
+        if d < 0:
+            raise GnnnavError(f"{'evaluate.comm_ranges' if sweep else '--comm-range'}: expected 0 or more, got {d:g}")
     torch.set_num_threads(cfg.learn.threads)
     model = learn.model_from_checkpoint(learn.load_checkpoint(checkpoint))
     model.eval()
     maps = read_maps(maps_path)
     graphs = read_routers(routers_path)
+    inputs = {"maps": str(maps_path), "routers": str(routers_path), "checkpoint": str(checkpoint)}
+    hashes = {"maps": sha256_file(maps_path), "routers": sha256_file(routers_path), "checkpoint": sha256_file(checkpoint)}
+    if not sweep:
+        evaluate_one(cfg, model, maps, graphs, counts, n_ep, seed, horizon, shard, sh, out, inputs, hashes)
+        return
+    folders = []
+    for d in ranges:
+        folder = out / f"dl{d:g}"
+        cfg.scenario.comm_range = d  # only the GNN reads it: the expert is centralized, greedy silent
+        typer.echo(f"== d_l = {d:g}")
+        evaluate_one(cfg, model, maps, graphs, counts, n_ep, seed, horizon, None, None, folder, inputs, hashes)
+        folders.append(folder.name)
+    atomic_write_text(out / "sweep.json", json.dumps({"schema": "gnnnav/sweep", "schema_version": 1, "comm_ranges": ranges,
+                                                       "folders": folders}, indent=1) + "\n")
+    typer.echo(f"wrote {out}/sweep.json")
+
+
+def evaluate_one(cfg, model, maps, graphs, counts, n_ep, seed, horizon, shard, sh, out: Path, inputs, hashes) -> None:
+    """One evaluation folder at ``cfg.scenario.comm_range``."""
+    from stages import evaluate as ev
+    from stages import rollout as ro
+
     ids = ro.shard_episodes(n_ep, sh)
     runs = ev.run(cfg, maps, graphs, model, counts, ids, seed, horizon, progress)
     result = ev.compare(runs)
     out.mkdir(parents=True, exist_ok=True)
-    inputs = {"maps": str(maps_path), "routers": str(routers_path), "checkpoint": str(checkpoint)}
-    hashes = {"maps": sha256_file(maps_path), "routers": sha256_file(routers_path), "checkpoint": sha256_file(checkpoint)}
     run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1"}
     for name, eps in runs.items():
         effective = cfg.section("expert") | {"scenario": cfg.section("scenario")["scenario"], "horizon": horizon, "policy": name}
@@ -107,6 +133,24 @@ def merge(
     write_summary(out, summary, ev.compare(runs))
 
 
+def sweep_folders(paths: list[Path]) -> list[Path]:
+    """Evaluation folders of ``--sweep``: a folder with sweep.json stands for the folders it lists."""
+    folders = []
+    for p in paths:
+        listing = p / "sweep.json"
+        if not listing.exists():
+            folders.append(p)
+            continue
+        try:
+            s = json.loads(listing.read_text())
+        except json.JSONDecodeError as e:
+            raise GnnnavError(f"{listing}: not JSON ({e.msg} at line {e.lineno})") from None
+        if s.get("schema") != "gnnnav/sweep" or s.get("schema_version") != 1 or not isinstance(s.get("folders"), list):
+            raise GnnnavError(f"{listing}: expected schema gnnnav/sweep v1; regenerate it with gnnnav evaluate --sweep")
+        folders += [p / f for f in s["folders"]]
+    return folders
+
+
 def read_evaluation(folder: Path) -> dict:
     """metrics.json of a gnnnav evaluate folder, checked."""
     path = folder / "metrics.json"
@@ -126,7 +170,8 @@ def report(
     evals: list[str] = typer.Option(..., "--eval", help="LABEL=DIR of a gnnnav evaluate folder (repeatable); "
                                     "labels seen / unseen / irregular sit beside the paper's Tables III / IV / V."),
     out: Path = typer.Option(..., "--out", help="Report folder: report.md, metrics.png, GIFs."),
-    sweep: Optional[list[Path]] = typer.Option(None, "--sweep", help="Evaluate folders that differ only in --comm-range (repeatable): SR vs d_l."),
+    sweep: Optional[list[Path]] = typer.Option(None, "--sweep", help="A gnnnav evaluate --sweep folder, or evaluate folders "
+                                               "that differ only in --comm-range (repeatable): SR vs d_l."),
     gifs: bool = typer.Option(True, "--gifs/--no-gifs", help="Animate one GNN success and one failure per scenario."),
     title: str = typer.Option("gnnnav evaluation report", "--title", help="Report title."),
     config_path: Path = ConfigOpt,
@@ -145,7 +190,7 @@ def report(
         if not sep or not label or not folder:
             raise GnnnavError(f"--eval: expected LABEL=DIR such as unseen=data/eval/test, got '{item}'")
         summaries[label], dirs[label] = read_evaluation(Path(folder)), Path(folder)
-    swept = [read_evaluation(f) for f in sweep or []]
+    swept = [read_evaluation(f) for f in sweep_folders(sweep or [])]
     out.mkdir(parents=True, exist_ok=True)
     if swept:
         atomic_write_bytes(out / "sweep.png", rp.sweep_plot(swept))

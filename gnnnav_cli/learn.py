@@ -139,11 +139,13 @@ def rollout(
     run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard)
 
 
-def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shard):
-    """The rollout overrides with their config defaults, checked: (counts, episodes, seed, horizon, shard)."""
-    counts = parse_robots(robots, cfg.expert.robots)
-    n_ep = cfg.expert.episodes if episodes is None else episodes
-    seed = cfg.expert.seed if seed is None else seed
+def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shard, defaults=None):
+    """The rollout overrides with their config defaults (``defaults``: a section with robots,
+    episodes and seed; the expert's unless given), checked: (counts, episodes, seed, horizon, shard)."""
+    defaults = cfg.expert if defaults is None else defaults
+    counts = parse_robots(robots, defaults.robots)
+    n_ep = defaults.episodes if episodes is None else episodes
+    seed = defaults.seed if seed is None else seed
     horizon = default_horizon if horizon is None else horizon
     if n_ep < 1:
         raise GnnnavError(f"--episodes: expected a positive number, got {n_ep}")

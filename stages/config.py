@@ -131,6 +131,7 @@ class LearnConfig:
     layers: int = 2  # depth of N_a and N_r
     head_layers: int = 2  # depth of N_u
     head: Literal["pointer", "mlp"] = "pointer"  # how N_u names the waypoint (stages/gnn.py)
+    aggregate: Literal["sum", "sum+max"] = "sum"  # Eq. 2 sums the messages; sum+max also keeps their element-wise max
     passes: int = 1  # message exchanges per communication round (paper: 1)
     warmup_passes: int = 6  # exchanges before the first move, so target news reaches robots first
     position_scale: float = 100.0  # relative positions enter the blocks divided by this
@@ -143,10 +144,21 @@ class LearnConfig:
     pretrain_epochs: int = 5  # epochs of the supervised pre-training (round 0); the paper uses E
     lr: float = 1e-3
     batch: int = 2  # environments per gradient step (small: many steps per epoch)
-    threads: int = 2  # torch intra-op threads
+    threads: int = 1  # torch intra-op threads: more than the free cores stalls it (README, where the time goes)
     ema_decay: float = 0.999  # rollouts, validation and the shipped policy use this moving average of the weights; 0: the raw weights
     val_episodes: int = 50  # after every round, the GNN alone on this many unseen instances of the training maps; best.pt keeps the best
     seed: int = 0
+
+
+@dataclass
+class EvaluateConfig:
+    """Scenarios of `gnnnav evaluate` (Tables III-V: robot counts; Fig. 6: the d_l sweep of `--sweep`)."""
+
+    robots: list[int] = field(default_factory=lambda: [3, 5, 7, 9, 11, 13, 15])  # --robots
+    episodes: int = 100  # per robot count (--episodes)
+    seed: int = 7  # instance seed (--seed)
+    comm_ranges: list[float] = field(default_factory=lambda: [100.0, 200.0, 400.0, 700.0])  # d_l values of --sweep
+    sweep_robots: list[int] = field(default_factory=lambda: [5])  # robot counts of --sweep (the paper: 5)
 
 
 @dataclass
@@ -165,6 +177,7 @@ class Config:
     routers: RoutersConfig = field(default_factory=RoutersConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     learn: LearnConfig = field(default_factory=LearnConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
 
     def section(self, name: str) -> dict:

@@ -42,6 +42,11 @@ Two heads produce that waypoint (``learn.head``):
              missed targets by ~13 px against a reach tolerance of 10.
 Both only read the robot's own state and its incoming edges (decentralized).
 
+``learn.aggregate``: "sum" is Eq. 2; "sum+max" feeds the update a linear map of
+[sum; element-wise max] of the messages: a max keeps "the nearest free target is
+this way" from being averaged away among a router's many senders (measured in
+the README, section The learner).
+
 Shapes: batched graphs concatenate the nodes of many environments; edge_index
 (2, E) holds (source, destination) node indices into the concatenation.
 """
@@ -66,12 +71,13 @@ def mlp(sizes: list[int], out_act: nn.Module | None) -> nn.Sequential:
 class EntityConv(nn.Module):
     """One round of Eq. (2), laid out like PyG's MessagePassing: message / aggregate / update."""
 
-    def __init__(self, hidden: int, layers: int):
+    def __init__(self, hidden: int, layers: int, aggregate: str = "sum"):
         super().__init__()
-        self.hidden, self.layers = hidden, layers
+        self.hidden, self.layers, self.aggr = hidden, layers, aggregate
         sizes = [hidden + 5] + [hidden] * layers
         self.robot_block = mlp(sizes, None)  # N_a
         self.router_block = mlp(sizes, None)  # N_r (routers and targets)
+        self.combine = nn.Linear(2 * hidden, hidden) if aggregate == "sum+max" else None
         self.norm = nn.LayerNorm(hidden)
         self.reset_parameters()
 
@@ -88,7 +94,12 @@ class EntityConv(nn.Module):
         return out
 
     def aggregate(self, msg, dst, n_nodes):
-        return torch.zeros(n_nodes, self.hidden, dtype=msg.dtype).index_add_(0, dst, msg)
+        total = torch.zeros(n_nodes, self.hidden, dtype=msg.dtype).index_add_(0, dst, msg)
+        if self.combine is None:
+            return total
+        # Every node has its self edge, so no row of the max is left at the zero start.
+        top = torch.zeros_like(total).scatter_reduce(0, dst[:, None].expand(-1, self.hidden), msg, "amax", include_self=False)
+        return self.combine(torch.cat([total, top], dim=1))
 
     def update(self, agg):
         return torch.relu(self.norm(agg))
@@ -99,7 +110,7 @@ class EntityConv(nn.Module):
         return self.update(self.aggregate(self.message(h[src], rel, types[src], is_robot[src]), dst, len(h)))
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(hidden={self.hidden}, layers={self.layers}, blocks=N_a, N_r)"
+        return f"{type(self).__name__}(hidden={self.hidden}, layers={self.layers}, blocks=N_a, N_r, aggregate={self.aggr})"
 
 
 class PointerHead(nn.Module):
@@ -135,12 +146,13 @@ class NavGNN(nn.Module):
     """Shared-weight robot/router network: EntityConv per round, N_u head on robots."""
 
     def __init__(self, hidden: int = 64, layers: int = 2, head_layers: int = 2, passes: int = 1, position_scale: float = 100.0,
-                 sense_range: float = 0.0, warmup_passes: int = 1, head: str = "mlp", reach: float = 60.0):
+                 sense_range: float = 0.0, warmup_passes: int = 1, head: str = "mlp", reach: float = 60.0,
+                 aggregate: str = "sum"):
         super().__init__()
         self.hidden, self.passes, self.position_scale, self.sense_range = hidden, passes, position_scale, sense_range
         self.warmup_passes = warmup_passes  # exchanges before the first move (round 0)
         self.head_kind = head
-        self.conv = EntityConv(hidden, layers)
+        self.conv = EntityConv(hidden, layers, aggregate)
         if head == "pointer":
             self.head = PointerHead(hidden, head_layers, reach)
         else:

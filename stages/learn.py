@@ -258,11 +258,14 @@ def mixed_controller(model: NavGNN, beta: float):
 
 # --- checkpoints and the DAgger loop -------------------------------------
 
+PREDATED = {"aggregate": "sum"}  # learn keys that change the network, as checkpoints without them were built
+
+
 def new_model(config: Config) -> NavGNN:
     torch.manual_seed(config.learn.seed)
     lc = config.learn
     return NavGNN(lc.hidden, lc.layers, lc.head_layers, lc.passes, lc.position_scale, lc.sense_range, lc.warmup_passes, lc.head,
-                  label_reach(config))
+                  label_reach(config), lc.aggregate)
 
 
 def save_checkpoint(path: Path, model, optimizer, config: Config, dagger_round: int, beta: float, extra: dict | None = None) -> None:
@@ -295,7 +298,7 @@ def model_from_checkpoint(ck: dict) -> NavGNN:
     lc = c["learn"]
     reach = c["expert"]["speed"] * c["expert"]["dt"] * c["scenario"]["comm_interval"]  # label_reach of that config
     model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"],
-                   lc["warmup_passes"], lc.get("head", "mlp"), reach)  # older checkpoints predate learn.head
+                   lc["warmup_passes"], lc.get("head", "mlp"), reach, (PREDATED | lc)["aggregate"])  # older checkpoints predate these keys
     model.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))  # the policy: averaged weights where trained so
     return model
 
@@ -348,8 +351,9 @@ def dagger(config: Config, maps, graphs, plans: dict, out_dir: Path, rounds: int
     if ckpt.exists():
         ck = load_checkpoint(ckpt)
         # Threads change speed and validation only reports: neither changes the weights.
-        # Keys the checkpoint predates (ema_decay) take the current value from here on.
-        old_lc = ck["config"]["learn"]
+        # A key the checkpoint predates means what the code meant before it (PREDATED), or,
+        # for a training-only key such as ema_decay, takes the current value from here on.
+        old_lc = PREDATED | ck["config"]["learn"]
         same = lambda d: {k: v for k, v in d.items() if k not in ("threads", "val_episodes") and k in old_lc}
         if same(old_lc) != same(asdict(lc)):
             raise GnnnavError(f"{ckpt}: trained with other learn settings; use another --out or delete {out_dir}")

@@ -71,12 +71,13 @@ def test_greedy_heads_to_the_nearest_visible_target():
     assert np.all(u == 0)
 
 
-def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
+def two_maps_and_a_checkpoint(invoke, tmp_path) -> None:
+    """m.h5 (2 grid maps), r.h5 (their routers), c.pt (an untrained small GNN) in tmp_path."""
     import torch
 
     from stages import learn as L
     from stages import maps as M
-    from stages.artefacts import read_rollouts, write_maps
+    from stages.artefacts import write_maps
     from stages.config import Config
 
     c = Config()
@@ -85,6 +86,12 @@ def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
     assert invoke("routers", "build", "--maps", tmp_path / "m.h5", "--out", tmp_path / "r.h5").exit_code == 0
     model = L.new_model(c)
     L.save_checkpoint(tmp_path / "c.pt", model, torch.optim.Adam(model.parameters()), c, 0, 1.0)
+
+
+def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
+    from stages.artefacts import read_rollouts
+
+    two_maps_and_a_checkpoint(invoke, tmp_path)
     args = ["evaluate", "--checkpoint", tmp_path / "c.pt", "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5",
             "--robots", "3", "--episodes", "2", "--horizon", "40", "--out", tmp_path / "ev"]
     r = invoke(*args)
@@ -137,3 +144,29 @@ def test_report_tables_put_the_paper_beside_ours():
     assert "| TO | **GNN (ours)** | 2.429 |" in text
     md = markdown({"irregular": summary5}, "t", [], ["metrics.png"])
     assert "Table V" in md and "![metrics.png](metrics.png)" in md and "1/0/1" in md
+
+
+def test_cli_sweep_runs_the_configured_scenarios(invoke, tmp_path):
+    """evaluate.* supplies robots, episodes, seed and the d_l values; report reads the sweep folder."""
+    two_maps_and_a_checkpoint(invoke, tmp_path)
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("evaluate: {robots: [2], episodes: 1, seed: 4, comm_ranges: [0, 700], sweep_robots: [3]}\n")
+    base = ["evaluate", "--config", cfg, "--checkpoint", tmp_path / "c.pt", "--maps", tmp_path / "m.h5",
+            "--routers", tmp_path / "r.h5", "--horizon", "30"]
+    r = invoke(*base, "--out", tmp_path / "one")
+    assert r.exit_code == 0, r.output
+    one = json.loads((tmp_path / "one" / "metrics.json").read_text())
+    assert one["robots"] == [2] and one["seed"] == 4 and one["episodes_per_count"] == 1
+    r = invoke(*base, "--sweep", "--out", tmp_path / "sw")
+    assert r.exit_code == 0, r.output
+    listing = json.loads((tmp_path / "sw" / "sweep.json").read_text())
+    assert listing["folders"] == ["dl0", "dl700"]
+    runs = [json.loads((tmp_path / "sw" / f / "metrics.json").read_text()) for f in listing["folders"]]
+    assert [s["comm_range"] for s in runs] == [0.0, 700.0] and all(s["robots"] == [3] for s in runs)
+    assert runs[0]["policies"]["expert"] == runs[1]["policies"]["expert"]  # only the GNN hears over d_l
+    r = invoke("report", "--eval", f"unseen={tmp_path / 'one'}", "--sweep", tmp_path / "sw", "--no-gifs", "--out", tmp_path / "rep")
+    assert r.exit_code == 0, r.output
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "| 3 | 0 |" in md and "| 3 | 700 |" in md
+    r = invoke(*base, "--sweep", "--shard", "0/2", "--out", tmp_path / "bad")
+    assert r.exit_code == 2 and "--sweep" in r.output and not (tmp_path / "bad").exists()

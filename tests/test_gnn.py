@@ -79,6 +79,33 @@ def test_message_passing_on_four_nodes_by_hand():
     assert "hidden=2" in repr(conv)
 
 
+def test_sum_max_aggregation_by_hand():
+    """aggregate="sum+max": the update sees W [sum; element-wise max] of the incoming messages."""
+    conv = EntityConv(hidden=2, layers=1, aggregate="sum+max")
+    with torch.no_grad():
+        for block in (conv.robot_block, conv.router_block):
+            block[0].weight.zero_()
+            block[0].weight[0, 0] = 1.0  # message = (h_src[0], -h_src[0])
+            block[0].weight[1, 0] = -1.0
+            block[0].bias.zero_()
+        conv.combine.weight.copy_(torch.tensor([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]]))  # (sum[0], max[0])
+        conv.combine.bias.zero_()
+    h = torch.tensor([[1.0, 0], [3, 0], [-2, 0], [5, 0]])
+    pos = torch.zeros(4, 2)
+    types = torch.from_numpy(node_types(1, 2, np.array([False]), np.array([True])))
+    edges = torch.from_numpy(edges_of(1, 2, np.array([[0, 1]]), np.array([[True, False]]), np.array([[True, True]])))
+    got = conv(h, pos, types, torch.tensor([True, False, False, False]), edges, 70.0).detach().numpy()
+    senders = {0: [0, 1], 1: [1, 0, 2, 3], 2: [2, 1, 3], 3: [3, 1, 2]}
+    x = h[:, 0].numpy()
+
+    def update(a):
+        return np.maximum((a - a.mean()) / np.sqrt(a.var() + 1e-5), 0)
+
+    want = np.stack([update(np.array([x[senders[d]].sum(), x[senders[d]].max()])) for d in range(4)])
+    assert np.allclose(got, want, atol=1e-6)
+    assert "sum+max" in repr(conv)
+
+
 def test_pointer_head_on_four_nodes_by_hand():
     """Robot 0 hears itself, router 1 and target 3; equal scores average those senders and the free point."""
     head = PointerHead(hidden=2, head_layers=1, reach=60.0)

@@ -1,3 +1,5 @@
+import copy
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,7 @@ from stages import rollout as RO  # noqa: E402
 from stages import routers as R  # noqa: E402
 from stages.artefacts import read_dataset  # noqa: E402
 from stages.config import Config  # noqa: E402
+from stages.errors import GnnnavError  # noqa: E402
 from stages.expert import plan_map  # noqa: E402
 
 
@@ -191,6 +194,12 @@ def test_policy_is_the_moving_average_and_old_checkpoints_resume(small, tmp_path
     k = next(k for k in raw if k.endswith("weight"))
     assert 0.3 * (raw[k] - start[k]).norm() < (avg[k] - start[k]).norm() < (raw[k] - start[k]).norm()
     del ck["config"]["learn"]["ema_decay"]  # a checkpoint written before learn.ema_decay existed
+    del ck["config"]["learn"]["aggregate"]  # ... and before learn.aggregate: it was built with "sum"
     torch.save(ck, tmp_path / "checkpoint.pt")
+    assert L.model_from_checkpoint(ck).conv.aggr == "sum"
+    c2 = copy.deepcopy(c)
+    c2.learn.aggregate = "sum+max"
+    with pytest.raises(GnnnavError, match="other learn settings"):
+        L.dagger(c2, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
     L.dagger(c, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
     assert [r["round"] for r in L.read_log(tmp_path / "train_log.jsonl")] == [0, 1]
