@@ -25,12 +25,13 @@ expert:
 learn:
   robots: 5              # trained on 5 robots (Tables III-V)
   hidden: 64
-  pretrain_envs: 500     # D
+  aggregate: sum+max     # Eq. 2's sum plus the messages' element-wise max (stages/gnn.py)
+  pretrain_envs: 1500    # D; the paper's 500 (more expert data beat DAgger rounds here: README, The learner)
   dagger_envs: 10        # D'
   rounds: 100            # I
   gamma: 0.94
   epochs: 5              # E
-  pretrain_epochs: 5     # round 0 trains E epochs too
+  pretrain_epochs: 80    # round 0: the expert data alone, trained to convergence (the paper uses E)
   lr: 0.001
   batch: 2
   ema_decay: 0.999      # rollouts, validation and best.pt use the weights' moving average

@@ -43,9 +43,10 @@ Two heads produce that waypoint (``learn.head``):
 Both only read the robot's own state and its incoming edges (decentralized).
 
 ``learn.aggregate``: "sum" is Eq. 2; "sum+max" feeds the update a linear map of
-[sum; element-wise max] of the messages: a max keeps "the nearest free target is
-this way" from being averaged away among a router's many senders (measured in
-the README, section The learner).
+[sum; element-wise max] of the messages, so one sender's strong message (a free
+target two hops away, say) can stand out among a router's 10-30 senders instead
+of drowning in their sum. It was tried because lost robots, not crashes, fail
+episodes; the figures are in the README (The learner).
 
 Shapes: batched graphs concatenate the nodes of many environments; edge_index
 (2, E) holds (source, destination) node indices into the concatenation.
