@@ -87,10 +87,16 @@ def render(
 
 @app.command("inspect")
 @handle_errors
-def inspect(file: Path = typer.Argument(..., help="Any gnnnav artefact (.h5).")):
+def inspect(file: Path = typer.Argument(..., help="Any gnnnav artefact (.h5) or GNN checkpoint (.pt).")):
     """Show an artefact's schema, version, provenance and a summary of its contents."""
-    from stages.inspect import summarize
+    from stages.inspect import summarize, summarize_checkpoint
 
+    if file.suffix == ".pt":
+        rows = summarize_checkpoint(file)
+        typer.echo(f"{file}")
+        for label, value in rows:
+            typer.echo(f"  {label:<26} {value}")
+        return
     prov, rows = summarize(file)
     typer.echo(f"{file}")
     typer.echo(f"  {'schema':<26} {prov.get('schema')} v{prov.get('schema_version')}")

@@ -65,5 +65,26 @@ def summarize(path) -> tuple[dict, list[tuple[str, str]]]:
     return prov, rows
 
 
+def summarize_checkpoint(path) -> list[tuple[str, str]]:
+    """[(label, value), ...] for a checkpoint of ``gnnnav dagger`` / ``gnnnav train`` (.pt)."""
+    from stages.learn import PREDATED, load_checkpoint, model_from_checkpoint
+
+    ck = load_checkpoint(path)
+    lc = PREDATED | ck["config"]["learn"]
+    model = model_from_checkpoint(ck)
+    rows = [("kind", "GNN checkpoint (torch)"), ("gnnnav_version", str(ck.get("gnnnav_version", "(missing)"))),
+            ("round", f"{ck['round']} (beta {ck.get('beta', float('nan')):.3f})"),
+            ("network", f"hidden {lc['hidden']}, layers {lc['layers']}, head {lc.get('head', 'mlp')}, aggregate {lc['aggregate']}, "
+                        f"passes {lc['passes']}, {sum(p.numel() for p in model.parameters())} parameters"),
+            ("policy weights", "moving average (ema_decay {})".format(lc.get("ema_decay")) if "ema_state_dict" in ck else "raw"),
+            ("trained on", f"{lc['robots']} robots, D = {lc['pretrain_envs']}, D' = {lc['dagger_envs']}, "
+                           f"{lc.get('pretrain_epochs', lc['epochs'])} pre-training epochs, then {lc['epochs']} per round")]
+    if "val_success_rate" in ck:
+        rows.append(("validation", f"SR {ck['val_success_rate']:.2f} / RR {ck['val_reach_rate']:.2f}"))
+    if ck.get("maps_sha256"):
+        rows.append(("maps_sha256", str(ck["maps_sha256"])[:12]))
+    return rows
+
+
 def _ids(ids: list[str]) -> str:
     return ", ".join(ids) if len(ids) <= 6 else f"{ids[0]} ... {ids[-1]}"

@@ -203,3 +203,15 @@ def test_policy_is_the_moving_average_and_old_checkpoints_resume(small, tmp_path
         L.dagger(c2, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
     L.dagger(c, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
     assert [r["round"] for r in L.read_log(tmp_path / "train_log.jsonl")] == [0, 1]
+
+
+def test_cli_inspect_summarizes_a_checkpoint(small, tmp_path, invoke):
+    c, ms, gs, plans = small
+    L.dagger(c, ms, gs, plans, tmp_path, 0, lambda it, n, d: it, lambda s: None)
+    r = invoke("inspect", tmp_path / "checkpoint.pt")
+    assert r.exit_code == 0, r.output
+    assert "round                      0 (beta 1.000)" in r.output and f"aggregate {c.learn.aggregate}" in r.output
+    assert f"D = {c.learn.pretrain_envs}" in r.output
+    assert "validation                 SR" in invoke("inspect", tmp_path / "best.pt").output  # best.pt keeps its figures
+    r = invoke("inspect", tmp_path / "missing.pt")
+    assert r.exit_code == 2 and "no such checkpoint" in r.output and "missing.pt\n" not in r.output
