@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, config, handle_errors, progress
+from gnnnav_cli.common import ConfigOpt, config, handle_errors, parse_shard, progress
 from gnnnav_cli.learn import run_options
 from stages.artefacts import atomic_write_text, read_maps, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.errors import GnnnavError
@@ -46,7 +46,7 @@ def evaluate(
         raise GnnnavError("--sweep runs every evaluate.comm_ranges value whole; for shards run --comm-range D --shard i/n per value")
     if robots is None and sweep:
         robots = ",".join(map(str, ec.sweep_robots))
-    counts, n_ep, seed, horizon, sh = run_options(cfg, robots, episodes, seed, horizon, cfg.scenario.horizon_eval, shard, ec)
+    counts, n_ep, seed, horizon, _ = run_options(cfg, robots, episodes, seed, horizon, cfg.scenario.horizon_eval, shard, ec)
     ranges = ec.comm_ranges if sweep else [cfg.scenario.comm_range if comm_range is None else comm_range]
     for d in ranges:
         if d < 0:
@@ -58,27 +58,26 @@ def evaluate(
     graphs = read_routers(routers_path)
     inputs = {"maps": str(maps_path), "routers": str(routers_path), "checkpoint": str(checkpoint)}
     hashes = {"maps": sha256_file(maps_path), "routers": sha256_file(routers_path), "checkpoint": sha256_file(checkpoint)}
-    if not sweep:
-        evaluate_one(cfg, model, maps, graphs, counts, n_ep, seed, horizon, shard, sh, out, inputs, hashes)
-        return
     folders = []
     for d in ranges:
-        folder = out / f"dl{d:g}"
         cfg.scenario.comm_range = d  # only the GNN reads it: the expert is centralized, greedy silent
-        typer.echo(f"== d_l = {d:g}")
-        evaluate_one(cfg, model, maps, graphs, counts, n_ep, seed, horizon, None, None, folder, inputs, hashes)
+        folder = out / f"dl{d:g}" if sweep else out
+        if sweep:
+            typer.echo(f"== d_l = {d:g}")
+        evaluate_one(cfg, model, maps, graphs, counts, n_ep, seed, horizon, shard, folder, inputs, hashes)
         folders.append(folder.name)
-    atomic_write_text(out / "sweep.json", json.dumps({"schema": "gnnnav/sweep", "schema_version": 1, "comm_ranges": ranges,
-                                                       "folders": folders}, indent=1) + "\n")
-    typer.echo(f"wrote {out}/sweep.json")
+    if sweep:
+        atomic_write_text(out / "sweep.json", json.dumps({"schema": "gnnnav/sweep", "schema_version": 1, "comm_ranges": ranges,
+                                                           "folders": folders}, indent=1) + "\n")
+        typer.echo(f"wrote {out}/sweep.json")
 
 
-def evaluate_one(cfg, model, maps, graphs, counts, n_ep, seed, horizon, shard, sh, out: Path, inputs, hashes) -> None:
+def evaluate_one(cfg, model, maps, graphs, counts, n_ep, seed, horizon, shard, out: Path, inputs, hashes) -> None:
     """One evaluation folder at ``cfg.scenario.comm_range``."""
     from stages import evaluate as ev
     from stages import rollout as ro
 
-    ids = ro.shard_episodes(n_ep, sh)
+    ids = ro.shard_episodes(n_ep, parse_shard(shard))
     runs = ev.run(cfg, maps, graphs, model, counts, ids, seed, horizon, progress)
     result = ev.compare(runs)
     out.mkdir(parents=True, exist_ok=True)

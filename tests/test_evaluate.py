@@ -164,6 +164,10 @@ def test_cli_sweep_runs_the_configured_scenarios(invoke, tmp_path):
     runs = [json.loads((tmp_path / "sw" / f / "metrics.json").read_text()) for f in listing["folders"]]
     assert [s["comm_range"] for s in runs] == [0.0, 700.0] and all(s["robots"] == [3] for s in runs)
     assert runs[0]["policies"]["expert"] == runs[1]["policies"]["expert"]  # only the GNN hears over d_l
+    r = invoke(*base, "--robots", "3", "--comm-range", "0", "--out", tmp_path / "d0")  # one d_l alone: the sweep's folder
+    assert r.exit_code == 0, r.output
+    alone = json.loads((tmp_path / "d0" / "metrics.json").read_text())
+    assert alone["comm_range"] == 0.0 and alone["policies"] == runs[0]["policies"]
     r = invoke("report", "--eval", f"unseen={tmp_path / 'one'}", "--sweep", tmp_path / "sw", "--no-gifs", "--out", tmp_path / "rep")
     assert r.exit_code == 0, r.output
     md = (tmp_path / "rep" / "report.md").read_text()
