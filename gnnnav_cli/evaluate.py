@@ -136,16 +136,12 @@ def sweep_folders(paths: list[Path]) -> list[Path]:
     """Evaluation folders of ``--sweep``: a folder with sweep.json stands for the folders it lists."""
     folders = []
     for p in paths:
-        listing = p / "sweep.json"
-        if not listing.exists():
+        if not (p / "sweep.json").exists():
             folders.append(p)
             continue
-        try:
-            s = json.loads(listing.read_text())
-        except json.JSONDecodeError as e:
-            raise GnnnavError(f"{listing}: not JSON ({e.msg} at line {e.lineno})") from None
-        if s.get("schema") != "gnnnav/sweep" or s.get("schema_version") != 1 or not isinstance(s.get("folders"), list):
-            raise GnnnavError(f"{listing}: expected schema gnnnav/sweep v1; regenerate it with gnnnav evaluate --sweep")
+        s = read_summary(p / "sweep.json", "gnnnav/sweep", "gnnnav evaluate --sweep")
+        if not isinstance(s.get("folders"), list):
+            raise GnnnavError(f"{p / 'sweep.json'}: no list 'folders'; regenerate it with gnnnav evaluate --sweep")
         folders += [p / f for f in s["folders"]]
     return folders
 
@@ -155,12 +151,17 @@ def read_evaluation(folder: Path) -> dict:
     path = folder / "metrics.json"
     if not path.exists():
         raise GnnnavError(f"{folder}: no metrics.json; run gnnnav evaluate --out {folder} first")
+    return read_summary(path, "gnnnav/evaluation", "gnnnav evaluate")
+
+
+def read_summary(path: Path, schema: str, command: str) -> dict:
+    """A JSON summary of ``schema`` v1; the error names ``command``, which regenerates it."""
     try:
         s = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise GnnnavError(f"{path}: not JSON ({e.msg} at line {e.lineno})") from None
-    if s.get("schema") != "gnnnav/evaluation" or s.get("schema_version") != 1:
-        raise GnnnavError(f"{path}: expected schema gnnnav/evaluation v1; regenerate it with gnnnav evaluate")
+    if not isinstance(s, dict) or s.get("schema") != schema or s.get("schema_version") != 1:
+        raise GnnnavError(f"{path}: expected schema {schema} v1; regenerate it with {command}")
     return s
 
 

@@ -93,16 +93,13 @@ def inspect(file: Path = typer.Argument(..., help="Any gnnnav artefact (.h5) or 
 
     if file.suffix == ".pt":
         rows = summarize_checkpoint(file)
-        typer.echo(f"{file}")
-        for label, value in rows:
-            typer.echo(f"  {label:<26} {value}")
-        return
-    prov, rows = summarize(file)
+    else:
+        prov, rows = summarize(file)
+        inputs = prov.get("inputs") or {}
+        rows = [("schema", f"{prov.get('schema')} v{prov.get('schema_version')}"),
+                ("gnnnav_version", prov.get("gnnnav_version", "(missing)")),
+                ("config_sha256", prov.get("config_sha256", "(missing)")),
+                ("inputs", ", ".join(f"{k}={v[:12]}" for k, v in inputs.items()) if inputs else "(none)")] + rows
     typer.echo(f"{file}")
-    typer.echo(f"  {'schema':<26} {prov.get('schema')} v{prov.get('schema_version')}")
-    typer.echo(f"  {'gnnnav_version':<26} {prov.get('gnnnav_version', '(missing)')}")
-    typer.echo(f"  {'config_sha256':<26} {prov.get('config_sha256', '(missing)')}")
-    inputs = prov.get("inputs") or {}
-    typer.echo(f"  {'inputs':<26} " + (", ".join(f"{k}={v[:12]}" for k, v in inputs.items()) if inputs else "(none)"))
     for label, value in rows:
         typer.echo(f"  {label:<26} {value}")

@@ -74,7 +74,7 @@ def summarize_checkpoint(path) -> list[tuple[str, str]]:
     model = model_from_checkpoint(ck)
     rows = [("kind", "GNN checkpoint (torch)"), ("gnnnav_version", str(ck.get("gnnnav_version", "(missing)"))),
             ("round", f"{ck['round']} (beta {ck.get('beta', float('nan')):.3f})"),
-            ("network", f"hidden {lc['hidden']}, layers {lc['layers']}, head {lc.get('head', 'mlp')}, aggregate {lc['aggregate']}, "
+            ("network", f"hidden {lc['hidden']}, layers {lc['layers']}, head {lc['head']}, aggregate {lc['aggregate']}, "
                         f"passes {lc['passes']}, {sum(p.numel() for p in model.parameters())} parameters"),
             ("policy weights", "moving average (ema_decay {})".format(lc.get("ema_decay")) if "ema_state_dict" in ck else "raw"),
             ("trained on", f"{lc['robots']} robots, D = {lc['pretrain_envs']}, D' = {lc['dagger_envs']}, "

@@ -258,7 +258,7 @@ def mixed_controller(model: NavGNN, beta: float):
 
 # --- checkpoints and the DAgger loop -------------------------------------
 
-PREDATED = {"aggregate": "sum"}  # learn keys that change the network, as checkpoints without them were built
+PREDATED = {"head": "mlp", "aggregate": "sum"}  # learn keys that change the network, as checkpoints without them were built
 
 
 def new_model(config: Config) -> NavGNN:
@@ -295,10 +295,10 @@ def load_checkpoint(path: Path) -> dict:
 
 def model_from_checkpoint(ck: dict) -> NavGNN:
     c = ck["config"]
-    lc = c["learn"]
+    lc = PREDATED | c["learn"]
     reach = c["expert"]["speed"] * c["expert"]["dt"] * c["scenario"]["comm_interval"]  # label_reach of that config
     model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"],
-                   lc["warmup_passes"], lc.get("head", "mlp"), reach, (PREDATED | lc)["aggregate"])  # older checkpoints predate these keys
+                   lc["warmup_passes"], lc["head"], reach, lc["aggregate"])
     model.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))  # the policy: averaged weights where trained so
     return model
 
