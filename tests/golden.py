@@ -1,0 +1,156 @@
+"""Golden artefacts: the pipeline's outputs on small fixed inputs, reduced to content digests.
+
+The architecture redesign (issue 9) must not change behaviour. ``build`` runs the
+commands of the pipeline on a tiny config through the CLI, ``digests`` reduces
+every artefact to sha256 digests of its content (datasets: dtype, shape and bytes;
+attributes: their values), leaving out the provenance stamp (``config_sha256``,
+``inputs``, ``gnnnav_version``), which legitimately changes when config sections
+move. ``tests/fixtures/golden.json`` holds the digests recorded on the code before
+the redesign; ``tests/test_golden.py`` compares.
+
+Record anew (only when a behaviour change is intended and explained in the commit):
+``python -m tests.golden --write``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN = ROOT / "tests" / "fixtures" / "golden.json"
+CHECKPOINT = ROOT / "models" / "point-paper.pt"
+STAMP = {"config_sha256", "inputs", "gnnnav_version"}
+CONFIG = """\
+seed: 0
+maps:
+  sets:
+    train: {kind: grid, count: 2, seed: 11}
+    test: {kind: irregular, count: 1, seed: 12}
+learn:
+  robots: 3
+  hidden: 16
+  pretrain_envs: 4
+  dagger_envs: 2
+  rounds: 1
+  epochs: 1
+  pretrain_epochs: 1
+  batch: 2
+  val_episodes: 2
+"""
+
+
+def _value(v) -> str:
+    if isinstance(v, bytes):
+        v = v.decode()
+    if isinstance(v, np.ndarray):
+        return f"{v.dtype}{v.shape}{v.tobytes().hex()}"
+    if isinstance(v, np.generic):
+        v = v.item()
+    return repr(v)
+
+
+def h5_digest(path: Path) -> dict[str, str]:
+    """One digest per top-level group member (a map, an episode), plus the root attributes."""
+    import h5py
+
+    out = {}
+    with h5py.File(path, "r") as f:
+        out["attrs"] = hashlib.sha256(repr(sorted((k, _value(v)) for k, v in f.attrs.items() if k not in STAMP)).encode()).hexdigest()
+        for top in f:
+            for name, g in f[top].items():
+                h = hashlib.sha256()
+
+                def visit(sub, obj):
+                    h.update(sub.encode())
+                    h.update(repr(sorted((k, _value(v)) for k, v in obj.attrs.items())).encode())
+                    if isinstance(obj, h5py.Dataset):
+                        h.update(_value(obj[()]).encode())
+
+                visit("", g)
+                g.visititems(visit) if isinstance(g, h5py.Group) else None
+                out[f"{top}/{name}"] = h.hexdigest()
+    return out
+
+
+def state_digest(path: Path) -> str:
+    """The weights (and averaged weights) of a checkpoint: what training produced, not how it was stamped."""
+    import torch
+
+    ck = torch.load(path, weights_only=True, map_location="cpu")
+    h = hashlib.sha256()
+    for key in ("state_dict", "ema_state_dict"):
+        for name, t in sorted(ck.get(key, {}).items()):
+            h.update(f"{key}/{name}".encode())
+            h.update(t.numpy().tobytes())
+    h.update(repr(ck["round"]).encode())
+    return h.hexdigest()
+
+
+def build(work: Path) -> dict[str, dict | str]:
+    """Run the pipeline's commands in ``work``; their digests by artefact name."""
+    from typer.testing import CliRunner
+
+    from gnnnav_cli.main import app
+
+    cfg = work / "golden.yaml"
+    cfg.write_text(CONFIG)
+    runner = CliRunner()
+
+    def gnnnav(*args):
+        r = runner.invoke(app, [str(a) for a in args] + ["--config", str(cfg)])
+        if r.exit_code != 0:
+            raise RuntimeError(f"gnnnav {' '.join(map(str, args))} failed ({r.exit_code}): {r.output}{r.exception!r}")
+
+    d = work
+    run = ["--robots", "3,5", "--episodes", "3", "--seed", "4", "--horizon", "300"]
+    for s in ("train", "test"):
+        gnnnav("maps", "generate", "--set", s, "--out", d / f"maps-{s}.h5")
+        gnnnav("routers", "build", "--maps", d / f"maps-{s}.h5", "--out", d / f"routers-{s}.h5")
+    m, r = d / "maps-test.h5", d / "routers-test.h5"
+    gnnnav("expert", "rollout", "--maps", m, "--routers", r, "--out", d / "expert.h5", *run)
+    gnnnav("rollout", "--policy", "gnn", "--checkpoint", CHECKPOINT, "--maps", m, "--routers", r, "--out", d / "gnn.h5", *run)
+    gnnnav("rollout", "--policy", "greedy", "--maps", m, "--routers", r, "--out", d / "greedy.h5", *run)
+    gnnnav("dataset", "build", "--rollouts", d / "expert.h5", "--maps", m, "--routers", r, "--out", d / "dataset.h5")
+    gnnnav("dagger", "--maps", d / "maps-train.h5", "--routers", d / "routers-train.h5", "--out", d / "model")
+    gnnnav("evaluate", "--checkpoint", d / "model" / "checkpoint.pt", "--maps", m, "--routers", r, "--out", d / "eval",
+           "--robots", "3", "--episodes", "2", "--seed", "1", "--horizon", "200")
+    out: dict[str, dict | str] = {}
+    for name in ("maps-train", "maps-test", "routers-train", "routers-test", "expert", "gnn", "greedy", "dataset"):
+        out[name] = h5_digest(d / f"{name}.h5")
+    out["dagger/dataset"] = h5_digest(d / "model" / "dataset.h5")
+    out["dagger/checkpoint"] = state_digest(d / "model" / "checkpoint.pt")
+    for p in ("gnn", "expert", "greedy"):
+        out[f"eval/{p}"] = h5_digest(d / "eval" / f"{p}.h5")
+    metrics = json.loads((d / "eval" / "metrics.json").read_text())
+    out["eval/metrics"] = hashlib.sha256(json.dumps(metrics["policies"], sort_keys=True).encode()).hexdigest()
+    return out
+
+
+def differences(got: dict, want: dict) -> list[str]:
+    """Names of the artefact parts whose digests differ (or that one side lacks)."""
+    bad = []
+    for name in sorted(set(got) | set(want)):
+        a, b = got.get(name), want.get(name)
+        if isinstance(a, dict) and isinstance(b, dict):
+            bad += [f"{name}:{k}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+        elif a != b:
+            bad.append(name)
+    return bad
+
+
+if __name__ == "__main__":
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        digests = build(Path(tmp))
+    if "--write" in sys.argv:
+        GOLDEN.write_text(json.dumps(digests, indent=1, sort_keys=True) + "\n")
+        print(f"wrote {GOLDEN}")
+    else:
+        diff = differences(digests, json.loads(GOLDEN.read_text()))
+        print("identical" if not diff else "differ: " + ", ".join(diff))
