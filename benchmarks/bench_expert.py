@@ -3,7 +3,7 @@
 All in one process, one thread, on the paper's 700 x 700 grid scenes:
 * full expert: `rollout.run` (instance sampling, Graph-CAPT visibility + graph
   distances + Hungarian every step, ORCA, integration, collision accounting),
-  environments batched `expert.batch` at a time;
+  environments batched `sim.batch` at a time;
 * ORCA alone: `orca.compute_velocities` on a batch of environments;
 * RVO2 2.0.3 through pyrvo: one environment, the same obstacles, `do_step` with
   and without the Python calls that set preferred velocities and read positions.
@@ -19,12 +19,14 @@ import time
 
 import numpy as np
 
-from stages import rollout as RO
+from stages.policies.expert import ExpertPolicy
+from stages.sim import rollout as RO
 from stages.config import load_config
-from stages.geometry import configuration_space
-from stages.maps import generate, pack_points
-from stages.orca import ObstacleSet, OrcaParams, compute_velocities
-from stages.routers import build
+from stages.geometry.polygons import configuration_space
+from stages.geometry.points import pack_points
+from stages.scenes.maps import generate
+from stages.sim.modulators.orca import ObstacleSet, OrcaParams, compute_velocities
+from stages.scenes.routers import build
 
 
 def walls(m):
@@ -44,7 +46,7 @@ def instances(cfg, maps, n, count, rng):
 
 def orca_alone(cfg, inst, steps):
     obs = ObstacleSet.build([[walls(m)] + list(m.obstacles) for m, _, _ in inst])
-    p = OrcaParams(radius=cfg.robot.radius + cfg.expert.orca_buffer, max_speed=cfg.expert.speed)
+    p = OrcaParams(radius=cfg.robot.radius + cfg.orca.buffer, max_speed=cfg.sim.speed)
     pos = np.stack([s for _, s, _ in inst])
     goal = np.stack([g for _, _, g in inst])
     vel = np.zeros_like(pos)
@@ -63,8 +65,8 @@ def rvo2(cfg, inst, steps):
     import pyrvo
 
     m, s, g = inst[0]
-    sim = pyrvo.RVOSimulator(1.0, cfg.scenario.sensing_range, cfg.expert.max_neighbors, cfg.expert.time_horizon,
-                             cfg.expert.time_horizon_obst, cfg.robot.radius + cfg.expert.orca_buffer, cfg.expert.speed)
+    sim = pyrvo.RVOSimulator(1.0, cfg.scenario.sensing_range, cfg.orca.max_neighbors, cfg.orca.time_horizon,
+                             cfg.orca.time_horizon_obst, cfg.robot.radius + cfg.orca.buffer, cfg.sim.speed)
     for p in s:
         sim.add_agent(tuple(p))
     sim.add_obstacle([tuple(v) for v in walls(m)])
@@ -78,7 +80,7 @@ def rvo2(cfg, inst, steps):
             x = np.array(sim.get_agent_position(i).to_tuple())
             d = g[i] - x
             L = np.linalg.norm(d)
-            sim.set_agent_pref_velocity(i, tuple(d / L * cfg.expert.speed if L > cfg.expert.speed else d))
+            sim.set_agent_pref_velocity(i, tuple(d / L * cfg.sim.speed if L > cfg.sim.speed else d))
         sim.do_step()
     with_calls = n * steps / (time.perf_counter() - t)
     t = time.perf_counter()
@@ -94,14 +96,14 @@ def main():
     maps = generate(cfg, "grid", 8, 4242)
     graphs = {m.map_id: build(m, cfg) for m in maps}
     rng = np.random.default_rng(0)
-    RO.run(cfg, maps[:1], graphs, 5, [0], 0, 20)  # compile numba kernels before timing
+    RO.run(cfg, maps[:1], graphs, 5, [0], 0, 20, ExpertPolicy())  # compile numba kernels before timing
     print("one thread; robot-steps per second (higher is better)")
     for n, episodes, horizon in ((5, 64, 200), (15, 64, 200), (100, 8, 100)):
         t = time.perf_counter()
-        eps = RO.run(cfg, maps, graphs, n, list(range(episodes)), 1, horizon)
+        eps = RO.run(cfg, maps, graphs, n, list(range(episodes)), 1, horizon, ExpertPolicy())
         dt = time.perf_counter() - t
         full = sum(len(e.controls) for e in eps) * n / dt
-        inst = instances(cfg, maps, n, cfg.expert.batch if n < 100 else 8, rng)
+        inst = instances(cfg, maps, n, cfg.sim.batch if n < 100 else 8, rng)
         orca = orca_alone(cfg, inst, 200)
         line = f"  N={n:<3}  full expert {full / 1e3:8.1f} k   ORCA alone (batch {len(inst)}) {orca / 1e3:8.1f} k"
         try:

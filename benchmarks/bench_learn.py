@@ -15,13 +15,17 @@ import time
 import numpy as np
 import torch
 
-from stages import learn as L
-from stages import rollout as RO
+from stages.learn.dataset import dataset_episode, rounds_of
+from stages.learn.train import new_model, train_epochs
+from stages.policies.gnn import GNNController
+from stages.policies.expert import ExpertPolicy
+from stages.sim import rollout as RO
 from stages.config import load_config
-from stages.expert import plan_map
-from stages.geometry import configuration_space
-from stages.maps import generate, pack_points
-from stages.routers import build
+from stages.scenes.plan import plan_map
+from stages.geometry.polygons import configuration_space
+from stages.geometry.points import pack_points
+from stages.scenes.maps import generate
+from stages.scenes.routers import build
 
 
 def main():
@@ -29,17 +33,17 @@ def main():
     torch.set_num_threads(int(os.environ.get("THREADS", cfg.learn.threads)))
     maps = generate(cfg, "grid", 4, 5)
     graphs = {m.map_id: build(m, cfg) for m in maps}
-    plans = {m.map_id: plan_map(m, graphs[m.map_id], cfg.robot.radius, cfg.expert.orca_buffer) for m in maps}
-    eps = RO.run(cfg, maps, graphs, 5, list(range(16)), 0, cfg.scenario.horizon_train)
-    data = [L.dataset_episode(e, plans[e.map_id], graphs[e.map_id], cfg, 0) for e in eps]
-    model = L.new_model(cfg)
+    plans = {m.map_id: plan_map(m, graphs[m.map_id], cfg.robot.radius, cfg.orca.buffer) for m in maps}
+    eps = RO.run(cfg, maps, graphs, 5, list(range(16)), 0, cfg.scenario.horizon_train, ExpertPolicy())
+    data = [dataset_episode(e, plans[e.map_id], graphs[e.map_id], cfg, 0) for e in eps]
+    model = new_model(cfg)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.learn.lr)
-    L.train_epochs(model, opt, data[:4], cfg, 1, np.random.default_rng(0))  # warm up
+    train_epochs(model, opt, data[:4], cfg, 1, np.random.default_rng(0))  # warm up
     t = time.perf_counter()
-    L.train_epochs(model, opt, data, cfg, 2, np.random.default_rng(1))
+    train_epochs(model, opt, data, cfg, 2, np.random.default_rng(1))
     dt = time.perf_counter() - t
     envs = 2 * len(data)
-    R = L.rounds_of(cfg)
+    R = rounds_of(cfg)
     print(f"torch threads {torch.get_num_threads()}, hidden {cfg.learn.hidden}, batch {cfg.learn.batch} environments")
     print(f"  training: {envs / dt:.1f} environments/s = {envs * R * 5 / dt / 1e3:.1f} k (robot, round) samples/s "
           f"({R} recurrent rounds per environment)")
@@ -53,12 +57,12 @@ def main():
         c.maps.max_robots = n
         m = generate(c, "grid", 1, 11)[0]
         g = build(m, c)
-        plan = plan_map(m, g, c.robot.radius, c.expert.orca_buffer)
+        plan = plan_map(m, g, c.robot.radius, c.orca.buffer)
         space, _ = configuration_space(m.width, m.height, m.obstacles, c)
         rng = np.random.default_rng(0)
         x = pack_points(space, n, 22, rng)[None]
         tg = pack_points(space, n, 22, rng)[None]
-        ctl = L.GNNController(model, c, [plan], tg, [g])
+        ctl = GNNController(model, c, [plan], tg, [g])
         ctl.communicate(x)
         reps = 20 if n <= 100 else 3
         t = time.perf_counter()

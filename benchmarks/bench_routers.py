@@ -14,10 +14,11 @@ import time
 
 import numpy as np
 
-from stages import routers as R
+from stages.scenes import routers as R
 from stages.config import load_config
-from stages.geometry import Visibility, configuration_space
-from stages.maps import generate
+from stages.geometry.polygons import configuration_space
+from stages.geometry.visibility import Visibility
+from stages.scenes.maps import generate
 
 
 def timed_build(m, cfg):

@@ -17,7 +17,7 @@ maps:
     train: {kind: grid, count: 12, seed: 1}
     test: {kind: grid, count: 6, seed: 2}
     irregular: {kind: irregular, count: 6, seed: 3}
-expert:
+rollout:                 # defaults of `gnnnav expert rollout` and `gnnnav rollout`
   robots: [5]
   episodes: 20
   horizon: 500

@@ -18,14 +18,14 @@ maps:
     train: {kind: grid, count: 500, seed: 1}
     test: {kind: grid, count: 500, seed: 2}
     irregular: {kind: irregular, count: 500, seed: 3}
-expert:
+rollout:                 # defaults of `gnnnav expert rollout` and `gnnnav rollout`
   robots: [3, 5, 7, 9, 11, 13, 15]
   episodes: 100
   horizon: 500
 learn:
   robots: 5              # trained on 5 robots (Tables III-V)
   hidden: 64
-  aggregate: sum+max     # Eq. 2's sum plus the messages' element-wise max (stages/gnn.py)
+  aggregate: sum+max     # Eq. 2's sum plus the messages' element-wise max (stages/nn/model.py)
   pretrain_envs: 1500    # D; the paper's 500 (more expert data beat DAgger rounds here: README, The learner)
   dagger_envs: 10        # D'
   rounds: 100            # I

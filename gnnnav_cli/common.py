@@ -11,9 +11,10 @@ import typer
 from stages.config import Config, load_config
 from stages.errors import GnnnavError
 
-DEFAULT_CONFIG = Path("configs/default.yaml")
+# The packaged copy of configs/default.yaml (a test keeps them identical), so `gnnnav` works from any folder.
+DEFAULT_CONFIG = Path(__file__).with_name("default.yaml")
 
-ConfigOpt = typer.Option(DEFAULT_CONFIG, "--config", help="YAML config file.")
+ConfigOpt = typer.Option(None, "--config", help="YAML config file (default: the packaged configs/default.yaml).", show_default=False)
 
 
 def fail(message: str) -> None:
@@ -34,8 +35,8 @@ def handle_errors(fn):
     return wrapper
 
 
-def config(path: Path) -> Config:
-    return load_config(path)
+def config(path: Path | None) -> Config:
+    return load_config(DEFAULT_CONFIG if path is None else path)
 
 
 def progress(iterable, total: int, desc: str):
@@ -62,3 +63,10 @@ def check_out(path: Path, suffixes: tuple[str, ...]) -> None:
         raise GnnnavError(f"--out {path}: expected a file ending in {' or '.join(suffixes)}")
     if path.exists() and path.is_dir():
         raise GnnnavError(f"--out {path}: is a directory")
+
+
+def torch_threads(cfg: Config) -> None:
+    """torch's intra-op threads for this process (learn.threads): more than the free cores stalls it."""
+    import torch
+
+    torch.set_num_threads(cfg.learn.threads)

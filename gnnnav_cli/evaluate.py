@@ -9,9 +9,10 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, config, handle_errors, parse_shard, progress
+from gnnnav_cli.common import ConfigOpt, config, handle_errors, parse_shard, progress, torch_threads
 from gnnnav_cli.learn import run_options
-from stages.artefacts import atomic_write_text, read_maps, read_routers, sha256_file, sha256_json, write_rollouts
+from stages.artefacts import atomic_write_text, merge_shards, read_maps, read_routers, sha256_file, write_rollouts
+from stages.artefacts.summaries import read_evaluation, sweep_folders, write_evaluation, write_sweep
 from stages.errors import GnnnavError
 
 
@@ -31,12 +32,12 @@ def evaluate(
                                                "(default: scenario.comm_range)."),
     sweep: bool = typer.Option(False, "--sweep", help="Fig. 6: one evaluation per d_l in evaluate.comm_ranges, "
                                "in OUT/dl<d_l>/, listed in OUT/sweep.json."),
-    config_path: Path = ConfigOpt,
+    config_path: Optional[Path] = ConfigOpt,
 ):
     """Roll out the GNN, the expert and the greedy baseline on the same seeded instances; SR / RR / TO per robot count."""
-    import torch
-
-    from stages import learn
+    from stages.evaluate import evaluate as ev
+    from stages.policies import PolicySpec, build_policy
+    from stages.sim.instances import shard_episodes
 
     cfg = config(config_path)
     if out.exists() and not out.is_dir():
@@ -51,53 +52,43 @@ def evaluate(
     for d in ranges:
         if d < 0:
             raise GnnnavError(f"{'evaluate.comm_ranges' if sweep else '--comm-range'}: expected 0 or more, got {d:g}")
-    torch.set_num_threads(cfg.learn.threads)
-    model = learn.model_from_checkpoint(learn.load_checkpoint(checkpoint))
-    model.eval()
+    torch_threads(cfg)
     maps = read_maps(maps_path)
     graphs = read_routers(routers_path)
+    policies = {name: build_policy(PolicySpec(name, str(checkpoint) if name == "gnn" else None)) for name in ev.POLICIES}
     inputs = {"maps": str(maps_path), "routers": str(routers_path), "checkpoint": str(checkpoint)}
     hashes = {"maps": sha256_file(maps_path), "routers": sha256_file(routers_path), "checkpoint": sha256_file(checkpoint)}
+    ids = shard_episodes(n_ep, parse_shard(shard))
     folders = []
     for d in ranges:
-        cfg.scenario.comm_range = d  # only the GNN reads it: the expert is centralized, greedy silent
         folder = out / f"dl{d:g}" if sweep else out
         if sweep:
             typer.echo(f"== d_l = {d:g}")
-        evaluate_one(cfg, model, maps, graphs, counts, n_ep, seed, horizon, shard, folder, inputs, hashes)
+        at, runs, result = ev.evaluate_at(cfg, d, maps, graphs, policies, counts, ids, seed, horizon, progress)
+        out_runs(folder, at, runs, horizon, n_ep, counts, seed, shard, inputs, hashes)
+        summary = {"horizon": horizon, "seed": seed, "robots": counts, "comm_range": d, "episodes_per_count": len(ids),
+                   "shard": shard or "0/1", "inputs": hashes, "paths": inputs}
+        write_evaluation(folder, summary, result, ev.table(result))
+        echo_table(folder, result)
         folders.append(folder.name)
     if sweep:
-        atomic_write_text(out / "sweep.json", json.dumps({"schema": "gnnnav/sweep", "schema_version": 1, "comm_ranges": ranges,
-                                                           "folders": folders}, indent=1) + "\n")
+        write_sweep(out, ranges, folders)
         typer.echo(f"wrote {out}/sweep.json")
 
 
-def evaluate_one(cfg, model, maps, graphs, counts, n_ep, seed, horizon, shard, out: Path, inputs, hashes) -> None:
-    """One evaluation folder at ``cfg.scenario.comm_range``."""
-    from stages import evaluate as ev
-    from stages import rollout as ro
+def out_runs(folder: Path, cfg, runs: dict, horizon: int, n_ep: int, counts, seed, shard, inputs, hashes) -> None:
+    """One rollouts file per policy of an evaluation folder."""
+    from gnnnav_cli.learn import rollout_hash
 
-    ids = ro.shard_episodes(n_ep, parse_shard(shard))
-    runs = ev.run(cfg, maps, graphs, model, counts, ids, seed, horizon, progress)
-    result = ev.compare(runs)
-    out.mkdir(parents=True, exist_ok=True)
+    folder.mkdir(parents=True, exist_ok=True)
     run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1"}
     for name, eps in runs.items():
-        effective = cfg.section("expert") | {"scenario": cfg.section("scenario")["scenario"], "horizon": horizon, "policy": name}
-        write_rollouts(out / f"{name}.h5", eps, sha256_json(effective), inputs, run_attrs | {"policy": name}, hashes)
-    summary = {"schema": "gnnnav/evaluation", "schema_version": 1, "horizon": horizon, "seed": seed, "robots": counts,
-               "comm_range": cfg.scenario.comm_range,
-               "episodes_per_count": len(ids), "shard": shard or "0/1", "inputs": hashes, "paths": inputs}
-    write_summary(out, summary, result)
+        write_rollouts(folder / f"{name}.h5", eps, rollout_hash(cfg, horizon, name), inputs, run_attrs | {"policy": name}, hashes)
 
 
-def write_summary(out: Path, summary: dict, result: dict) -> None:
-    """metrics.json (``summary`` plus the per-policy metrics) and table.txt of an evaluation folder."""
-    from stages import evaluate as ev
+def echo_table(out: Path, result: dict) -> None:
+    from stages.evaluate import evaluate as ev
 
-    summary = summary | {"policies": {name: {str(n): row for n, row in s.items()} for name, s in result.items()}}
-    atomic_write_text(out / "metrics.json", json.dumps(summary, indent=1, allow_nan=True) + "\n")
-    atomic_write_text(out / "table.txt", ev.table(result) + "\n")
     typer.echo(ev.table(result))
     typer.echo(f"wrote {out}/gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt")
 
@@ -108,8 +99,7 @@ def merge(
     out: Path = typer.Option(..., "--out", help="Merged evaluation folder."),
 ):
     """Join the shards of one evaluation (gnn.h5, expert.h5, greedy.h5) and recompute its metrics."""
-    from gnnnav_cli.expert import merge_shards
-    from stages import evaluate as ev
+    from stages.evaluate import evaluate as ev
 
     if out.exists() and not out.is_dir():
         raise GnnnavError(f"--out {out}: expected a folder")
@@ -129,40 +119,9 @@ def merge(
     summary = {k: v for k, v in parts[0].items() if k != "policies"}
     summary |= {"shard": "0/1", "episodes_per_count": sum(p["episodes_per_count"] for p in parts),
                 "merged_from": [str(d) for d in shards]}
-    write_summary(out, summary, ev.compare(runs))
-
-
-def sweep_folders(paths: list[Path]) -> list[Path]:
-    """Evaluation folders of ``--sweep``: a folder with sweep.json stands for the folders it lists."""
-    folders = []
-    for p in paths:
-        if not (p / "sweep.json").exists():
-            folders.append(p)
-            continue
-        s = read_summary(p / "sweep.json", "gnnnav/sweep", "gnnnav evaluate --sweep")
-        if not isinstance(s.get("folders"), list):
-            raise GnnnavError(f"{p / 'sweep.json'}: no list 'folders'; regenerate it with gnnnav evaluate --sweep")
-        folders += [p / f for f in s["folders"]]
-    return folders
-
-
-def read_evaluation(folder: Path) -> dict:
-    """metrics.json of a gnnnav evaluate folder, checked."""
-    path = folder / "metrics.json"
-    if not path.exists():
-        raise GnnnavError(f"{folder}: no metrics.json; run gnnnav evaluate --out {folder} first")
-    return read_summary(path, "gnnnav/evaluation", "gnnnav evaluate")
-
-
-def read_summary(path: Path, schema: str, command: str) -> dict:
-    """A JSON summary of ``schema`` v1; the error names ``command``, which regenerates it."""
-    try:
-        s = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise GnnnavError(f"{path}: not JSON ({e.msg} at line {e.lineno})") from None
-    if not isinstance(s, dict) or s.get("schema") != schema or s.get("schema_version") != 1:
-        raise GnnnavError(f"{path}: expected schema {schema} v1; regenerate it with {command}")
-    return s
+    result = ev.compare(runs)
+    write_evaluation(out, summary, result, ev.table(result))
+    echo_table(out, result)
 
 
 @handle_errors
@@ -174,14 +133,14 @@ def report(
                                                "that differ only in --comm-range (repeatable): SR vs d_l."),
     gifs: bool = typer.Option(True, "--gifs/--no-gifs", help="Animate one GNN success and one failure per scenario."),
     title: str = typer.Option("gnnnav evaluation report", "--title", help="Report title."),
-    config_path: Path = ConfigOpt,
+    config_path: Optional[Path] = ConfigOpt,
 ):
     """Render the Markdown report: Tables III-V with the paper's numbers beside ours, plots, rollout GIFs."""
-    from stages import report as rp
     from stages.artefacts import atomic_write_bytes, read_rollouts
-    from stages import render as rd
+    from stages.evaluate import render as rd
+    from stages.evaluate import report as rp
 
-    cfg = config(config_path)
+    config(config_path)  # a bad config is refused here too
     if out.exists() and not out.is_dir():
         raise GnnnavError(f"--out {out}: expected a folder")
     summaries, dirs = {}, {}

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors
-from stages.artefacts import ROLLOUTS, atomic_write_text, open_artefact, provenance, read_maps, read_rollouts, write_rollouts
+from stages.artefacts import atomic_write_text, merge_shards, read_maps, read_rollouts
 from stages.errors import GnnnavError
 
 app = typer.Typer(no_args_is_help=True, help="The centralized expert: Graph-CAPT (Algorithm 2) + ORCA.")
@@ -22,12 +22,12 @@ def rollout(
     maps_path: Path = typer.Option(..., "--maps", help="Maps file (.h5)."),
     routers_path: Path = typer.Option(..., "--routers", help="Routers file built from those maps (.h5)."),
     out: Path = typer.Option(..., "--out", help="Rollouts file to write (.h5)."),
-    robots: Optional[str] = typer.Option(None, "--robots", help="Robot counts, e.g. 3,5,7 (default: expert.robots)."),
-    episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per robot count (default: expert.episodes)."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: expert.seed)."),
-    horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode H (default: expert.horizon)."),
+    robots: Optional[str] = typer.Option(None, "--robots", help="Robot counts, e.g. 3,5,7 (default: rollout.robots)."),
+    episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per robot count (default: rollout.episodes)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: rollout.seed)."),
+    horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode H (default: rollout.horizon)."),
     shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
-    config_path: Path = ConfigOpt,
+    config_path: Optional[Path] = ConfigOpt,
 ):
     """Run seeded expert episodes over the maps (cycling through them) and write a rollouts file."""
     from gnnnav_cli.learn import run_rollouts
@@ -47,38 +47,14 @@ def merge(
     typer.echo(f"merged {len(files)} shards, {len(eps)} episodes, into {out}")
 
 
-def merge_shards(files: list[Path], out: Path) -> list:
-    """Check that ``files`` are shards of one run, write them as one rollouts file; the merged episodes."""
-    eps, first, root = [], None, {}
-    for f in files:
-        with open_artefact(f, ROLLOUTS) as h:
-            prov = provenance(h)
-        key = (prov.get("config_sha256"), prov.get("inputs"))
-        if first is None:
-            first = key
-        elif key != first:
-            raise GnnnavError(f"{f}: made with another config or other inputs than {files[0]}; merge shards of one run only")
-        part, root = read_rollouts(f)
-        eps += part
-    ids = [e.episode_id for e in eps]
-    if len(set(ids)) != len(ids):
-        dup = next(i for i in ids if ids.count(i) > 1)
-        raise GnnnavError(f"episode {dup} appears in more than one shard")
-    eps.sort(key=lambda e: e.episode_id)
-    stamp = ("schema", "schema_version", "config_sha256", "inputs", "gnnnav_version")
-    run_attrs = {k: v for k, v in root.items() if k not in stamp} | {"shard": "0/1", "merged_from": json.dumps([str(f) for f in files])}
-    write_rollouts(out, eps, first[0], {}, run_attrs, input_sha256=first[1])
-    return eps
-
-
 def metrics(
     rollouts: Path = typer.Argument(..., help="Rollouts file (.h5)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Also write the metrics as JSON."),
     maps_path: Optional[Path] = typer.Option(None, "--maps", help="With the run's maps: also compare path lengths with exact shortest paths."),
-    config_path: Path = ConfigOpt,
+    config_path: Optional[Path] = ConfigOpt,
 ):
     """Success-Rate, Reach-Rate, path length, collisions and failures per robot count."""
-    from stages import metrics as mt
+    from stages.evaluate import metrics as mt
 
     if out is not None:
         check_out(out, (".json",))

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors, parse_shard, progress
+from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors, parse_shard, progress, torch_threads
 from stages.artefacts import read_maps, read_rollouts, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.errors import GnnnavError
 
@@ -28,12 +28,12 @@ dataset_app = typer.Typer(no_args_is_help=True, help="Imitation datasets (every 
 
 
 def _plans(cfg, maps, graphs):
-    from stages.expert import plan_map
+    from stages.scenes.plan import plan_map
 
     missing = [m.map_id for m in maps if m.map_id not in graphs]
     if missing:
         raise GnnnavError(f"routers file has no graph for map {missing[0]}; rebuild it with gnnnav routers build")
-    return {m.map_id: plan_map(m, graphs[m.map_id], cfg.robot.radius, cfg.expert.orca_buffer) for m in maps}
+    return {m.map_id: plan_map(m, graphs[m.map_id], cfg.robot.radius, cfg.orca.buffer) for m in maps}
 
 
 @handle_errors
@@ -42,12 +42,12 @@ def dagger(
     routers_path: Path = typer.Option(..., "--routers", help="Their routers file (.h5)."),
     out: Path = typer.Option(..., "--out", help="Run folder: checkpoint.pt, dataset.h5, train_log.jsonl, loss.png."),
     rounds: Optional[int] = typer.Option(None, "--rounds", help="DAgger rounds I after pre-training (default: learn.rounds)."),
-    config_path: Path = ConfigOpt,
+    config_path: Optional[Path] = ConfigOpt,
 ):
     """Train the GNN: supervised pre-training on D expert episodes, then DAgger rounds (Algorithm 3).
 
     Resumable: a run folder with a checkpoint continues after its last round."""
-    from stages import learn
+    from stages.learn.dagger import dagger as run_dagger
 
     cfg = config(config_path)
     if out.exists() and not out.is_dir():
@@ -57,7 +57,9 @@ def dagger(
         raise GnnnavError(f"--rounds: expected 0 or more, got {rounds}")
     maps = read_maps(maps_path)
     graphs = read_routers(routers_path)
-    learn.dagger(cfg, maps, graphs, _plans(cfg, maps, graphs), out, rounds, progress, typer.echo, sha256_file(maps_path))
+    torch_threads(cfg)
+    if run_dagger(cfg, maps, graphs, _plans(cfg, maps, graphs), out, rounds, progress, typer.echo, sha256_file(maps_path)) == 0:
+        (out / "checkpoint.pt").touch()  # up to date with its inputs: make need not run it again
     typer.echo(f"checkpoint: {out / 'checkpoint.pt'}  log: {out / 'train_log.jsonl'}  curve: {out / 'loss.png'}")
 
 
@@ -67,29 +69,22 @@ def train(
     out: Path = typer.Option(..., "--out", help="Checkpoint to write (.pt)."),
     epochs: Optional[int] = typer.Option(None, "--epochs", help="Epochs (default: learn.epochs)."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Start from these weights instead of fresh ones."),
-    config_path: Path = ConfigOpt,
+    config_path: Optional[Path] = ConfigOpt,
 ):
     """Supervised training of the GNN on an existing dataset (Eq. 3)."""
-    import numpy as np
-    import torch
-
-    from stages import learn
     from stages.artefacts import read_dataset
+    from stages.artefacts.checkpoint import load_checkpoint, save_checkpoint
+    from stages.learn.train import train
 
     cfg = config(config_path)
     check_out(out, (".pt",))
-    torch.set_num_threads(cfg.learn.threads)
+    torch_threads(cfg)
     data, _ = read_dataset(dataset)
     if not data:
         raise GnnnavError(f"{dataset}: the file holds no episodes")
-    if checkpoint is not None:
-        model = learn.model_from_checkpoint(learn.load_checkpoint(checkpoint))
-    else:
-        model = learn.new_model(cfg)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.learn.lr)
-    losses = learn.train_epochs(model, opt, data, cfg, cfg.learn.epochs if epochs is None else epochs,
-                                np.random.default_rng(cfg.learn.seed), progress)
-    learn.save_checkpoint(out, model, opt, cfg, 0, 1.0, {"dataset_sha256": sha256_file(dataset)})
+    start = load_checkpoint(checkpoint) if checkpoint is not None else None
+    model, opt, losses = train(cfg, data, cfg.learn.epochs if epochs is None else epochs, start, progress)
+    save_checkpoint(out, model, opt, cfg, 0, 1.0, {"dataset_sha256": sha256_file(dataset)})
     typer.echo(f"wrote {out}: loss per epoch {', '.join(f'{x:.4f}' for x in losses)}")
 
 
@@ -100,11 +95,12 @@ def build_dataset(
     maps_path: Path = typer.Option(..., "--maps", help="Maps of those rollouts (.h5)."),
     routers_path: Path = typer.Option(..., "--routers", help="Routers of those maps (.h5)."),
     out: Path = typer.Option(..., "--out", help="Dataset file to write (.h5)."),
-    config_path: Path = ConfigOpt,
+    config_path: Optional[Path] = ConfigOpt,
 ):
     """Down-sample rollouts every H0 steps into a GNN dataset (positions, comm edges, labels)."""
-    from stages import learn
     from stages.artefacts import write_dataset
+    from stages.config import LEARNING
+    from stages.learn.dataset import dataset_attrs, dataset_episode
 
     cfg = config(config_path)
     check_out(out, (".h5", ".hdf5"))
@@ -115,9 +111,9 @@ def build_dataset(
     missing = sorted({e.map_id for e in eps} - set(plans))
     if missing:
         raise GnnnavError(f"{maps_path}: no map {missing[0]}, which the rollouts use")
-    data = [learn.dataset_episode(e, plans[e.map_id], graphs[e.map_id], cfg, 0) for e in progress(eps, len(eps), "dataset")]
-    write_dataset(out, data, sha256_json(cfg.section("learn")), {"rollouts": str(rollouts), "maps": str(maps_path), "routers": str(routers_path)},
-                  learn.dataset_attrs(cfg))
+    data = [dataset_episode(e, plans[e.map_id], graphs[e.map_id], cfg, 0) for e in progress(eps, len(eps), "dataset")]
+    write_dataset(out, data, sha256_json(cfg.sections(*LEARNING)), {"rollouts": str(rollouts), "maps": str(maps_path), "routers": str(routers_path)},
+                  dataset_attrs(cfg))
     typer.echo(f"wrote {len(data)} episodes to {out}")
 
 
@@ -128,12 +124,12 @@ def rollout(
     out: Path = typer.Option(..., "--out", help="Rollouts file to write (.h5)."),
     policy: str = typer.Option("gnn", "--policy", help="gnn (needs --checkpoint), expert or greedy (no-communication baseline)."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Trained model (.pt) for --policy gnn."),
-    robots: Optional[str] = typer.Option(None, "--robots", help="Robot counts, e.g. 3,5,7 (default: expert.robots)."),
-    episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per robot count (default: expert.episodes)."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: expert.seed): same instances as the expert's."),
-    horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode H (default: expert.horizon)."),
+    robots: Optional[str] = typer.Option(None, "--robots", help="Robot counts, e.g. 3,5,7 (default: rollout.robots)."),
+    episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per robot count (default: rollout.episodes)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: rollout.seed): same instances as the expert's."),
+    horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode H (default: rollout.horizon)."),
     shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
-    config_path: Path = ConfigOpt,
+    config_path: Optional[Path] = ConfigOpt,
 ):
     """Roll out a policy in the expert's simulator on the same seeded instances (same rollouts schema)."""
     run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard)
@@ -142,7 +138,7 @@ def rollout(
 def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shard, defaults=None):
     """The rollout overrides with their config defaults (``defaults``: a section with robots,
     episodes and seed; the expert's unless given), checked: (counts, episodes, seed, horizon, shard)."""
-    defaults = cfg.expert if defaults is None else defaults
+    defaults = cfg.rollout if defaults is None else defaults
     counts = parse_robots(robots, defaults.robots)
     n_ep = defaults.episodes if episodes is None else episodes
     seed = defaults.seed if seed is None else seed
@@ -156,38 +152,30 @@ def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shar
 
 def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard) -> None:
     """Shared by `gnnnav rollout` and `gnnnav expert rollout`."""
-    from stages import rollout as ro
+    from stages.exec import LocalExecutor, rollout_tasks
+    from stages.policies import POLICIES, PolicySpec
+    from stages.sim.instances import shard_episodes
 
     cfg = config(config_path)
     check_out(out, (".h5", ".hdf5"))
-    if policy not in ("gnn", "expert", "greedy"):
+    if policy not in POLICIES or policy == "dagger":
         raise GnnnavError(f"--policy: expected gnn, expert or greedy, got '{policy}'")
-    counts, n_ep, seed, horizon, sh = run_options(cfg, robots, episodes, seed, horizon, cfg.expert.horizon, shard)
-    inputs = {"maps": str(maps_path), "routers": str(routers_path)}
-    controller = ro.expert_controller
-    if policy == "greedy":
-        from stages.evaluate import greedy_controller
-
-        controller = greedy_controller
+    if policy == "gnn" and checkpoint is None:
+        raise GnnnavError("--policy gnn needs --checkpoint (train one with gnnnav dagger)")
+    counts, n_ep, seed, horizon, sh = run_options(cfg, robots, episodes, seed, horizon, cfg.rollout.horizon, shard)
+    inputs = {"maps": str(maps_path), "routers": str(routers_path)} | ({"checkpoint": str(checkpoint)} if policy == "gnn" else {})
     if policy == "gnn":
-        import torch
-
-        from stages import learn
-
-        if checkpoint is None:
-            raise GnnnavError("--policy gnn needs --checkpoint (train one with gnnnav dagger)")
-        torch.set_num_threads(cfg.learn.threads)
-        model = learn.model_from_checkpoint(learn.load_checkpoint(checkpoint))
-        model.eval()
-        controller = learn.gnn_controller(model)
-        inputs["checkpoint"] = str(checkpoint)
-    maps = read_maps(maps_path)
-    graphs = read_routers(routers_path)
-    eps = []
-    for n in counts:
-        eps += ro.run(cfg, maps, graphs, n, ro.shard_episodes(n_ep, sh), seed, horizon, progress, controller=controller)
-    effective = cfg.section("expert") | {"scenario": cfg.section("scenario")["scenario"], "horizon": horizon, "policy": policy}
+        torch_threads(cfg)
+    spec = PolicySpec(policy, str(checkpoint) if policy == "gnn" else None)
+    eps = LocalExecutor().run(rollout_tasks(cfg, maps_path, routers_path, counts, shard_episodes(n_ep, sh), seed, horizon, spec), progress)
     run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1", "policy": policy}
-    write_rollouts(out, eps, sha256_json(effective), inputs, run_attrs)
+    write_rollouts(out, eps, rollout_hash(cfg, horizon, policy), inputs, run_attrs)
     ok = sum(e.success for e in eps)
     typer.echo(f"wrote {len(eps)} {policy} episodes to {out}: {ok} succeeded ({ok / max(len(eps), 1):.3f})")
+
+
+def rollout_hash(cfg, horizon: int, policy: str) -> str:
+    """config_sha256 of a rollouts file: what the simulation depends on, the horizon and the policy."""
+    from stages.config import SIMULATION
+
+    return sha256_json(cfg.sections(*SIMULATION) | {"horizon": horizon, "policy": policy})

@@ -40,11 +40,11 @@ def render(
     map_ids: Optional[list[str]] = typer.Option(None, "--map-id", help="Map to draw (repeatable); default the first render.max_maps."),
     episode_ids: Optional[list[str]] = typer.Option(None, "--episode", help="Episode to draw (repeatable); default the first render.max_maps."),
     gif: Optional[Path] = typer.Option(None, "--gif", help="With --rollouts: also an animated GIF of the first chosen episode."),
-    config_path: Path = ConfigOpt,
+    config_path: Optional[Path] = ConfigOpt,
 ):
     """Draw maps and router graphs, or rollout trajectories (PNG, optional GIF)."""
     from stages.artefacts import atomic_write_bytes, read_maps, read_rollouts, read_routers
-    from stages import render as rd
+    from stages.evaluate import render as rd
 
     cfg = config(config_path)
     check_out(out, (".png",))
@@ -53,34 +53,17 @@ def render(
             raise GnnnavError("--gif needs --rollouts")
         check_out(gif, (".gif",))
     all_maps = read_maps(maps_path)
-    by_id = {m.map_id: m for m in all_maps}
     graphs = read_routers(routers_path) if routers_path else None
     if rollouts_path is not None:
-        eps, _ = read_rollouts(rollouts_path)
-        if episode_ids:
-            known = {e.episode_id: e for e in eps}
-            missing = [i for i in episode_ids if i not in known]
-            if missing:
-                raise GnnnavError(f"{rollouts_path}: no episode {missing[0]}")
-            eps = [known[i] for i in episode_ids]
-        else:
-            eps = eps[: cfg.render.max_maps]
-        absent = [e.map_id for e in eps if e.map_id not in by_id]
-        if absent:
-            raise GnnnavError(f"{maps_path}: no map {absent[0]}, which the rollouts use; pass the maps file of that run")
+        eps, by_id = rd.pick_episodes(read_rollouts(rollouts_path)[0], all_maps, episode_ids, cfg.render.max_maps,
+                                      str(rollouts_path), str(maps_path))
         atomic_write_bytes(out, rd.render_trajectories(eps, by_id, graphs, dpi=cfg.render.dpi))
         typer.echo(f"wrote {out} ({len(eps)} episodes)")
         if gif is not None:
             atomic_write_bytes(gif, rd.render_gif(eps[0], by_id[eps[0].map_id]))
             typer.echo(f"wrote {gif} (episode {eps[0].episode_id})")
         return
-    if map_ids:
-        missing = [i for i in map_ids if i not in by_id]
-        if missing:
-            raise GnnnavError(f"{maps_path}: no map with id {missing[0]} (ids run {all_maps[0].map_id}..{all_maps[-1].map_id})")
-        chosen = [by_id[i] for i in map_ids]
-    else:
-        chosen = all_maps[: cfg.render.max_maps]
+    chosen = rd.pick_maps(all_maps, map_ids, cfg.render.max_maps, str(maps_path))
     atomic_write_bytes(out, rd.render_maps(chosen, graphs, dpi=cfg.render.dpi))
     typer.echo(f"wrote {out} ({len(chosen)} maps)")
 
@@ -89,7 +72,7 @@ def render(
 @handle_errors
 def inspect(file: Path = typer.Argument(..., help="Any gnnnav artefact (.h5) or GNN checkpoint (.pt).")):
     """Show an artefact's schema, version, provenance and a summary of its contents."""
-    from stages.inspect import summarize, summarize_checkpoint
+    from stages.evaluate.inspect import summarize, summarize_checkpoint
 
     if file.suffix == ".pt":
         rows = summarize_checkpoint(file)

@@ -20,16 +20,16 @@ app = typer.Typer(no_args_is_help=True, help="Router graphs: build (Algorithm 1)
 def build(
     maps_path: Path = typer.Option(..., "--maps", help="Maps file (.h5), ours or any file in the maps layout."),
     out: Path = typer.Option(..., "--out", help="Routers file to write (.h5)."),
-    config_path: Path = ConfigOpt,
+    config_path: Optional[Path] = ConfigOpt,
 ):
     """Medial axis + constrained Delaunay + greedy visibility simplification, per map."""
-    from stages import routers as routers_stage
+    from stages.scenes import routers as routers_stage
 
     cfg = config(config_path)
     check_out(out, (".h5", ".hdf5"))
     maps = read_maps(maps_path)
     graphs = routers_stage.run(cfg, maps, progress)
-    write_routers(out, graphs, sha256_json(cfg.section("routers")), {"maps": str(maps_path)})
+    write_routers(out, graphs, sha256_json(cfg.sections("robot", "routers")), {"maps": str(maps_path)})
     counts = np.array([len(g.router_positions) for g in graphs])
     typer.echo(f"wrote {len(graphs)} router graphs to {out}: routers per map min {counts.min()} / mean {counts.mean():.1f} / max {counts.max()}")
 
@@ -41,10 +41,10 @@ def check(
     routers_path: Path = typer.Option(..., "--routers", help="Routers file (.h5)."),
     samples: Optional[int] = typer.Option(None, "--samples", help="Sampled points per map (default: routers.check_samples)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Also write the per-map results as JSON."),
-    config_path: Path = ConfigOpt,
+    config_path: Optional[Path] = ConfigOpt,
 ):
     """Verify coverage, edges inside the free space and connectivity, independently of the builder. Exit 1 if any map fails."""
-    from stages import checks
+    from stages.scenes import checks
 
     cfg = config(config_path)
     maps = read_maps(maps_path)

@@ -6,6 +6,7 @@ Unknown keys and wrong types are errors that name the key path, e.g.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import types
 import typing
@@ -20,6 +21,7 @@ from stages.errors import GnnnavError
 
 @dataclass
 class RobotConfig:
+    model: Literal["disk"] = "disk"  # the robot model (stages/sim/robots.py)
     radius: float = 10.0  # r: disk robots
     margin: float = 2.0  # extra clearance so straight segments between waypoints stay drivable
 
@@ -84,7 +86,6 @@ class MapsConfig:
 class ImportConfig:
     cell_size: float = 30.0  # units per grid cell: > 2 x clearance so one-cell corridors admit a robot
     ros_units_per_meter: float = 50.0  # ROS maps: a 0.2 m robot radius becomes 10 units
-    simplify: float = 0.0  # Douglas-Peucker tolerance (units) for imported obstacle outlines
 
 
 @dataclass
@@ -98,28 +99,47 @@ class RoutersConfig:
 
 
 @dataclass
-class ExpertConfig:
-    """Graph-CAPT (Algorithm 2) + ORCA, and the simulator it runs in."""
+class SimConfig:
+    """The simulator: time step, speed limit, batching, how a stuck episode is named."""
 
-    robots: list[int] = field(default_factory=lambda: [5])  # robot counts of `expert rollout` (--robots)
-    episodes: int = 20  # episodes per robot count (--episodes)
     speed: float = 3.0  # max speed per step; a 700 x 700 detour fits well inside H = 500
     dt: float = 1.0
-    horizon: int = 500  # H for `expert rollout` (evaluation uses scenario.horizon_eval)
+    modulator: Literal["orca"] = "orca"  # M of section VI (stages/sim/modulators)
+    batch: int = 32  # environments simulated in lockstep
+    deadlock_window: int = 50  # no unreached robot moved more than one radius in this many steps
+
+
+@dataclass
+class OrcaConfig:
+    """ORCA, the analytic modulator (stages/sim/modulators/orca.py)."""
+
+    buffer: float = 0.5  # ORCA plans with radius r + buffer; collisions are judged at r
+    time_horizon: float = 10.0  # tau (steps), agents
+    time_horizon_obst: float = 5.0  # tau (steps), obstacles
+    max_neighbors: int = 10  # agents considered, within the sensing range d_s
+
+
+@dataclass
+class CaptConfig:
+    """Graph-CAPT (Algorithm 2), the centralized expert; the choices are explained in stages/policies/expert.py."""
+
     direct_edges: bool = True  # robot-target edges when mutually visible (paper: routers only)
     lookahead: int = 8  # head for the farthest visible node among the next ones on the path
     reassign_every: int = 1  # steps between Hungarian re-assignments (paper: every step)
-    square_weight: float = 0.0  # Hungarian cost e + w e^2: breaks hand-off ties, see stages/expert.py
+    square_weight: float = 0.0  # Hungarian cost e + w e^2: breaks hand-off ties
     switch_margin: float = 0.05  # re-assign only when the optimum is this fraction better than the current
     via_hold: float = 10.0  # keep the current router while its path is at most this much longer
     handoff_after: int = 20  # stalled steps before swapping targets with a parked robot in the way (0: off)
-    orca_buffer: float = 0.5  # ORCA plans with radius r + buffer; collisions are judged at r
-    time_horizon: float = 10.0  # ORCA tau (steps), agents
-    time_horizon_obst: float = 5.0  # ORCA tau (steps), obstacles
-    max_neighbors: int = 10  # agents ORCA considers, within the sensing range d_s
-    batch: int = 32  # environments simulated in lockstep
-    deadlock_window: int = 50  # no unreached robot moved more than one radius in this many steps
-    seed: int = 0
+
+
+@dataclass
+class RolloutConfig:
+    """Defaults of `gnnnav expert rollout` and `gnnnav rollout`."""
+
+    robots: list[int] = field(default_factory=lambda: [5])  # robot counts (--robots)
+    episodes: int = 20  # episodes per robot count (--episodes)
+    horizon: int = 500  # H (--horizon; evaluation uses scenario.horizon_eval)
+    seed: int = 0  # instance seed (--seed)
 
 
 @dataclass
@@ -175,14 +195,62 @@ class Config:
     maps: MapsConfig = field(default_factory=MapsConfig)
     imports: ImportConfig = field(default_factory=ImportConfig)
     routers: RoutersConfig = field(default_factory=RoutersConfig)
-    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    orca: OrcaConfig = field(default_factory=OrcaConfig)
+    capt: CaptConfig = field(default_factory=CaptConfig)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
     learn: LearnConfig = field(default_factory=LearnConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
 
-    def section(self, name: str) -> dict:
-        """A stage's effective settings (with the shared robot section) for provenance hashing."""
-        return {"robot": dataclasses.asdict(self.robot), name: dataclasses.asdict(getattr(self, name))}
+    @property
+    def step_length(self) -> float:
+        """How far a robot moves in one step at full speed (speed x dt)."""
+        return self.sim.speed * self.sim.dt
+
+    @property
+    def reach_tolerance(self) -> float:
+        """A robot within d_s / 8 of a target has reached it (I_reach, section VI)."""
+        return self.scenario.sensing_range / 8
+
+    @property
+    def label_reach(self) -> float:
+        """L: how far a robot gets in one communication interval (speed x dt x H0)."""
+        return self.step_length * self.scenario.comm_interval
+
+    def sections(self, *names: str) -> dict:
+        """The named sections' effective settings, for provenance hashing."""
+        return {n: dataclasses.asdict(getattr(self, n)) for n in names}
+
+
+# What an artefact depends on, for its config_sha256.
+SIMULATION = ("robot", "scenario", "sim", "orca", "capt")  # any rollout
+LEARNING = SIMULATION + ("learn",)  # datasets and checkpoints
+
+# Keys of configs written before the sections were split (gnnnav 0.1), where they went.
+LEGACY = {
+    ("expert", "speed"): ("sim", "speed"), ("expert", "dt"): ("sim", "dt"), ("expert", "batch"): ("sim", "batch"),
+    ("expert", "deadlock_window"): ("sim", "deadlock_window"),
+    ("expert", "orca_buffer"): ("orca", "buffer"), ("expert", "time_horizon"): ("orca", "time_horizon"),
+    ("expert", "time_horizon_obst"): ("orca", "time_horizon_obst"), ("expert", "max_neighbors"): ("orca", "max_neighbors"),
+    **{("expert", k): ("capt", k) for k in ("direct_edges", "lookahead", "reassign_every", "square_weight", "switch_margin",
+                                              "via_hold", "handoff_after")},
+    **{("expert", k): ("rollout", k) for k in ("robots", "episodes", "horizon", "seed")},
+    ("imports", "simplify"): None,  # never read
+}
+
+
+def translate_legacy(data: dict) -> dict:
+    """A config mapping in the layout before the split (as stored in old checkpoints) in today's layout."""
+    out = copy.deepcopy({k: v for k, v in data.items() if k != "expert"})
+    for (section, key), target in LEGACY.items():
+        src = data.get(section)
+        if isinstance(src, dict) and key in src:
+            if section != "expert":
+                out[section].pop(key)
+            if target is not None:
+                out.setdefault(target[0], {})[target[1]] = src[key]
+    return out
 
 
 def load_config(path: str | Path) -> Config:
@@ -197,7 +265,18 @@ def load_config(path: str | Path) -> Config:
         raise GnnnavError(f"{path}:{where} malformed YAML: {getattr(e, 'problem', None) or e}") from None
     if data is None:
         data = {}
+    _refuse_legacy(data, str(path))
     return from_dict(Config, data, str(path), "")
+
+
+def _refuse_legacy(data, file: str) -> None:
+    """A config file in the layout before the split gets told where each key went."""
+    if not isinstance(data, dict):
+        return
+    for (section, key), target in LEGACY.items():
+        if isinstance(data.get(section), dict) and key in data[section]:
+            where = f"moved to {target[0]}.{target[1]}" if target else "removed (it was never read)"
+            raise GnnnavError(f"{file}: {section}.{key}: {where}; the expert section was split into sim, orca, capt and rollout")
 
 
 def from_dict(cls, data, file: str, prefix: str):

@@ -38,7 +38,7 @@ def test_foreign_maps_file_written_with_plain_h5py(tmp_path):
         g["obstacle_offsets"] = np.array([0, 5])
     (m,) = A.read_maps(p)
     assert m.map_id == "000007" and len(m.obstacles[0]) == 4
-    from stages.geometry import ring_area
+    from stages.geometry.polygons import ring_area
 
     assert ring_area(m.obstacles[0]) > 0  # normalized to counter-clockwise
 

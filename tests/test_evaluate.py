@@ -3,8 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from stages.evaluate import GreedyController, compare, table, trajectory_optimality
-from stages.rollout import Episode
+from stages.artefacts import Episode
+from stages.evaluate.evaluate import compare, table, trajectory_optimality
+from stages.policies.greedy import GreedyController
 
 
 def episode(eid, positions, targets, policy, failure="", collisions=None):
@@ -53,20 +54,20 @@ def test_trajectory_optimality_needs_the_same_instances():
 
 def test_greedy_heads_to_the_nearest_visible_target():
     from stages.config import Config
-    from stages.expert import plan_map
-    from stages.routers import build
+    from stages.scenes.plan import plan_map
+    from stages.scenes.routers import build
     from tests.conftest import box_ring, room
 
     c = Config()
     m = room([box_ring(140, 0, 160, 250)])  # a wall from the floor: x < 140 and x > 160 see each other only above 250
     g = build(m, c)
-    plan = plan_map(m, g, c.robot.radius, c.expert.orca_buffer)
+    plan = plan_map(m, g, c.robot.radius, c.orca.buffer)
     targets = np.array([[[180.0, 50.0], [60.0, 280.0]]])
     x = np.array([[[100.0, 50.0], [60.0, 200.0]]])  # robot 0: nearest target (80 px) is behind the wall
     ctl = GreedyController(c, [plan], targets, [g])
     u, choice = ctl.controls(x, np.array([True]))
     assert choice.tolist() == [[1, 1]]  # both pick the target they see, no coordination
-    assert np.allclose(np.linalg.norm(u, axis=-1), c.expert.speed * c.expert.dt)
+    assert np.allclose(np.linalg.norm(u, axis=-1), c.step_length)
     u, choice = ctl.controls(x, np.array([False]))
     assert np.all(u == 0)
 
@@ -75,8 +76,9 @@ def two_maps_and_a_checkpoint(invoke, tmp_path) -> None:
     """m.h5 (2 grid maps), r.h5 (their routers), c.pt (an untrained small GNN) in tmp_path."""
     import torch
 
-    from stages import learn as L
-    from stages import maps as M
+    from stages.artefacts.checkpoint import save_checkpoint
+    from stages.learn.train import new_model
+    from stages.scenes import maps as M
     from stages.artefacts import write_maps
     from stages.config import Config
 
@@ -84,8 +86,8 @@ def two_maps_and_a_checkpoint(invoke, tmp_path) -> None:
     c.learn.hidden = 8
     write_maps(tmp_path / "m.h5", M.generate(c, "grid", 2, 3), "x")
     assert invoke("routers", "build", "--maps", tmp_path / "m.h5", "--out", tmp_path / "r.h5").exit_code == 0
-    model = L.new_model(c)
-    L.save_checkpoint(tmp_path / "c.pt", model, torch.optim.Adam(model.parameters()), c, 0, 1.0)
+    model = new_model(c)
+    save_checkpoint(tmp_path / "c.pt", model, torch.optim.Adam(model.parameters()), c, 0, 1.0)
 
 
 def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
@@ -130,7 +132,7 @@ def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
 
 
 def test_report_tables_put_the_paper_beside_ours():
-    from stages.report import markdown, paper_value, scenario_table
+    from stages.evaluate.report import markdown, paper_value, scenario_table
 
     runs = hand_runs()
     res = compare(runs)

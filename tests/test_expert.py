@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 import shapely
 
-from stages import maps as M
-from stages import rollout as RO
-from stages import routers as R
+from stages.scenes import maps as M
+from stages.sim import rollout as RO
+from stages.scenes import routers as R
 from stages.artefacts import read_rollouts, write_maps
-from stages.expert import GraphCAPT, plan_map
-from stages.geometry import configuration_space, free_space
-from stages.sim import sample_instance
+from stages.policies.expert import ExpertPolicy, GraphCAPT
+from stages.scenes.plan import plan_map
+from stages.geometry.polygons import configuration_space, free_space
+from stages.sim.instances import sample_instance
 
 
 @pytest.fixture(scope="module")
@@ -33,10 +34,10 @@ def instance(scene, n, seed):
 
 def test_assignment_equals_brute_force(scene):
     cfg, m, g = scene
-    plan = plan_map(m, g, cfg.robot.radius, cfg.expert.orca_buffer)
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
     for seed in range(4):
         x, t = instance(scene, 5, seed)
-        ex = GraphCAPT(plan, t, cfg.expert.speed)
+        ex = GraphCAPT(plan, t, cfg.sim.speed)
         cost, _ = ex.distances(x)
         _, a = ex.controls(x)
         best = min(sum(cost[i, p[i]] for i in range(5)) for p in itertools.permutations(range(5)))
@@ -47,10 +48,10 @@ def test_assignment_equals_brute_force(scene):
 def test_distances_equal_networkx_on_augmented_graph(scene):
     """Independent reference: shapely visibility, networkx Dijkstra, robot i and target j as endpoints."""
     cfg, m, g = scene
-    plan = plan_map(m, g, cfg.robot.radius, cfg.expert.orca_buffer)
-    vis_space = free_space(m.width, m.height, m.obstacles, cfg.robot.radius + cfg.expert.orca_buffer - 0.05)
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
+    vis_space = free_space(m.width, m.height, m.obstacles, cfg.robot.radius + cfg.orca.buffer - 0.05)
     x, t = instance(scene, 4, 11)
-    ex = GraphCAPT(plan, t, cfg.expert.speed)
+    ex = GraphCAPT(plan, t, cfg.sim.speed)
     cost, _ = ex.distances(x)
     base = nx.Graph()
     for (a, b), path in zip(g.router_edges, g.edge_paths):
@@ -78,36 +79,36 @@ def test_distances_equal_networkx_on_augmented_graph(scene):
 
 def test_robot_standing_on_a_router_moves_on(scene):
     cfg, m, g = scene
-    plan = plan_map(m, g, cfg.robot.radius, cfg.expert.orca_buffer)
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
     _, t = instance(scene, 3, 5)
     far = np.argsort(-np.linalg.norm(g.router_positions - t[0], axis=1))[:3]
     x = g.router_positions[far].copy()  # every robot exactly on a router, far from the targets
-    u, a = GraphCAPT(plan, t, cfg.expert.speed).controls(x)
-    assert np.all(np.isfinite(u)) and np.all(np.linalg.norm(u, axis=1) > 0.5 * cfg.expert.speed)
+    u, a = GraphCAPT(plan, t, cfg.sim.speed).controls(x)
+    assert np.all(np.isfinite(u)) and np.all(np.linalg.norm(u, axis=1) > 0.5 * cfg.sim.speed)
 
 
 def test_seeded_rollout_is_bit_identical(scene):
     cfg, m, g = scene
-    a = RO.run(cfg, [m], {m.map_id: g}, 5, [0, 1, 2], 7, 200)
-    b = RO.run(cfg, [m], {m.map_id: g}, 5, [0, 1, 2], 7, 200)
+    a = RO.run(cfg, [m], {m.map_id: g}, 5, [0, 1, 2], 7, 200, ExpertPolicy())
+    b = RO.run(cfg, [m], {m.map_id: g}, 5, [0, 1, 2], 7, 200, ExpertPolicy())
     for x, y in zip(a, b):
         for f in ("positions", "controls", "modulated", "assignment", "targets"):
             assert np.array_equal(getattr(x, f), getattr(y, f))
-    c = RO.run(cfg, [m], {m.map_id: g}, 5, [0], 8, 200)
+    c = RO.run(cfg, [m], {m.map_id: g}, 5, [0], 8, 200, ExpertPolicy())
     assert not np.array_equal(a[0].targets, c[0].targets)
 
 
 def test_episodes_reach_targets_without_collisions(scene):
     cfg, m, g = scene
-    eps = RO.run(cfg, [m], {m.map_id: g}, 8, list(range(6)), 3, 500)
+    eps = RO.run(cfg, [m], {m.map_id: g}, 8, list(range(6)), 3, 500, ExpertPolicy())
     for e in eps:
         assert e.success, e.failure
         assert e.collisions.sum() == 0 and e.reached.all()
         T = len(e.controls)
         assert e.positions.shape == (T + 1, 8, 2) and e.assignment.shape == (T, 8)
-        assert np.linalg.norm(e.modulated, axis=-1).max() <= cfg.expert.speed + 1e-9
+        assert np.linalg.norm(e.modulated, axis=-1).max() <= cfg.sim.speed + 1e-9
         # the applied control is what moved the robots
-        assert np.allclose(e.positions[1:] - e.positions[:-1], e.modulated * cfg.expert.dt)
+        assert np.allclose(e.positions[1:] - e.positions[:-1], e.modulated * cfg.sim.dt)
 
 
 def test_cli_rollout_shards_merge_and_metrics(invoke, tmp_path, scene):
@@ -154,10 +155,10 @@ def test_cli_rollout_bad_inputs(invoke, tmp_path, scene):
 
 
 def test_grid_segment_test_matches_linear_scan(scene):
-    from stages.expert import segment_free, segment_free_grid
+    from stages.geometry.visibility import segment_free, segment_free_grid
 
     cfg, m, g = scene
-    plan = plan_map(m, g, cfg.robot.radius, cfg.expert.orca_buffer)
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
     rng = np.random.default_rng(0)
     seg = rng.uniform(0, 700, (3000, 4))
     seg[:300, 1] = seg[:300, 3]  # horizontal

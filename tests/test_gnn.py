@@ -3,7 +3,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from stages.gnn import EntityConv, NavGNN, PointerHead, edges_of, label_to_displacement, node_types, waypoint_label  # noqa: E402
+from stages.nn.graphs import edges_of, node_types
+from stages.nn.model import EntityConv, NavGNN, PointerHead, label_to_displacement, waypoint_label  # noqa: E402
 
 
 def graph(N, M, rng):

@@ -15,8 +15,8 @@ from shapely.geometry import Polygon, box
 
 from stages.artefacts import read_maps, write_maps
 from stages.errors import GnnnavError
-from stages.geometry import components, free_space, ring_area
-from stages.imports import grid_to_rings, import_any, import_movingai, import_polygons, import_ros
+from stages.geometry.polygons import components, free_space, ring_area
+from stages.scenes.imports import grid_to_rings, import_any, import_movingai, import_polygons, import_ros
 
 FIXTURES = Path(__file__).parent / "fixtures"
 CLEARANCE = 12.0  # robot radius 10 + margin 2

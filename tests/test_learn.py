@@ -5,14 +5,21 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from stages import learn as L  # noqa: E402
-from stages import maps as M  # noqa: E402
-from stages import rollout as RO  # noqa: E402
-from stages import routers as R  # noqa: E402
+from stages.artefacts.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
+from stages.learn.dagger import betas, collect_round, dagger, round_episodes  # noqa: E402
+from stages.learn.dataset import Batch, dataset_attrs, dataset_episode, rounds_of  # noqa: E402
+from stages.learn.log import read_log  # noqa: E402
+from stages.learn.train import batch_loss, new_model  # noqa: E402
+from stages.nn.graphs import comm_edges  # noqa: E402
+from stages.nn.model import model_from_checkpoint  # noqa: E402
+from stages.scenes import maps as M  # noqa: E402
+from stages.sim import rollout as RO  # noqa: E402
+from stages.scenes import routers as R  # noqa: E402
 from stages.artefacts import read_dataset  # noqa: E402
 from stages.config import Config  # noqa: E402
 from stages.errors import GnnnavError  # noqa: E402
-from stages.expert import plan_map  # noqa: E402
+from stages.policies.expert import ExpertPolicy  # noqa: E402
+from stages.scenes.plan import plan_map  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -22,15 +29,15 @@ def small():
     c.learn.pretrain_epochs, c.learn.val_episodes = 1, 2
     ms = M.generate(c, "grid", 2, 3)
     gs = {m.map_id: R.build(m, c) for m in ms}
-    plans = {m.map_id: plan_map(m, gs[m.map_id], c.robot.radius, c.expert.orca_buffer) for m in ms}
+    plans = {m.map_id: plan_map(m, gs[m.map_id], c.robot.radius, c.orca.buffer) for m in ms}
     return c, ms, gs, plans
 
 
 def test_beta_schedule_and_round_episodes():
-    assert L.betas(0.94, 3) == pytest.approx([1.0, 0.94, 0.94**2, 0.94**3])
+    assert betas(0.94, 3) == pytest.approx([1.0, 0.94, 0.94**2, 0.94**3])
     c = Config()
     c.learn.pretrain_envs, c.learn.dagger_envs = 5, 2
-    rounds = [L.round_episodes(c, r) for r in range(4)]
+    rounds = [round_episodes(c, r) for r in range(4)]
     assert rounds[0] == [0, 1, 2, 3, 4] and rounds[1] == [5, 6] and rounds[3] == [9, 10]
     flat = sum(rounds, [])
     assert len(flat) == len(set(flat))  # every round samples new environments
@@ -39,27 +46,27 @@ def test_beta_schedule_and_round_episodes():
 def test_checkpoint_round_trip(tmp_path):
     c = Config()
     c.learn.hidden = 8
-    model = L.new_model(c)
+    model = new_model(c)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    L.save_checkpoint(tmp_path / "c.pt", model, opt, c, 3, 0.5)
-    ck = L.load_checkpoint(tmp_path / "c.pt")  # weights_only=True
-    back = L.model_from_checkpoint(ck)
+    save_checkpoint(tmp_path / "c.pt", model, opt, c, 3, 0.5)
+    ck = load_checkpoint(tmp_path / "c.pt")  # weights_only=True
+    back = model_from_checkpoint(ck)
     assert ck["round"] == 3 and ck["beta"] == 0.5 and ck["config"]["learn"]["hidden"] == 8
     for a, b in zip(model.state_dict().values(), back.state_dict().values()):
         assert torch.equal(a, b)
     (tmp_path / "bad.pt").write_bytes(b"nope")
     with pytest.raises(Exception, match="not a readable checkpoint"):
-        L.load_checkpoint(tmp_path / "bad.pt")
+        load_checkpoint(tmp_path / "bad.pt")
 
 
 def test_dagger_aggregates_and_resumes(small, tmp_path):
     c, ms, gs, plans = small
     quiet = lambda it, n, d: it
-    L.dagger(c, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
+    dagger(c, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
     first, _ = read_dataset(tmp_path / "dataset.h5")
     assert sorted({e["dagger_round"] for e in first}) == [0, 1] and len(first) == 4 + 2
-    L.dagger(c, ms, gs, plans, tmp_path, 2, quiet, lambda s: None)  # resumes at round 2
-    log = L.read_log(tmp_path / "train_log.jsonl")
+    dagger(c, ms, gs, plans, tmp_path, 2, quiet, lambda s: None)  # resumes at round 2
+    log = read_log(tmp_path / "train_log.jsonl")
     assert [r["round"] for r in log] == [0, 1, 2]
     assert [r["beta"] for r in log] == pytest.approx([1.0, 0.94, 0.94**2])
     data, _ = read_dataset(tmp_path / "dataset.h5")
@@ -68,14 +75,14 @@ def test_dagger_aggregates_and_resumes(small, tmp_path):
     for e in data:  # appending never rewrites earlier episodes
         if e["id"] in old:
             assert np.array_equal(e["positions"], old[e["id"]]["positions"])
-    R_ = L.rounds_of(c)
+    R_ = rounds_of(c)
     assert data[0]["positions"].shape == (R_, 5, 2) and data[0]["labels"].shape == (R_, 5, 2)
     assert np.linalg.norm(data[0]["labels"], axis=-1).max() <= 1 + 1e-6
     assert (tmp_path / "loss.png").exists() and (tmp_path / "checkpoint.pt").exists()
-    log = L.read_log(tmp_path / "train_log.jsonl")
+    log = read_log(tmp_path / "train_log.jsonl")
     assert all(0 <= r["val_success_rate"] <= 1 and 0 <= r["val_reach_rate"] <= 1 for r in log)
     best = max(log, key=lambda r: (r["val_success_rate"], r["val_reach_rate"]))
-    assert L.load_checkpoint(tmp_path / "best.pt")["round"] == best["round"]  # the first of the best rounds
+    assert load_checkpoint(tmp_path / "best.pt")["round"] == best["round"]  # the first of the best rounds
 
 
 def test_cli_dagger_rollout_dataset_and_train(invoke, tmp_path, small):
@@ -116,17 +123,17 @@ def test_dagger_rebuilds_a_missing_dataset(small, tmp_path):
     c, ms, gs, plans = small
     quiet = lambda it, n, d: it
     said = []
-    L.dagger(c, ms, gs, plans, tmp_path, 1, quiet, said.append)
+    dagger(c, ms, gs, plans, tmp_path, 1, quiet, said.append)
     first, _ = read_dataset(tmp_path / "dataset.h5")
     (tmp_path / "dataset.h5").unlink()
-    L.dagger(c, ms, gs, plans, tmp_path, 2, quiet, said.append)
+    dagger(c, ms, gs, plans, tmp_path, 2, quiet, said.append)
     assert any("rebuilding rounds 0..1" in s for s in said)
     data, _ = read_dataset(tmp_path / "dataset.h5")
     assert [e["id"] for e in data[:len(first)]] == [e["id"] for e in first] and len(data) == 8
     for a, b in zip(data, first):
         if a["dagger_round"] == 0:  # the expert's round comes back exactly
             assert np.array_equal(a["positions"], b["positions"]) and np.array_equal(a["labels"], b["labels"])
-    assert [r["round"] for r in L.read_log(tmp_path / "train_log.jsonl")] == [0, 1, 2]
+    assert [r["round"] for r in read_log(tmp_path / "train_log.jsonl")] == [0, 1, 2]
 
 
 def test_dagger_resumes_after_a_stop_between_dataset_append_and_checkpoint(small, tmp_path):
@@ -134,20 +141,20 @@ def test_dagger_resumes_after_a_stop_between_dataset_append_and_checkpoint(small
 
     c, ms, gs, plans = small
     quiet = lambda it, n, d: it
-    L.dagger(c, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
-    model = L.model_from_checkpoint(L.load_checkpoint(tmp_path / "checkpoint.pt"))
-    new, _ = L.collect_round(c, ms, gs, plans, model, 2, 0.94**2, quiet)  # round 2 appended, then the process died
-    write_dataset(tmp_path / "dataset.h5", new, sha256_json(c.section("learn")), {}, L.dataset_attrs(c), append=True)
+    dagger(c, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
+    model = model_from_checkpoint(load_checkpoint(tmp_path / "checkpoint.pt"))
+    new, _ = collect_round(c, ms, gs, plans, model, 2, 0.94**2, quiet)  # round 2 appended, then the process died
+    write_dataset(tmp_path / "dataset.h5", new, sha256_json(c.sections("learn")), {}, dataset_attrs(c), append=True)
     said = []
-    L.dagger(c, ms, gs, plans, tmp_path, 2, quiet, said.append)
+    dagger(c, ms, gs, plans, tmp_path, 2, quiet, said.append)
     assert any("dropping the episodes of unfinished round 2" in s for s in said)
     assert sorted(dataset_rounds(tmp_path / "dataset.h5")) == [0] * 4 + [1] * 2 + [2] * 2
-    assert [r["round"] for r in L.read_log(tmp_path / "train_log.jsonl")] == [0, 1, 2]
+    assert [r["round"] for r in read_log(tmp_path / "train_log.jsonl")] == [0, 1, 2]
 
 
 def test_comm_edges_test_range_before_visibility(small):
     """Same edges as visibility on every pair masked by range afterwards."""
-    from stages.expert import visibility_matrix
+    from stages.geometry.visibility import visibility_matrix
 
     c, ms, gs, plans = small
     plan = plans[ms[0].map_id]
@@ -157,20 +164,20 @@ def test_comm_edges_test_range_before_visibility(small):
     full = visibility_matrix(pts, np.ascontiguousarray(routers, np.float64), plan.edges)
     for d in (0.0, 80.0, 300.0, 700.0):
         near = np.linalg.norm(pts[:, None] - routers[None], axis=-1) <= d
-        assert np.array_equal(L.comm_edges(plan, pts, d), full & near if d > 0 else np.zeros_like(full))
+        assert np.array_equal(comm_edges(plan, pts, d), full & near if d > 0 else np.zeros_like(full))
 
 
 def test_loss_ignores_rounds_after_an_episode_ended(small):
     c, ms, gs, plans = small
-    eps = RO.run(c, ms, gs, 3, [0, 1], 0, c.scenario.horizon_train)
-    data = [L.dataset_episode(e, plans[e.map_id], gs[e.map_id], c, 0) for e in eps]
+    eps = RO.run(c, ms, gs, 3, [0, 1], 0, c.scenario.horizon_train, ExpertPolicy())
+    data = [dataset_episode(e, plans[e.map_id], gs[e.map_id], c, 0) for e in eps]
     for d, e in zip(data, eps):
-        assert d["live_rounds"] == min(L.rounds_of(c), -(-len(e.controls) // c.scenario.comm_interval) + 1)
+        assert d["live_rounds"] == min(rounds_of(c), -(-len(e.controls) // c.scenario.comm_interval) + 1)
     data[0]["live_rounds"], data[1]["live_rounds"] = 2, 4
-    model = L.new_model(c)
-    loss = lambda ds: float(L.batch_loss(model, L.Batch(ds), model.position_scale).detach())
+    model = new_model(c)
+    loss = lambda ds: float(batch_loss(model, Batch(ds), model.position_scale).detach())
     base = loss(data)
-    assert len(L.Batch(data).pos) == 4  # the unroll stops after the longest live episode
+    assert len(Batch(data).pos) == 4  # the unroll stops after the longest live episode
     dead = [dict(d, labels=d["labels"].copy()) for d in data]
     dead[0]["labels"][2:] += 0.5  # rounds 2.. of episode 0 are past its end
     assert loss(dead) == pytest.approx(base)
@@ -183,31 +190,31 @@ def test_policy_is_the_moving_average_and_old_checkpoints_resume(small, tmp_path
 
     c, ms, gs, plans = small
     quiet = lambda it, n, d: it
-    L.dagger(c, ms, gs, plans, tmp_path, 0, quiet, lambda s: None)
-    ck = L.load_checkpoint(tmp_path / "checkpoint.pt")
-    policy = L.model_from_checkpoint(ck)
+    dagger(c, ms, gs, plans, tmp_path, 0, quiet, lambda s: None)
+    ck = load_checkpoint(tmp_path / "checkpoint.pt")
+    policy = model_from_checkpoint(ck)
     raw, avg = ck["state_dict"], ck["ema_state_dict"]
     assert all(torch.equal(p, avg[k]) for k, p in policy.state_dict().items())
     assert any(not torch.equal(raw[k], avg[k]) for k in raw)
     # With the warm-up a short run's average moved away from the random start, though less than the weights.
-    start = L.new_model(c).state_dict()
+    start = new_model(c).state_dict()
     k = next(k for k in raw if k.endswith("weight"))
     assert 0.3 * (raw[k] - start[k]).norm() < (avg[k] - start[k]).norm() < (raw[k] - start[k]).norm()
     del ck["config"]["learn"]["ema_decay"]  # a checkpoint written before learn.ema_decay existed
     del ck["config"]["learn"]["aggregate"]  # ... and before learn.aggregate: it was built with "sum"
     torch.save(ck, tmp_path / "checkpoint.pt")
-    assert L.model_from_checkpoint(ck).conv.aggr == "sum"
+    assert model_from_checkpoint(ck).conv.aggr == "sum"
     c2 = copy.deepcopy(c)
     c2.learn.aggregate = "sum+max"
     with pytest.raises(GnnnavError, match="other learn settings"):
-        L.dagger(c2, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
-    L.dagger(c, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
-    assert [r["round"] for r in L.read_log(tmp_path / "train_log.jsonl")] == [0, 1]
+        dagger(c2, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
+    dagger(c, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
+    assert [r["round"] for r in read_log(tmp_path / "train_log.jsonl")] == [0, 1]
 
 
 def test_cli_inspect_summarizes_a_checkpoint(small, tmp_path, invoke):
     c, ms, gs, plans = small
-    L.dagger(c, ms, gs, plans, tmp_path, 0, lambda it, n, d: it, lambda s: None)
+    dagger(c, ms, gs, plans, tmp_path, 0, lambda it, n, d: it, lambda s: None)
     r = invoke("inspect", tmp_path / "checkpoint.pt")
     assert r.exit_code == 0, r.output
     assert "round                      0 (beta 1.000)" in r.output and f"aggregate {c.learn.aggregate}" in r.output

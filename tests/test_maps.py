@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 from shapely.geometry import Polygon
 
-from stages import maps as M
+from stages.scenes import maps as M
 from stages.artefacts import read_maps
 from stages.errors import GnnnavError
-from stages.geometry import components, free_space, ring_area
+from stages.geometry.polygons import components, free_space, ring_area
 
 
 def test_same_seed_same_maps_and_prefix_stability(cfg):

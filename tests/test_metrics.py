@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from stages.metrics import summarize, table
-from stages.rollout import Episode
+from stages.artefacts import Episode
+from stages.evaluate.metrics import summarize, table
 
 
 def episode(eid, positions, targets, failure="", collisions=None):
@@ -35,7 +35,7 @@ def test_known_answers():
 def test_visibility_graph_lengths_around_a_block():
     from shapely.geometry import box
 
-    from stages.metrics import visibility_graph_lengths
+    from stages.evaluate.metrics import visibility_graph_lengths
 
     space = box(0, 0, 100, 100).difference(box(40, 0, 60, 80))  # a wall from the floor, gap above 80
     one = visibility_graph_lengths(space, np.array([[20, 10.0]]), np.array([[80, 10.0]]))

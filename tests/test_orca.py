@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from stages.orca import ObstacleSet, OrcaParams, compute_velocities, linear_program2
+from stages.sim.modulators.orca import ObstacleSet, OrcaParams, compute_velocities, linear_program2
 
 R, VMAX = 10.0, 3.0
 

@@ -3,12 +3,12 @@ import numpy as np
 import pytest
 from shapely.geometry import box
 
-from stages import maps as M
-from stages import routers as R
+from stages.scenes import maps as M
+from stages.scenes import routers as R
 from stages.artefacts import RouterGraph, read_routers, write_maps
-from stages.checks import check_map
+from stages.scenes.checks import check_map
 from stages.errors import GnnnavError
-from stages.geometry import Visibility
+from stages.geometry.visibility import Visibility
 from tests.conftest import FIXTURES, box_ring, room
 
 
@@ -111,7 +111,7 @@ def test_invariants_on_100_maps(cfg, kind):
 
 
 def test_invariants_on_imported_movingai_maps(cfg):
-    from stages.imports import import_any
+    from stages.scenes.imports import import_any
 
     files = sorted(FIXTURES.glob("*.map"))
     assert files

@@ -3,7 +3,9 @@ import pytest
 from shapely.geometry import box
 
 from stages.errors import GnnnavError
-from stages.sim import CollisionJudge, DiskRobot, sample_instance
+from stages.sim.collisions import CollisionJudge
+from stages.sim.instances import sample_instance
+from stages.sim.robots import DiskRobot
 from tests.conftest import box_ring, room
 
 

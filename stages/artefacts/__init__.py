@@ -1,0 +1,16 @@
+"""The artefact contract: one module per schema (names, versions, layouts, read/write
+helpers), the atomic-write and provenance plumbing they share (``io``), GNN checkpoints
+(``checkpoint``) and the JSON summaries of evaluations (``summaries``).
+
+Readers refuse another schema or version with a message naming the command that
+regenerates the file.
+"""
+
+from stages.artefacts.dataset import DATASET, DATASET_ARRAYS, dataset_rounds, read_dataset, write_dataset
+from stages.artefacts.io import (GNNNAV_VERSION, Schema, atomic_h5, atomic_write_bytes, atomic_write_text, open_artefact, pack_rings,
+                                 provenance, sha256_file, sha256_json, unpack_rings)
+from stages.artefacts.maps import MAPS, MapData, map_id, read_maps, write_maps
+from stages.artefacts.rollouts import EPISODE_ARRAYS, ROLLOUTS, Episode, merge_shards, read_rollouts, write_rollouts
+from stages.artefacts.routers import ROUTERS, RouterGraph, read_routers, write_routers
+
+SCHEMAS = {s.name: s for s in (MAPS, ROUTERS, ROLLOUTS, DATASET)}

@@ -1,0 +1,101 @@
+"""The dataset artefact (``gnnnav/dataset``): the states a GNN learns from, every H0 steps.
+
+    root attrs also: comm_interval (H0), rounds (R = H // H0), label_reach (L)
+    /episodes/<id>            attrs map_id, dagger_round, source (rollout episode id), live_rounds
+      routers        (M, 2) float64;  router_edges (E, 2) int64;  targets (N, 2) float64
+      positions      (R, N, 2) float32  robot positions at steps 0, H0, 2 H0, ...
+      labels         (R, N, 2) float32  expert waypoint - position, clipped to L, divided by L
+      robot_router   (R, N, M) bool     communication edges (visible and within d_l)
+      target_router  (N, M) bool
+      robot_target   (R, N, N) bool     targets each robot senses (learn.sense_range)
+      robot_reached  (R, N) bool;  target_reached (R, N) bool
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from stages.artefacts.io import Schema, _attr_plain, _attr_str, _first_line, _publish, atomic_h5, open_artefact
+from stages.errors import GnnnavError
+
+DATASET = Schema("gnnnav/dataset", 1, "gnnnav dagger (or gnnnav dataset build)")
+
+
+DATASET_ARRAYS = ("routers", "router_edges", "targets", "positions", "labels", "robot_router", "target_router", "robot_target",
+                  "robot_reached", "target_reached")
+
+
+def write_dataset(path, episodes: list[dict], config_sha256: str, inputs: dict[str, str], run_attrs: dict,
+                  append: bool = False, input_sha256: dict[str, str] | None = None) -> None:
+    """Write dataset episodes (dicts of DATASET_ARRAYS plus 'id', 'map_id', 'dagger_round', 'source').
+
+    With ``append`` the existing file's episodes are kept untouched and the new
+    ones added; the result still replaces the file atomically.
+    """
+    import h5py
+
+    path = Path(path)
+    if append and path.exists():
+        open_artefact(path, DATASET).close()
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
+        try:
+            shutil.copyfile(path, tmp)
+            with h5py.File(tmp, "a") as f:
+                _dataset_groups(f["episodes"], episodes)
+            _publish(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return
+    with atomic_h5(path, DATASET, config_sha256, inputs, input_sha256) as f:
+        for k, v in run_attrs.items():
+            f.attrs[k] = v
+        _dataset_groups(f.create_group("episodes", track_order=True), episodes)
+
+
+def _dataset_groups(root, episodes: list[dict]) -> None:
+    for ep in episodes:
+        if ep["id"] in root:
+            raise GnnnavError(f"dataset already holds episode {ep['id']}")
+        g = root.create_group(ep["id"])
+        g.attrs.update({"map_id": ep["map_id"], "dagger_round": int(ep["dagger_round"]), "source": ep["source"],
+                        "live_rounds": int(ep["live_rounds"])})
+        for name in DATASET_ARRAYS:
+            g.create_dataset(name, data=ep[name], compression="gzip", compression_opts=4, shuffle=True)
+
+
+def dataset_rounds(path) -> list[int]:
+    """dagger_round of every episode of a dataset file (cheap: attributes only)."""
+    with open_artefact(path, DATASET) as f:
+        return [int(g.attrs.get("dagger_round", 0)) for g in f["episodes"].values()] if "episodes" in f else []
+
+
+def read_dataset(path, max_round: int | None = None) -> tuple[list[dict], dict]:
+    """Episodes (dicts as written) with dagger_round <= ``max_round``, and the root attributes."""
+    out = []
+    with open_artefact(path, DATASET) as f:
+        root = {k: _attr_plain(v) for k, v in f.attrs.items()}
+        if "episodes" not in f:
+            raise GnnnavError(f"{path}: missing group /episodes")
+        try:
+            for eid, g in f["episodes"].items():
+                r = int(g.attrs.get("dagger_round", 0))
+                if max_round is not None and r > max_round:
+                    continue
+                missing = [n for n in DATASET_ARRAYS if n not in g]
+                if missing:
+                    raise GnnnavError(f"{path}:/episodes/{eid}: missing dataset '{missing[0]}'")
+                ep = {n: g[n][()] for n in DATASET_ARRAYS}
+                ep.update(id=eid, map_id=_attr_str(g, "map_id"), dagger_round=r, source=_attr_str(g, "source") or "",
+                          live_rounds=int(g.attrs.get("live_rounds", len(ep["positions"]))))
+                out.append(ep)
+        except (OSError, KeyError, ValueError) as e:
+            raise GnnnavError(f"{path}: corrupt or truncated HDF5 data: {_first_line(e)}") from None
+    return out, root
+
+

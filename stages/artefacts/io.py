@@ -1,0 +1,194 @@
+"""Artefact plumbing shared by every schema: atomic writes, provenance, schema checks.
+
+Every artefact file is HDF5 with root attributes ``schema``, ``schema_version``,
+``config_sha256``, ``inputs`` (JSON: input name -> sha256 of that file) and
+``gnnnav_version``. Writes go to a temporary file in the target folder and are
+renamed into place, so a crash or a bad input never leaves a half-written file.
+The layouts are documented in the module of each schema.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from stages.errors import GnnnavError
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+def _publish(tmp: str, path: Path) -> None:
+    """Rename a finished temporary file onto ``path`` with ordinary permissions (mkstemp makes 0600)."""
+    os.chmod(tmp, 0o666 & ~_UMASK)
+    os.replace(tmp, path)
+
+
+try:
+    from importlib.metadata import version as _pkg_version
+
+    GNNNAV_VERSION = _pkg_version("gnnnav")
+except Exception:  # running from a source tree that was never installed
+    GNNNAV_VERSION = "0+unknown"
+
+
+@dataclass(frozen=True)
+class Schema:
+    name: str
+    version: int
+    regenerate: str  # the command a user runs to rebuild such a file
+
+
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def sha256_json(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def pack_rings(rings: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenate rings into (V, 2) vertices and (K+1,) offsets."""
+    lengths = [len(r) for r in rings]
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    verts = np.concatenate(rings).astype(np.float64) if rings else np.zeros((0, 2))
+    return verts.reshape(-1, 2), offsets
+
+
+def unpack_rings(verts: np.ndarray, offsets: np.ndarray, where: str) -> list[np.ndarray]:
+    if verts.ndim != 2 or verts.shape[1] != 2:
+        raise GnnnavError(f"{where}: vertices must have shape (V, 2), got {verts.shape}")
+    if offsets.ndim != 1 or len(offsets) < 1 or offsets[0] != 0 or offsets[-1] != len(verts):
+        raise GnnnavError(f"{where}: offsets must start at 0 and end at {len(verts)} (the vertex count)")
+    if np.any(np.diff(offsets) < 0):
+        raise GnnnavError(f"{where}: offsets must be non-decreasing")
+    return [np.ascontiguousarray(verts[a:b], dtype=np.float64) for a, b in zip(offsets[:-1], offsets[1:])]
+
+
+@contextmanager
+def atomic_h5(path: str | os.PathLike, schema: Schema, config_sha256: str, inputs: dict[str, str],
+              input_sha256: dict[str, str] | None = None) -> Iterator:
+    """Open a temporary HDF5 file with the provenance stamped; rename it onto ``path`` on success.
+
+    ``inputs`` maps an input name to the path of that file, whose sha256 is
+    recorded; ``input_sha256`` passes hashes on unchanged (a merge of shards).
+    """
+    import h5py
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w", track_order=True) as f:
+            f.attrs["schema"] = schema.name
+            f.attrs["schema_version"] = schema.version
+            f.attrs["config_sha256"] = config_sha256
+            hashes = dict(input_sha256 or {}) | {k: sha256_file(v) for k, v in inputs.items()}
+            f.attrs["inputs"] = json.dumps(hashes, sort_keys=True)
+            f.attrs["gnnnav_version"] = GNNNAV_VERSION
+            yield f
+        _publish(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        _publish(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def open_artefact(path: str | os.PathLike, expected: Schema | None = None):
+    """Open an artefact read-only and check its schema; returns an h5py.File.
+
+    Raises GnnnavError for a missing, non-HDF5, truncated or wrong-schema file.
+    """
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        hint = f" (create it with: {expected.regenerate})" if expected else ""
+        raise GnnnavError(f"{path}: no such file{hint}")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise GnnnavError(f"{path}: not a readable HDF5 file (corrupt or truncated?): {_first_line(e)}") from None
+    name = _attr_str(f, "schema")
+    if name is None:
+        f.close()
+        raise GnnnavError(f"{path}: missing root attribute 'schema'; not a gnnnav artefact")
+    if expected is not None:
+        if name != expected.name:
+            f.close()
+            raise GnnnavError(f"{path}: schema is '{name}', expected '{expected.name}' (regenerate with: {expected.regenerate})")
+        version = f.attrs.get("schema_version")
+        if version is None or int(version) != expected.version:
+            f.close()
+            raise GnnnavError(
+                f"{path}: schema_version is {version}, this gnnnav reads version {expected.version} of "
+                f"'{expected.name}' (regenerate with: {expected.regenerate})"
+            )
+    return f
+
+
+def provenance(f) -> dict:
+    """Root attributes of an open artefact, with ``inputs`` decoded."""
+    out = {k: _attr_plain(f.attrs[k]) for k in f.attrs}
+    if isinstance(out.get("inputs"), str):
+        try:
+            out["inputs"] = json.loads(out["inputs"])
+        except json.JSONDecodeError:
+            pass
+    return out
+
+
+def _first_line(e: BaseException) -> str:
+    return (str(e).strip().splitlines() or [type(e).__name__])[0]
+
+
+def _attr_str(obj, key: str) -> str | None:
+    v = obj.attrs.get(key)
+    if v is None:
+        return None
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def _attr_plain(v):
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return v
+
+

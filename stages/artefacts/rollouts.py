@@ -1,0 +1,147 @@
+"""The rollouts artefact (``gnnnav/rollouts``) and its in-memory form, ``Episode``.
+
+    root attrs also: robots (N), seed, episodes_total (episodes of the full run), shard ("i/n")
+    /episodes/<episode_id>    attrs map_id, robot (disk|car), radius, dt, horizon,
+                              reach_tolerance, success (bool), policy, failure
+                              ("" | timeout | deadlock | collision), steps (T)
+      targets     (N, 2) float64
+      positions   (T+1, N, 2) float64   robot centres at every simulated step
+      controls    (T, N, 2) float64     unmodulated policy control u
+      modulated   (T, N, 2) float64     control actually applied (the modulator's output)
+      assignment  (T, N) int64          target index of each robot
+      collisions  (T, 2) int64          robot-robot overlapping pairs, robots overlapping obstacles
+      expert_waypoints (T, N, 2) float64  (expert and DAgger runs) the expert's next position on
+                                          path at each step: the imitation labels
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stages.artefacts.io import Schema, _attr_plain, _attr_str, _first_line, atomic_h5, open_artefact, provenance
+from stages.errors import GnnnavError
+from stages.geometry.points import reached
+
+ROLLOUTS = Schema("gnnnav/rollouts", 1, "gnnnav expert rollout (or gnnnav rollouts merge)")
+
+
+@dataclass
+class Episode:
+    """One rollout, as the rollouts artefact stores it. Shapes: targets (N, 2), positions (T+1, N, 2), controls and
+    modulated (T, N, 2), assignment (T, N), collisions (T, 2) = robot-robot pairs,
+    robots overlapping obstacles at each step."""
+
+    episode_id: str
+    map_id: str
+    robot: str
+    radius: float
+    dt: float
+    horizon: int
+    reach_tolerance: float
+    policy: str
+    targets: np.ndarray
+    positions: np.ndarray
+    controls: np.ndarray
+    modulated: np.ndarray
+    assignment: np.ndarray
+    collisions: np.ndarray
+    failure: str = ""  # "", "timeout", "deadlock" or "collision"
+    attrs: dict = field(default_factory=dict)
+    expert_waypoints: np.ndarray | None = None  # (T, N, 2) the expert's next position on path: imitation labels
+
+    @property
+    def success(self) -> bool:
+        return self.failure == ""
+
+    @property
+    def reached(self) -> np.ndarray:
+        """(N,) robot within the reach tolerance of some target at the last step."""
+        return reached(self.positions[-1], self.targets, self.reach_tolerance)
+
+
+EPISODE_ARRAYS = ("targets", "positions", "controls", "modulated", "assignment", "collisions")
+
+
+def write_rollouts(path, episodes, config_sha256: str, inputs: dict[str, str], run_attrs: dict,
+                   input_sha256: dict[str, str] | None = None) -> None:
+    """``episodes``: ``Episode`` objects; ``run_attrs`` go on the root (robots, seed, ...)."""
+    with atomic_h5(path, ROLLOUTS, config_sha256, inputs, input_sha256) as f:
+        for k, v in run_attrs.items():
+            f.attrs[k] = v
+        root = f.create_group("episodes", track_order=True)
+        for ep in episodes:
+            g = root.create_group(ep.episode_id)
+            g.attrs.update({
+                "map_id": ep.map_id, "robot": ep.robot, "radius": float(ep.radius), "dt": float(ep.dt),
+                "horizon": int(ep.horizon), "reach_tolerance": float(ep.reach_tolerance), "success": bool(ep.success),
+                "policy": ep.policy, "failure": ep.failure, "steps": int(len(ep.controls)),
+            })
+            for k, v in ep.attrs.items():
+                g.attrs[k] = v
+            for name in EPISODE_ARRAYS + ("expert_waypoints",):
+                if getattr(ep, name) is not None:
+                    g.create_dataset(name, data=getattr(ep, name), compression="gzip", compression_opts=4, shuffle=True)
+
+
+def read_rollouts(path):
+    """All episodes of a rollouts file, as ``Episode`` objects, plus the root attributes."""
+    out = []
+    with open_artefact(path, ROLLOUTS) as f:
+        root = {k: _attr_plain(v) for k, v in f.attrs.items()}
+        if "episodes" not in f:
+            raise GnnnavError(f"{path}: missing group /episodes")
+        try:
+            for eid, g in f["episodes"].items():
+                where = f"{path}:/episodes/{eid}"
+                for name in EPISODE_ARRAYS:
+                    if name not in g:
+                        raise GnnnavError(f"{where}: missing dataset '{name}'")
+                for key in ("map_id", "radius", "dt", "horizon", "reach_tolerance", "policy"):
+                    if key not in g.attrs:
+                        raise GnnnavError(f"{where}: missing attribute '{key}'")
+                arrays = {name: g[name][()] for name in EPISODE_ARRAYS}
+                arrays["expert_waypoints"] = g["expert_waypoints"][()] if "expert_waypoints" in g else None
+                T = len(arrays["controls"])
+                if arrays["positions"].shape[0] != T + 1 or arrays["assignment"].shape[0] != T:
+                    raise GnnnavError(f"{where}: positions must have T+1 rows and assignment T rows (T = {T} controls)")
+                known = {"map_id", "robot", "radius", "dt", "horizon", "reach_tolerance", "success", "policy", "failure", "steps"}
+                out.append(Episode(
+                    eid, _attr_str(g, "map_id"), _attr_str(g, "robot") or "disk", float(g.attrs["radius"]), float(g.attrs["dt"]),
+                    int(g.attrs["horizon"]), float(g.attrs["reach_tolerance"]), _attr_str(g, "policy"),
+                    failure=_attr_str(g, "failure") or "",
+                    attrs={k: _attr_plain(v) for k, v in g.attrs.items() if k not in known},
+                    **arrays,
+                ))
+        except (OSError, KeyError, ValueError) as e:
+            raise GnnnavError(f"{path}: corrupt or truncated HDF5 data: {_first_line(e)}") from None
+    return out, root
+
+
+def merge_shards(files: list[Path], out: Path) -> list:
+    """Check that ``files`` are shards of one run, write them as one rollouts file; the merged episodes."""
+    eps, first, root = [], None, {}
+    for f in files:
+        with open_artefact(f, ROLLOUTS) as h:
+            prov = provenance(h)
+        key = (prov.get("config_sha256"), prov.get("inputs"))
+        if first is None:
+            first = key
+        elif key != first:
+            raise GnnnavError(f"{f}: made with another config or other inputs than {files[0]}; merge shards of one run only")
+        part, root = read_rollouts(f)
+        eps += part
+    ids = [e.episode_id for e in eps]
+    if len(set(ids)) != len(ids):
+        dup = next(i for i in ids if ids.count(i) > 1)
+        raise GnnnavError(f"episode {dup} appears in more than one shard")
+    eps.sort(key=lambda e: e.episode_id)
+    stamp = ("schema", "schema_version", "config_sha256", "inputs", "gnnnav_version")
+    run_attrs = {k: v for k, v in root.items() if k not in stamp} | {"shard": "0/1", "merged_from": json.dumps([str(f) for f in files])}
+    write_rollouts(out, eps, first[0], {}, run_attrs, input_sha256=first[1])
+    return eps
+
+

@@ -1,0 +1,2 @@
+"""Evaluation: policies compared on the same instances (``evaluate``), metrics, the Markdown
+report, pictures (``render``) and ``inspect``."""

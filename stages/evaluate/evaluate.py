@@ -1,0 +1,89 @@
+"""Evaluation (section VII): the GNN, the centralized expert and a no-communication greedy
+baseline on the same seeded instances, compared per robot count (Tables III-V).
+
+Definitions, per robot count N (``stages.metrics`` holds the per-policy ones):
+* SR: episodes in which every robot ended within d_s / 8 of some target, within
+  the horizon, without any collision ÷ episodes;
+* RR: fraction of robots within d_s / 8 of some target at the end, averaged over
+  the collision-free episodes;
+* TO: mean path length of the policy ÷ mean path length of the expert, both over
+  the episodes *both* solved (a path length is the distance a robot travelled,
+  averaged over the episode's robots); 1 for the expert itself;
+* collision rate: episodes with any robot-robot or robot-obstacle overlap ÷ episodes.
+
+The greedy baseline is described in ``stages.policies.greedy``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from stages.evaluate.metrics import path_lengths, summarize
+from stages.sim import rollout as ro
+
+POLICIES = ("gnn", "expert", "greedy")
+
+
+def trajectory_optimality(policy_eps, expert_eps) -> dict[int, dict]:
+    """TO per robot count over the episodes both solved (paired by episode id and map)."""
+    ref = {(e.episode_id, e.map_id): e for e in expert_eps}
+    out: dict[int, dict] = {}
+    pairs: dict[int, list] = {}
+    for e in policy_eps:
+        r = ref.get((e.episode_id, e.map_id))
+        if r is None:
+            raise ValueError(f"episode {e.episode_id} on map {e.map_id} has no expert episode to compare with")
+        pairs.setdefault(len(e.targets), [])
+        if e.success and r.success:
+            pairs[len(e.targets)].append((path_lengths(e).mean(), path_lengths(r).mean()))
+    for n, p in sorted(pairs.items()):
+        a = np.array(p).reshape(-1, 2)
+        out[n] = {"trajectory_optimality": float(a[:, 0].mean() / a[:, 1].mean()) if len(a) else float("nan"), "both_solved": len(a)}
+    return out
+
+
+def compare(runs: dict[str, list]) -> dict[str, dict[int, dict]]:
+    """Metrics of every policy per robot count, with TO against ``runs['expert']``."""
+    expert = runs["expert"]
+    out = {}
+    for name, eps in runs.items():
+        s = summarize(eps)
+        to = trajectory_optimality(eps, expert)
+        for n, row in s.items():
+            row["collision_rate"] = row["collision_episodes"] / row["episodes"]
+            row.update(to[n])
+        out[name] = s
+    return out
+
+
+def table(result: dict[str, dict[int, dict]]) -> str:
+    """Plain-text comparison: one row per (robot count, policy)."""
+    head = f"{'N':>4} {'policy':<8} {'episodes':>8} {'SR':>6} {'RR':>6} {'TO':>6} {'coll.':>6} {'timeout':>7} {'deadlock':>8}"
+    rows = [head, "-" * len(head)]
+    counts = sorted({n for s in result.values() for n in s})
+    for n in counts:
+        for name, s in result.items():
+            if n not in s:
+                continue
+            r, f = s[n], s[n]["failures"]
+            rows.append(f"{n:>4} {name:<8} {r['episodes']:>8} {r['success_rate']:>6.3f} {r['reach_rate']:>6.3f} "
+                        f"{r['trajectory_optimality']:>6.3f} {r['collision_rate']:>6.3f} {f['timeout']:>7} {f['deadlock']:>8}")
+    return "\n".join(rows)
+
+
+def run(config, maps, graphs, policies: dict, robots: list[int], episodes: list[int], seed: int, horizon: int,
+        progress=ro.no_progress) -> dict[str, list]:
+    """Rollouts of every policy (name -> policy object) on the same instances (same seed, episode ids, maps)."""
+    return {name: [e for n in robots for e in ro.run(config, maps, graphs, n, episodes, seed, horizon, p, progress)]
+            for name, p in policies.items()}
+
+
+def evaluate_at(config, comm_range: float, maps, graphs, policies: dict, robots: list[int], episodes: list[int], seed: int,
+                horizon: int, progress=ro.no_progress):
+    """One evaluation with the GNN's graph built at d_l = ``comm_range`` (only the GNN reads it: the
+    expert is centralized, greedy silent). Returns (the config it ran with, runs, compared metrics)."""
+    at = replace(config, scenario=replace(config.scenario, comm_range=comm_range))
+    runs = run(at, maps, graphs, policies, robots, episodes, seed, horizon, progress)
+    return at, runs, compare(runs)

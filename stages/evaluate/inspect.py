@@ -1,0 +1,91 @@
+"""Summaries of artefact files for ``gnnnav inspect``."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from stages.artefacts import DATASET, MAPS, ROLLOUTS, ROUTERS, SCHEMAS, open_artefact, provenance
+
+
+def _stats(values) -> str:
+    v = np.asarray(list(values), dtype=float)
+    if v.size == 0:
+        return "-"
+    return f"min {v.min():g} / mean {v.mean():.1f} / max {v.max():g}"
+
+
+def summarize(path) -> tuple[dict, list[tuple[str, str]]]:
+    """(provenance, [(label, value), ...]) for any gnnnav artefact."""
+    with open_artefact(path) as f:
+        prov = provenance(f)
+        name = prov.get("schema")
+        rows: list[tuple[str, str]] = []
+        if name == ROLLOUTS.name and "episodes" in f:
+            eps = list(f["episodes"].values())
+            rows.append(("episodes", str(len(eps))))
+            rows.append(("run", ", ".join(f"{k} {prov[k]}" for k in ("robots", "seed", "episodes_total", "shard", "policy") if k in prov)))
+            by_n = Counter(int(g["targets"].shape[0]) for g in eps)
+            rows.append(("robots per episode", ", ".join(f"{n}: {c} episodes" for n, c in sorted(by_n.items()))))
+            rows.append(("success", f"{sum(bool(g.attrs['success']) for g in eps)} of {len(eps)}"))
+            fails = Counter(str(g.attrs.get("failure", "")) for g in eps if not g.attrs["success"])
+            if fails:
+                rows.append(("failures", ", ".join(f"{k}: {v}" for k, v in sorted(fails.items()))))
+            rows.append(("steps", _stats(int(g.attrs["steps"]) for g in eps)))
+            rows.append(("episode ids", _ids([g.name.rsplit("/", 1)[-1] for g in eps])))
+        elif name == DATASET.name and "episodes" in f:
+            eps = list(f["episodes"].values())
+            rows.append(("episodes", str(len(eps))))
+            rows.append(("per DAgger round", ", ".join(f"{r}: {n}" for r, n in sorted(Counter(int(g.attrs["dagger_round"]) for g in eps).items()))))
+            if eps:
+                rows.append(("rounds x robots", f"{eps[0]['positions'].shape[0]} x {_stats(g['positions'].shape[1] for g in eps)}"))
+            rows.append(("run", ", ".join(f"{k} {prov[k]}" for k in ("comm_interval", "rounds", "label_reach") if k in prov)))
+        elif name not in SCHEMAS:
+            rows.append(("note", f"unknown schema '{name}'; top-level entries: {', '.join(f.keys())}"))
+        elif "maps" in f:
+            groups = list(f["maps"].values())
+            rows.append(("maps", str(len(groups))))
+            if name == MAPS.name:
+                kinds = Counter(str(g.attrs.get("kind", "?")) for g in groups)
+                sizes = Counter(f"{g.attrs.get('width', 0):g} x {g.attrs.get('height', 0):g}" for g in groups)
+                rows.append(("kinds", ", ".join(f"{k}: {n}" for k, n in sorted(kinds.items()))))
+                rows.append(("sizes", ", ".join(f"{k} ({n})" for k, n in sorted(sizes.items()))))
+                rows.append(("obstacles per map", _stats(len(g["obstacle_offsets"]) - 1 for g in groups)))
+                rows.append(("vertices per map", _stats(len(g["obstacle_vertices"]) for g in groups)))
+            elif name == ROUTERS.name:
+                rows.append(("clearance", ", ".join(sorted({f"{g.attrs['clearance']:g}" for g in groups}))))
+                rows.append(("routers per map", _stats(len(g["router_positions"]) for g in groups)))
+                rows.append(("router edges per map", _stats(len(g["router_edges"]) for g in groups)))
+                rows.append(("skeleton vertices per map", _stats(len(g["skeleton_vertices"]) for g in groups)))
+                rows.append(("triangles per map", _stats(len(g["triangles"]) for g in groups)))
+                if groups and "edge_lengths" in groups[0]:
+                    rows.append(("router edge length", _stats(np.concatenate([g["edge_lengths"][()] for g in groups]))))
+            rows.append(("map ids", _ids([g.name.rsplit("/", 1)[-1] for g in groups])))
+    return prov, rows
+
+
+def summarize_checkpoint(path) -> list[tuple[str, str]]:
+    """[(label, value), ...] for a checkpoint of ``gnnnav dagger`` / ``gnnnav train`` (.pt)."""
+    from stages.artefacts.checkpoint import load_checkpoint
+    from stages.nn.model import model_from_checkpoint
+
+    ck = load_checkpoint(path)
+    lc = ck["config"]["learn"]
+    model = model_from_checkpoint(ck)
+    rows = [("kind", "GNN checkpoint (torch)"), ("gnnnav_version", str(ck.get("gnnnav_version", "(missing)"))),
+            ("round", f"{ck['round']} (beta {ck.get('beta', float('nan')):.3f})"),
+            ("network", f"hidden {lc['hidden']}, layers {lc['layers']}, head {lc['head']}, aggregate {lc['aggregate']}, "
+                        f"passes {lc['passes']}, {sum(p.numel() for p in model.parameters())} parameters"),
+            ("policy weights", "moving average (ema_decay {})".format(lc.get("ema_decay")) if "ema_state_dict" in ck else "raw"),
+            ("trained on", f"{lc['robots']} robots, D = {lc['pretrain_envs']}, D' = {lc['dagger_envs']}, "
+                           f"{lc.get('pretrain_epochs', lc['epochs'])} pre-training epochs, then {lc['epochs']} per round")]
+    if "val_success_rate" in ck:
+        rows.append(("validation", f"SR {ck['val_success_rate']:.2f} / RR {ck['val_reach_rate']:.2f}"))
+    if ck.get("maps_sha256"):
+        rows.append(("maps_sha256", str(ck["maps_sha256"])[:12]))
+    return rows
+
+
+def _ids(ids: list[str]) -> str:
+    return ", ".join(ids) if len(ids) <= 6 else f"{ids[0]} ... {ids[-1]}"

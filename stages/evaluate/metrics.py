@@ -1,0 +1,105 @@
+"""Success-Rate, Reach-Rate, path length, collisions and failures of rollouts (section VII).
+
+Definitions (per robot count N):
+* an episode *succeeds* when every robot is within the reach tolerance (d_s / 8)
+  of some target at the end, within the horizon, and no collision happened;
+* SR = succeeded episodes / episodes;
+* RR = mean fraction of robots that reached some target, over collision-free episodes;
+* path length = distance a robot travelled, averaged over robots and episodes;
+* collisions are counted, never hidden: episodes with any overlap, robot-robot
+  overlapping pair-steps, robot-obstacle overlapping robot-steps;
+* failures: collision, deadlock (no unreached robot moved a radius in the last
+  window), timeout (the rest).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+
+def path_lengths(ep) -> np.ndarray:
+    """(N,) distance travelled by each robot."""
+    return np.linalg.norm(np.diff(ep.positions, axis=0), axis=-1).sum(axis=0)
+
+
+def summarize(episodes) -> dict[int, dict]:
+    """Metrics per robot count, keyed by N (sorted)."""
+    groups: dict[int, list] = defaultdict(list)
+    for ep in episodes:
+        groups[len(ep.targets)].append(ep)
+    out = {}
+    for n in sorted(groups):
+        eps = groups[n]
+        free = [e for e in eps if e.collisions.sum() == 0]
+        failures = {"timeout": 0, "deadlock": 0, "collision": 0}
+        for e in eps:
+            if e.failure:
+                failures[e.failure] = failures.get(e.failure, 0) + 1
+        ok = [e for e in eps if e.success]
+        out[n] = {
+            "episodes": len(eps),
+            "success_rate": float(np.mean([e.success for e in eps])),
+            "reach_rate": float(np.mean([e.reached.mean() for e in free])) if free else float("nan"),
+            "mean_path_length": float(np.mean([path_lengths(e).mean() for e in eps])),
+            "mean_steps_success": float(np.mean([len(e.controls) for e in ok])) if ok else float("nan"),
+            "collision_episodes": len(eps) - len(free),
+            "robot_robot_overlaps": int(sum(int(e.collisions[:, 0].sum()) for e in eps)),
+            "robot_obstacle_overlaps": int(sum(int(e.collisions[:, 1].sum()) for e in eps)),
+            "failures": failures,
+            "policies": sorted({e.policy for e in eps}),
+        }
+    return out
+
+
+def table(summary: dict[int, dict]) -> str:
+    """Plain-text table, one row per robot count."""
+    head = f"{'N':>4} {'episodes':>8} {'SR':>6} {'RR':>6} {'path':>8} {'steps':>7} {'coll.ep':>7} {'timeout':>7} {'deadlock':>8}"
+    rows = [head, "-" * len(head)]
+    for n, s in summary.items():
+        f = s["failures"]
+        rows.append(
+            f"{n:>4} {s['episodes']:>8} {s['success_rate']:>6.3f} {s['reach_rate']:>6.3f} {s['mean_path_length']:>8.1f} "
+            f"{s['mean_steps_success']:>7.1f} {s['collision_episodes']:>7} {f['timeout']:>7} {f['deadlock']:>8}"
+        )
+    return "\n".join(rows)
+
+
+def visibility_graph_lengths(space, starts: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Per-robot lengths of exact shortest paths in ``space`` under the min-sum assignment.
+
+    The reference for the router graph's detour cost: a visibility graph over
+    the free-space vertices, starts and targets (robots ignore each other).
+    Shapes: starts, targets (N, 2) -> (N,).
+    """
+    from scipy.optimize import linear_sum_assignment
+    from scipy.sparse.csgraph import dijkstra
+
+    from stages.geometry.visibility import Visibility
+
+    rings = [np.asarray(space.exterior.coords)[:-1]] + [np.asarray(h.coords)[:-1] for h in space.interiors]
+    pts = np.concatenate([starts, targets] + rings)
+    sight = Visibility(space)
+    vis = sight.pairwise(pts, pts)
+    w = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    n = len(starts)
+    dist = dijkstra(np.where(vis, w, 0.0), directed=False, indices=np.arange(n))[:, n:2 * n]
+    rows, cols = linear_sum_assignment(dist)
+    return dist[rows, cols]
+
+
+def detour_ratio(episodes, maps: dict, config) -> dict[int, dict]:
+    """Mean expert path length / mean exact shortest-path length, per robot count."""
+    from stages.geometry.polygons import configuration_space
+
+    spaces, groups = {}, defaultdict(lambda: ([], []))
+    for ep in episodes:
+        m = maps[ep.map_id]
+        if m.map_id not in spaces:
+            spaces[m.map_id] = configuration_space(m.width, m.height, m.obstacles, config, m.map_id)[0]
+        ours, ref = groups[len(ep.targets)]
+        ours.append(path_lengths(ep).mean())
+        ref.append(visibility_graph_lengths(spaces[m.map_id], ep.positions[0], ep.targets).mean())
+    return {n: {"expert_path": float(np.mean(o)), "shortest_path": float(np.mean(r)), "ratio": float(np.mean(o) / np.mean(r))}
+            for n, (o, r) in sorted(groups.items())}

@@ -1,0 +1,168 @@
+"""Pictures of maps and router graphs (matplotlib, headless)."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import numpy as np
+
+from stages.artefacts import MapData, RouterGraph
+from stages.errors import GnnnavError
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _panels(n: int):
+    """A figure with n map panels, three per row; unused panels hidden."""
+    plt = _pyplot()
+    cols = min(n, 3)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 5.4 * rows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    return fig, axes.flat[:n]
+
+
+def _png(fig, dpi: int) -> bytes:
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    _pyplot().close(fig)
+    return buf.getvalue()
+
+
+def render_maps(maps: list[MapData], graphs: dict[str, RouterGraph] | None = None, dpi: int = 110) -> bytes:
+    """PNG bytes with one panel per map: obstacles, configuration free space,
+    triangulation, skeleton, routers and router edges (when ``graphs`` is given)."""
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    fig, axes = _panels(len(maps))
+    for ax, m in zip(axes, maps):
+        _draw_map(ax, m)
+        g = graphs.get(m.map_id) if graphs else None
+        title = f"{m.map_id} ({m.kind}, {len(m.obstacles)} obstacles)"
+        if g is not None:
+            if len(g.triangles):
+                ax.add_collection(PolyCollection(list(g.triangles), facecolors="none", edgecolors="#7aa6d8", lw=0.3))
+            for ring in g.free_rings:
+                closed = np.vstack([ring, ring[:1]])
+                ax.plot(closed[:, 0], closed[:, 1], color="0.3", lw=0.6, ls="--")
+            sv, se = g.skeleton_vertices, g.skeleton_edges
+            if len(se):
+                ax.add_collection(LineCollection(sv[se], colors="#d9534f", lw=0.7, alpha=0.8))
+            ax.add_collection(LineCollection(g.edge_paths, colors="black", lw=1.0, alpha=0.7))
+            p = g.router_positions
+            ax.scatter(p[:, 0], p[:, 1], s=42, c="#f0ad4e", edgecolors="black", zorder=5, lw=0.8)
+            title += f": {len(p)} routers, {len(g.router_edges)} edges"
+        ax.set_title(title, fontsize=9)
+    return _png(fig, dpi)
+
+
+def _draw_map(ax, m: MapData):
+    from matplotlib.collections import PolyCollection
+
+    ax.add_collection(PolyCollection([r for r in m.obstacles], facecolors="0.6", edgecolors="0.4", lw=0.5))
+    ax.plot([0, m.width, m.width, 0, 0], [0, 0, m.height, m.height, 0], color="0.2", lw=1.0)
+    ax.set_xlim(-0.02 * m.width, 1.02 * m.width)
+    ax.set_ylim(-0.02 * m.height, 1.02 * m.height)
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=7)
+
+
+def render_trajectories(episodes, maps: dict[str, MapData], graphs: dict[str, RouterGraph] | None = None, dpi: int = 110) -> bytes:
+    """PNG with one panel per episode: start (dot), path (line), end (ring), targets (red squares)."""
+    from matplotlib.patches import Circle
+
+    fig, axes = _panels(len(episodes))
+    cmap = _pyplot().get_cmap("tab20")
+    for ax, ep in zip(axes, episodes):
+        m = maps[ep.map_id]
+        _draw_map(ax, m)
+        g = graphs.get(ep.map_id) if graphs else None
+        if g is not None:
+            p = g.router_positions
+            ax.scatter(p[:, 0], p[:, 1], s=18, c="#f0ad4e", edgecolors="black", lw=0.5, zorder=3)
+        t = ep.targets
+        ax.scatter(t[:, 0], t[:, 1], marker="s", s=22, c="red", zorder=4)
+        for i in range(ep.positions.shape[1]):
+            xy = ep.positions[:, i]
+            c = cmap(i % 20)
+            ax.plot(xy[:, 0], xy[:, 1], color=c, lw=1.0)
+            ax.add_patch(Circle(xy[0], ep.radius, color=c, alpha=0.5))
+            ax.add_patch(Circle(xy[-1], ep.radius, fill=False, ec=c, lw=1.2))
+        status = "success" if ep.success else ep.failure
+        ax.set_title(f"episode {ep.episode_id} on map {ep.map_id}: {ep.policy}, N={len(t)}, {len(ep.controls)} steps, {status}", fontsize=8)
+    return _png(fig, dpi)
+
+
+def render_gif(ep, m: MapData, every: int = 2, dpi: int = 70) -> bytes:
+    """Animated GIF of one episode (Pillow writer), one frame every ``every`` steps."""
+    import os
+    import tempfile
+
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.patches import Circle
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5, 5))
+    _draw_map(ax, m)
+    t = ep.targets
+    ax.scatter(t[:, 0], t[:, 1], marker="s", s=22, c="red", zorder=4)
+    cmap = plt.get_cmap("tab20")
+    disks = [ax.add_patch(Circle(ep.positions[0, i], ep.radius, color=cmap(i % 20), alpha=0.8)) for i in range(len(t))]
+    title = ax.set_title("", fontsize=8)
+    frames = list(range(0, len(ep.positions), every)) + [len(ep.positions) - 1]
+
+    def draw(k):
+        for i, d in enumerate(disks):
+            d.center = ep.positions[k, i]
+        title.set_text(f"episode {ep.episode_id} ({ep.policy}) step {k}/{len(ep.positions) - 1}")
+        return disks
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    fd, tmp = tempfile.mkstemp(suffix=".gif")
+    os.close(fd)
+    try:
+        anim.save(tmp, writer=PillowWriter(fps=20), dpi=dpi)
+        with open(tmp, "rb") as f:
+            data = f.read()
+    finally:
+        os.unlink(tmp)
+    plt.close(fig)
+    return data
+
+
+def pick_episodes(eps, maps: list[MapData], episode_ids: list[str] | None, default_count: int, where: str, maps_where: str):
+    """The episodes ``render`` draws (those named, else the first ``default_count``) and the maps by id."""
+    by_id = {m.map_id: m for m in maps}
+    if episode_ids:
+        known = {e.episode_id: e for e in eps}
+        missing = [i for i in episode_ids if i not in known]
+        if missing:
+            raise GnnnavError(f"{where}: no episode {missing[0]}")
+        eps = [known[i] for i in episode_ids]
+    else:
+        eps = eps[:default_count]
+    absent = [e.map_id for e in eps if e.map_id not in by_id]
+    if absent:
+        raise GnnnavError(f"{maps_where}: no map {absent[0]}, which the rollouts use; pass the maps file of that run")
+    return eps, by_id
+
+
+def pick_maps(maps: list[MapData], map_ids: list[str] | None, default_count: int, where: str) -> list[MapData]:
+    """The maps ``render`` draws: those named, else the first ``default_count``."""
+    if not map_ids:
+        return maps[:default_count]
+    by_id = {m.map_id: m for m in maps}
+    missing = [i for i in map_ids if i not in by_id]
+    if missing:
+        raise GnnnavError(f"{where}: no map with id {missing[0]} (ids run {maps[0].map_id}..{maps[-1].map_id})")
+    return [by_id[i] for i in map_ids]

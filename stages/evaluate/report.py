@@ -1,0 +1,134 @@
+"""The evaluation report: Tables III-V laid out like the paper's, ours beside the paper's
+numbers, and plots of SR / RR / TO against the robot count.
+
+Inputs are evaluation summaries (``gnnnav evaluate`` metrics.json) under a scenario
+label; ``seen``, ``unseen`` and ``irregular`` map to the paper's Tables III, IV and V.
+"""
+
+from __future__ import annotations
+
+import math
+
+from stages.evaluate.render import _png, _pyplot
+
+ROBOTS = (3, 5, 7, 9, 11, 13, 15)
+# Section VII, GNN trained on 5 robots, partial-analytic mode (ORCA).
+PAPER = {
+    "seen": ("Table III: regular, seen", {
+        "SR": (0.912, 0.912, 0.905, 0.883, 0.864, 0.815, 0.773),
+        "RR": (0.965, 0.979, 0.982, 0.983, 0.983, 0.978, 0.969),
+        "TO": (1.149, 1.250, 1.334, 1.441, 1.543, 1.690, 1.843)}),
+    "unseen": ("Table IV: regular, unseen", {
+        "SR": (0.894, 0.888, 0.889, 0.892, 0.871, 0.803, 0.753),
+        "RR": (0.958, 0.974, 0.980, 0.983, 0.982, 0.974, 0.963),
+        "TO": (1.183, 1.298, 1.425, 1.516, 1.641, 1.775, 1.973)}),
+    "irregular": ("Table V: irregular, unseen", {
+        "SR": (0.838, 0.830, 0.832, 0.831, 0.791, 0.752, 0.642),
+        "RR": (0.938, 0.956, 0.967, 0.974, 0.970, 0.964, 0.948),
+        "TO": (1.190, 1.314, 1.443, 1.559, 1.712, 1.836, 2.118)}),
+}
+KEYS = {"SR": "success_rate", "RR": "reach_rate", "TO": "trajectory_optimality"}
+POLICY_NAMES = {"gnn": "GNN (ours)", "expert": "expert (centralized)", "greedy": "greedy (no comm.)"}
+
+
+def paper_value(scenario: str, metric: str, n: int) -> float | None:
+    if scenario not in PAPER or n not in ROBOTS:
+        return None
+    return PAPER[scenario][1][metric][ROBOTS.index(n)]
+
+
+def _fmt(v) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"
+
+
+def scenario_table(scenario: str, summary: dict) -> str:
+    """Markdown: one row per (metric, source), one column per robot count, as in Tables III-V."""
+    pol = summary["policies"]
+    counts = sorted({int(n) for s in pol.values() for n in s})
+    head = "| metric | source | " + " | ".join(str(n) for n in counts) + " |"
+    rows = [head, "|" + "---|" * (len(counts) + 2)]
+    for metric, key in KEYS.items():
+        if scenario in PAPER:
+            rows.append(f"| {metric} | paper | " + " | ".join(_fmt(paper_value(scenario, metric, n)) for n in counts) + " |")
+        for name, s in pol.items():
+            label = f"**{POLICY_NAMES.get(name, name)}**" if name == "gnn" else POLICY_NAMES.get(name, name)
+            rows.append(f"| {metric} | {label} | " + " | ".join(_fmt(s.get(str(n), {}).get(key)) for n in counts) + " |")
+    return "\n".join(rows)
+
+
+def markdown(summaries: dict[str, dict], title: str, notes: list[str], images: list[str], sweep: list[dict] | None = None) -> str:
+    """The whole report. ``summaries``: scenario label -> metrics.json contents; ``sweep``: evaluations over d_l."""
+    out = [f"# {title}", ""]
+    out += [f"* {n}" for n in notes] + [""]
+    out += ["Definitions (section VII): SR = episodes where every robot ended within d_s/8 of a target without any "
+            "collision, ÷ episodes; RR = fraction of robots within d_s/8 of a target at the end, over collision-free "
+            "episodes; TO = mean path length ÷ the expert's, over episodes both solved. Paper numbers: GNN trained on "
+            "5 robots, partial-analytic mode.", ""]
+    for scenario, s in summaries.items():
+        caption = PAPER[scenario][0] if scenario in PAPER else scenario
+        eps = s.get("episodes_per_count")
+        out += [f"## {caption} (`{scenario}`)", "",
+                f"{eps} episodes per robot count, horizon {s.get('horizon')}, seed {s.get('seed')}.", "",
+                scenario_table(scenario, s), ""]
+        fails = s["policies"].get("gnn", {})
+        if fails:
+            out += ["GNN failures per robot count (timeout / deadlock / collision): " + ", ".join(
+                f"{n}: {r['failures']['timeout']}/{r['failures']['deadlock']}/{r['failures']['collision']}" for n, r in fails.items()), ""]
+    if sweep:
+        out += ["## Communication range (Fig. 6)", "", "The GNN with its communication graph built at range d_l; "
+                "the expert and the greedy baseline do not depend on it.", "", sweep_table(sweep), "",
+                "![sweep.png](sweep.png)", ""]
+    out += [f"![{i}]({i})" for i in images]
+    return "\n".join(out) + "\n"
+
+
+def plot(summaries: dict[str, dict], dpi: int = 100) -> bytes:
+    """SR, RR, TO against the robot count: one panel per metric, one line per (scenario, policy), paper dashed."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    colors = {"gnn": "tab:blue", "expert": "tab:green", "greedy": "tab:orange"}
+    marks = ["o", "s", "^", "v", "d"]
+    for ax, (metric, key) in zip(axes, KEYS.items()):
+        for k, (scenario, s) in enumerate(summaries.items()):
+            m = marks[k % len(marks)]
+            for name, rows in s["policies"].items():
+                ns = sorted(int(n) for n in rows)
+                ax.plot(ns, [rows[str(n)][key] for n in ns], marker=m, color=colors.get(name, "k"), lw=1.2,
+                        label=f"{name} · {scenario}")
+            if scenario in PAPER:
+                ax.plot(ROBOTS, PAPER[scenario][1][metric], marker=m, color="0.4", ls="--", lw=1, label=f"paper · {scenario}")
+        ax.set_xlabel("robots")
+        ax.set_title(metric)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=2)
+    return _png(fig, dpi)
+
+
+def sweep_rows(summaries: list[dict]) -> list[tuple[float, int, dict]]:
+    """(d_l, robots, GNN metrics) of evaluations that differ in comm_range, sorted by d_l."""
+    rows = [(float(s["comm_range"]), int(n), r) for s in summaries for n, r in s["policies"]["gnn"].items()]
+    return sorted(rows, key=lambda t: (t[1], t[0]))
+
+
+def sweep_table(summaries: list[dict]) -> str:
+    """Markdown: GNN SR / RR against the communication range d_l (Fig. 6 of the paper plots this)."""
+    rows = ["| robots | d_l | SR | RR | TO |", "|---|---|---|---|---|"]
+    for dl, n, r in sweep_rows(summaries):
+        rows.append(f"| {n} | {dl:g} | {_fmt(r['success_rate'])} | {_fmt(r['reach_rate'])} | {_fmt(r['trajectory_optimality'])} |")
+    return "\n".join(rows)
+
+
+def sweep_plot(summaries: list[dict], dpi: int = 100) -> bytes:
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    rows = sweep_rows(summaries)
+    for n in sorted({n for _, n, _ in rows}):
+        pts = [(dl, r) for dl, m, r in rows if m == n]
+        for ax, key in zip(axes, ("success_rate", "reach_rate")):
+            ax.plot([p[0] for p in pts], [p[1][key] for p in pts], marker="o", label=f"{n} robots")
+    for ax, name in zip(axes, ("SR", "RR")):
+        ax.set_xlabel("communication range d_l")
+        ax.set_title(f"GNN {name} vs d_l")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    return _png(fig, dpi)

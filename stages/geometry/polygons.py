@@ -1,0 +1,128 @@
+"""Polygon helpers shared by map generation, import and router building.
+
+Shapes:
+    ring: (n, 2) float64, counter-clockwise, first vertex not repeated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon, Polygon, box
+from shapely.ops import unary_union
+
+from stages.errors import GnnnavError
+
+
+def ring_area(ring: np.ndarray) -> float:
+    """Signed shoelace area: positive for counter-clockwise rings."""
+    x, y = ring[:, 0], ring[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def normalize_ring(ring: np.ndarray) -> np.ndarray:
+    """Drop a repeated closing vertex and make the ring counter-clockwise."""
+    ring = np.asarray(ring, dtype=np.float64).reshape(-1, 2)
+    if len(ring) > 1 and np.array_equal(ring[0], ring[-1]):
+        ring = ring[:-1]
+    if len(ring) >= 3 and ring_area(ring) < 0:
+        ring = ring[::-1]
+    return np.ascontiguousarray(ring)
+
+
+def polygon_rings(geom) -> list[np.ndarray]:
+    """Exterior rings (CCW, not closed) of every polygon part of ``geom``.
+
+    Interior rings are dropped on purpose: a hole inside an obstacle is a free
+    pocket enclosed by that obstacle, unreachable from the rest of the free
+    space, so filling it changes nothing a robot could use.
+    """
+    if geom.is_empty:
+        return []
+    parts = geom.geoms if hasattr(geom, "geoms") else [geom]
+    rings = []
+    for part in parts:
+        if isinstance(part, Polygon) and part.area > 0:
+            rings.append(normalize_ring(np.asarray(part.exterior.coords)))
+        elif hasattr(part, "geoms"):
+            rings.extend(polygon_rings(part))
+    return rings
+
+
+def validate_ring(ring: np.ndarray, where: str) -> Polygon:
+    """Return the ring as a shapely polygon or raise naming ``where``."""
+    if ring.ndim != 2 or ring.shape[1] != 2:
+        raise GnnnavError(f"{where}: expected an (n, 2) array of vertices, got shape {ring.shape}")
+    if len(ring) < 3:
+        raise GnnnavError(f"{where}: degenerate polygon with {len(ring)} vertices (need at least 3)")
+    if not np.all(np.isfinite(ring)):
+        raise GnnnavError(f"{where}: vertices must be finite numbers")
+    poly = Polygon(ring)
+    if not poly.is_valid:
+        reason = shapely.is_valid_reason(poly)
+        raise GnnnavError(f"{where}: invalid polygon ({reason}); rings must be simple")
+    if poly.area <= 1e-9:
+        raise GnnnavError(f"{where}: degenerate polygon with zero area")
+    return poly
+
+
+def obstacle_union(rings: list[np.ndarray]):
+    return unary_union([Polygon(r) for r in rings]) if rings else Polygon()
+
+
+def free_space(width: float, height: float, rings: list[np.ndarray], clearance: float = 0.0):
+    """Workspace rectangle minus obstacles, both grown by ``clearance``.
+
+    With ``clearance`` = robot radius + margin this is the configuration free
+    space: a disk robot fits wherever its centre lies inside it. Mitre joins keep
+    one vertex per convex corner (few vertices, fast covers tests); they are a
+    slightly conservative inflation at sharp corners, never a permissive one.
+    """
+    room = box(0.0, 0.0, width, height)
+    obstacles = obstacle_union(rings)
+    if clearance > 0:
+        room = room.buffer(-clearance, join_style="mitre")
+        obstacles = obstacles.buffer(clearance, join_style="mitre", mitre_limit=2.0)
+    space = room.difference(obstacles)
+    # Keep only areal parts: a difference can leave zero-width slivers.
+    space = shapely.make_valid(space) if not space.is_valid else space
+    parts = [g for g in getattr(space, "geoms", [space]) if isinstance(g, Polygon) and g.area > 1e-9]
+    return MultiPolygon(parts) if len(parts) != 1 else parts[0]
+
+
+def configuration_space(width: float, height: float, rings: list[np.ndarray], config, map_id: str = "?"):
+    """The configuration free space C that routers, expert and checks all share.
+
+    Obstacles grow by the robot clearance; then a morphological opening by
+    ``routers.min_width / 2`` removes slivers too thin to matter (a channel that
+    narrow has less spare room than the margin itself) and that would each
+    demand a router of their own. With several pieces left, the largest is C
+    (``routers.components: largest``) or it is an error.
+    Returns (polygon, number of pieces before choosing).
+    """
+    space = free_space(width, height, rings, config.robot.clearance)
+    half = config.routers.min_width / 2
+    if half > 0:
+        space = space.buffer(-half, join_style="mitre").buffer(half, join_style="mitre")
+    parts = components(space)
+    if not parts:
+        raise GnnnavError(f"map {map_id}: no free space at clearance {config.robot.clearance:g} (robot radius + margin)")
+    if len(parts) > 1 and config.routers.components == "error":
+        raise GnnnavError(f"map {map_id}: configuration free space has {len(parts)} separate pieces (routers.components: error)")
+    return shapely.normalize(parts[0]), len(parts)
+
+
+def components(space) -> list[Polygon]:
+    """Connected pieces of a (multi)polygon, largest first."""
+    parts = list(space.geoms) if isinstance(space, MultiPolygon) else ([space] if not space.is_empty else [])
+    return sorted(parts, key=lambda p: -p.area)
+
+
+def rings_of_space(space: Polygon) -> list[np.ndarray]:
+    """Exterior (CCW) then holes (CW) of a polygon, not closed."""
+    space = shapely.geometry.polygon.orient(space, sign=1.0)
+    out = [np.asarray(space.exterior.coords)[:-1]]
+    out += [np.asarray(h.coords)[:-1] for h in space.interiors]
+    return [np.ascontiguousarray(r, dtype=np.float64) for r in out]
+
+

@@ -1,0 +1,191 @@
+"""Visibility between points in a free space.
+
+Two implementations with one meaning (a segment is visible when it stays in the
+free space): the compiled kernels test a segment against the blocking edges of a
+space (``edges`` (K, 4) rows ax, ay, bx, by), for the per-step work of the
+policies; ``Visibility`` asks shapely, for the one-off work of the router builder
+and the metrics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+import shapely
+from shapely.geometry import box
+
+
+@nb.njit(cache=True, inline="always")
+def _orient(ax, ay, bx, by, cx, cy):
+    return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+
+
+@nb.njit(cache=True)
+def segment_free(px, py, qx, qy, edges):
+    """True if segment p-q touches no blocking edge.
+
+    Shapes: edges (K, 4), sorted by their smaller x (``plan_map`` sorts them), so
+    the scan stops at the first edge that starts right of the segment.
+    """
+    lox, hix = min(px, qx), max(px, qx)
+    loy, hiy = min(py, qy), max(py, qy)
+    for k in range(edges.shape[0]):
+        ax, ay, bx, by = edges[k, 0], edges[k, 1], edges[k, 2], edges[k, 3]
+        if min(ax, bx) > hix:
+            break
+        if max(ax, bx) < lox or max(ay, by) < loy or min(ay, by) > hiy:
+            continue
+        d1 = _orient(ax, ay, bx, by, px, py)
+        d2 = _orient(ax, ay, bx, by, qx, qy)
+        if (d1 > 0 and d2 > 0) or (d1 < 0 and d2 < 0):
+            continue
+        d3 = _orient(px, py, qx, qy, ax, ay)
+        d4 = _orient(px, py, qx, qy, bx, by)
+        if (d3 > 0 and d4 > 0) or (d3 < 0 and d4 < 0):
+            continue
+        return False
+    return True
+
+
+@nb.njit(cache=True, inline="always")
+def _crosses(px, py, qx, qy, ax, ay, bx, by):
+    d1 = _orient(ax, ay, bx, by, px, py)
+    d2 = _orient(ax, ay, bx, by, qx, qy)
+    if (d1 > 0 and d2 > 0) or (d1 < 0 and d2 < 0):
+        return False
+    d3 = _orient(px, py, qx, qy, ax, ay)
+    d4 = _orient(px, py, qx, qy, bx, by)
+    if (d3 > 0 and d4 > 0) or (d3 < 0 and d4 < 0):
+        return False
+    return True
+
+
+@nb.njit(cache=True)
+def segment_free_grid(px, py, qx, qy, edges, meta, start, items):
+    """``segment_free`` through an ``EdgeGrid``: walk the cells the segment crosses
+    (Amanatides-Woo) and test only their edges. Same answers, far fewer tests."""
+    x0, y0, cell, nx, ny = meta[0], meta[1], meta[2], int(meta[3]), int(meta[4])
+    ix = min(max(int((px - x0) / cell), 0), nx - 1)
+    iy = min(max(int((py - y0) / cell), 0), ny - 1)
+    jx = min(max(int((qx - x0) / cell), 0), nx - 1)
+    jy = min(max(int((qy - y0) / cell), 0), ny - 1)
+    dx, dy = qx - px, qy - py
+    sx = 1 if dx > 0 else -1
+    sy = 1 if dy > 0 else -1
+    inf = np.inf
+    tdx = cell / abs(dx) if dx != 0 else inf
+    tdy = cell / abs(dy) if dy != 0 else inf
+    tx = ((x0 + (ix + (1 if dx > 0 else 0)) * cell) - px) / dx if dx != 0 else inf
+    ty = ((y0 + (iy + (1 if dy > 0 else 0)) * cell) - py) / dy if dy != 0 else inf
+    lox, hix, loy, hiy = min(px, qx), max(px, qx), min(py, qy), max(py, qy)
+    for _ in range(nx + ny + 2):
+        c = iy * nx + ix
+        for t in range(start[c], start[c + 1]):
+            k = items[t]
+            ax, ay, bx, by = edges[k, 0], edges[k, 1], edges[k, 2], edges[k, 3]
+            if max(ax, bx) < lox or min(ax, bx) > hix or max(ay, by) < loy or min(ay, by) > hiy:
+                continue
+            if _crosses(px, py, qx, qy, ax, ay, bx, by):
+                return False
+        if ix == jx and iy == jy:
+            break
+        if tx < ty:
+            tx += tdx
+            ix += sx
+        else:
+            ty += tdy
+            iy += sy
+        if ix < 0 or iy < 0 or ix >= nx or iy >= ny:
+            break
+    return True
+
+
+@nb.njit(cache=True)
+def visibility_matrix(p, q, edges):
+    """vis[i, j]: segment p[i]-q[j] is free. Shapes: p (n, 2), q (m, 2) -> (n, m)."""
+    out = np.empty((p.shape[0], q.shape[0]), np.bool_)
+    for i in range(p.shape[0]):
+        for j in range(q.shape[0]):
+            out[i, j] = segment_free(p[i, 0], p[i, 1], q[j, 0], q[j, 1], edges)
+    return out
+
+
+@nb.njit(cache=True)
+def visibility_where(p, q, mask, edges):
+    """visibility_matrix on the pairs ``mask`` selects (False elsewhere): range tests first, then segments."""
+    out = np.zeros((p.shape[0], q.shape[0]), np.bool_)
+    for i in range(p.shape[0]):
+        for j in range(q.shape[0]):
+            if mask[i, j]:
+                out[i, j] = segment_free(p[i, 0], p[i, 1], q[j, 0], q[j, 1], edges)
+    return out
+
+
+@dataclass
+class EdgeGrid:
+    """Uniform grid over the blocking edges, so a segment test looks only at the
+    edges of the cells the segment crosses.
+
+    Shapes: meta (5,) = x0, y0, cell, nx, ny; start (nx * ny + 1,) CSR offsets
+    into items, the edge indices of each cell (row-major, x fastest).
+    """
+
+    meta: np.ndarray
+    start: np.ndarray
+    items: np.ndarray
+
+    @staticmethod
+    def build(edges: np.ndarray, cell: float) -> "EdgeGrid":
+        x0 = min(edges[:, 0].min(), edges[:, 2].min()) - 1.0
+        y0 = min(edges[:, 1].min(), edges[:, 3].min()) - 1.0
+        x1 = max(edges[:, 0].max(), edges[:, 2].max()) + 1.0
+        y1 = max(edges[:, 1].max(), edges[:, 3].max()) + 1.0
+        nx, ny = max(1, int(np.ceil((x1 - x0) / cell))), max(1, int(np.ceil((y1 - y0) / cell)))
+        pad = 1e-6  # an edge touching a cell border is listed on both sides
+        lo_x = np.floor((np.minimum(edges[:, 0], edges[:, 2]) - pad - x0) / cell).astype(int).clip(0, nx - 1)
+        hi_x = np.floor((np.maximum(edges[:, 0], edges[:, 2]) + pad - x0) / cell).astype(int).clip(0, nx - 1)
+        lo_y = np.floor((np.minimum(edges[:, 1], edges[:, 3]) - pad - y0) / cell).astype(int).clip(0, ny - 1)
+        hi_y = np.floor((np.maximum(edges[:, 1], edges[:, 3]) + pad - y0) / cell).astype(int).clip(0, ny - 1)
+        cells: list[list[int]] = [[] for _ in range(nx * ny)]
+        for k in range(len(edges)):
+            for iy in range(lo_y[k], hi_y[k] + 1):
+                for ix in range(lo_x[k], hi_x[k] + 1):
+                    cells[iy * nx + ix].append(k)
+        start = np.cumsum([0] + [len(c) for c in cells]).astype(np.int64)
+        items = np.array([k for c in cells for k in c], np.int64)
+        return EdgeGrid(np.array([x0, y0, cell, nx, ny], np.float64), start, items)
+
+
+class Visibility:
+    """Fast segment-in-space tests for a polygonal free space.
+
+    A segment lies in the closed free space iff it misses the open blocked set;
+    the blocked set (workspace frame + holes) shrunk by ``eps`` stands in for the
+    open set, and a prepared ``intersects`` on it is ~9x faster than ``covers``
+    on the free space. Segments that graze the boundary within ``eps`` count as
+    visible, which is the tolerant side (see NOTES: grazing robots).
+    """
+
+    def __init__(self, space, eps: float = 1e-7):
+        x0, y0, x1, y1 = space.bounds
+        frame = box(x0 - 1, y0 - 1, x1 + 1, y1 + 1)
+        self.space = space
+        self.blocked = frame.difference(space).buffer(-eps, join_style="mitre")
+        shapely.prepare(self.blocked)
+
+    def segments(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """ok[k]: segment a[k]-b[k] is free. Shapes: a, b (K, 2) -> (K,) bool."""
+        lines = shapely.linestrings(np.stack([a, b], axis=1))
+        return ~shapely.intersects(self.blocked, lines)
+
+    def pairwise(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """vis[i, j]: segment a[i]-b[j] is free. Shapes: a (A, 2), b (B, 2) -> (A, B) bool."""
+        aa, bb = np.broadcast_arrays(a[:, None, :], b[None, :, :])
+        return self.segments(aa.reshape(-1, 2), bb.reshape(-1, 2)).reshape(len(a), len(b))
+
+    def segment(self, a, b) -> bool:
+        return not self.blocked.intersects(shapely.LineString([a, b]))
+
+

@@ -1,0 +1,51 @@
+"""The training log (``train_log.jsonl``, one JSON line per DAgger round) and its loss curve."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from stages.artefacts import atomic_write_bytes
+
+
+def read_log(log_path: Path) -> list[dict]:
+    return [json.loads(line) for line in Path(log_path).read_text().splitlines() if line.strip()]
+
+
+def plot_log(log_path: Path, png: Path) -> None:
+    """Loss per epoch across DAgger rounds (a PNG beside the log)."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = read_log(log_path)
+    ys = [l for r in rows for l in r["epoch_losses"]]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(np.arange(1, len(ys) + 1), ys, lw=1.2)
+    ends = np.cumsum([len(r["epoch_losses"]) for r in rows])
+    for end in ends[:-1]:
+        ax.axvline(end + 0.5, color="0.85", lw=0.6)
+    ax.set_xlabel("epoch (grey lines: DAgger rounds)")
+    ax.set_ylabel("loss (Eq. 3, mean)")
+    ax.set_yscale("log")
+    val = [(e, r) for e, r in zip(ends, rows) if "val_success_rate" in r]
+    if val:
+        right = ax.twinx()
+        right.plot([e for e, _ in val], [r["val_success_rate"] for _, r in val], "o-", color="tab:green", ms=3, lw=1, label="validation SR")
+        right.plot([e for e, _ in val], [r["val_reach_rate"] for _, r in val], "s-", color="tab:orange", ms=3, lw=1, label="validation RR")
+        right.set_ylim(0, 1)
+        right.set_ylabel("GNN alone, unseen instances")
+        right.legend(fontsize=7, loc="upper right")
+    ax.set_title(f"training loss, {len(rows)} rounds", fontsize=9)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    atomic_write_bytes(png, buf.getvalue())
+
+

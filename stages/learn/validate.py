@@ -1,0 +1,30 @@
+"""Validation after every DAgger round: the GNN alone on fixed unseen instances of the training maps."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stages.policies.gnn import GNNPolicy
+from stages.sim import rollout as ro
+
+
+VAL_SEED = 7919  # instance seed of validation episodes: none of them is a training instance (those use seed + 1000 r)
+
+
+def validate(config, maps, graphs, model, progress) -> dict:
+    """The GNN alone (no expert mixing) on ``learn.val_episodes`` fixed instances of the training maps, H = horizon_eval."""
+    lc = config.learn
+    if lc.val_episodes <= 0:
+        return {}
+    eps = ro.run(config, maps, graphs, lc.robots, list(range(lc.val_episodes)), lc.seed + VAL_SEED,
+                 config.scenario.horizon_eval, GNNPolicy(model), progress)
+    return {"val_success_rate": float(np.mean([e.success for e in eps])), "val_reach_rate": float(np.mean([e.reached.mean() for e in eps]))}
+
+
+def better(val: dict, earlier: list[dict]) -> bool:
+    """Best by validation SR, then RR, over the rounds logged so far."""
+    key = lambda d: (d["val_success_rate"], d["val_reach_rate"])
+    scores = [key(d) for d in earlier if "val_success_rate" in d]
+    return not scores or key(val) > max(scores)
+
+

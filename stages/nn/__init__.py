@@ -1,0 +1,1 @@
+"""The robot/router GNN (``model``, Eq. 2) and its communication graph (``graphs``)."""

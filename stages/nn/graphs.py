@@ -1,0 +1,60 @@
+"""The GNN's communication graph of one environment, rebuilt from positions every round
+(what a robot would learn by radio and its own sensing; see ``stages.nn.model``).
+
+Node order of an environment: N robots, M routers, N targets.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stages.geometry.visibility import visibility_where
+from stages.scenes.plan import MapPlan
+
+
+def comm_edges(plan: MapPlan, points: np.ndarray, comm_range: float, others: np.ndarray | None = None) -> np.ndarray:
+    """(K, M) bool: point k and router m (or ``others[m]``) see each other in the free space and are within range."""
+    others = plan.nodes[: plan.n_routers] if others is None else np.ascontiguousarray(others, np.float64)
+    if comm_range <= 0:
+        return np.zeros((len(points), len(others)), bool)
+    near = np.linalg.norm(points[:, None] - others[None], axis=-1) <= comm_range
+    return visibility_where(np.ascontiguousarray(points, np.float64), others, near, plan.edges)
+
+
+def node_types(n_robots: int, n_routers: int, robot_reached: np.ndarray, target_reached: np.ndarray) -> np.ndarray:
+    """One-hot-with-sign types T (section VI). Shapes: -> (2N + M, 3), order robots, routers, targets."""
+    t = np.zeros((2 * n_robots + n_routers, 3), np.float32)
+    t[:n_robots, 0] = np.where(robot_reached, 1.0, -1.0)
+    t[n_robots:n_robots + n_routers, 1] = 1.0
+    t[n_robots + n_routers:, 2] = np.where(target_reached, 1.0, -1.0)
+    return t
+
+
+def reach_flags(x: np.ndarray, targets: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """I_reach of robots and of targets (occupied). Shapes: (N, 2), (N, 2) -> (N,), (N,)."""
+    d = np.linalg.norm(x[:, None] - targets[None], axis=-1)
+    return d.min(axis=1) < tol, d.min(axis=0) < tol
+
+
+def edges_of(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_router: np.ndarray, target_router: np.ndarray,
+             robot_target: np.ndarray | None = None) -> np.ndarray:
+    """Directed edge list (2, E) of one environment (local node indices, order robots, routers, targets).
+
+    ``robot_target`` (N, N) adds target -> robot edges: targets the robot senses itself.
+    """
+    N, M = n_robots, n_routers
+    rr = router_edges.T + N
+    ri, ra = np.nonzero(robot_router)
+    ti, ta = np.nonzero(target_router)
+    a = ra + N
+    t = ti + N + M
+    selves = np.arange(2 * N + M)
+    src = [rr[0], rr[1], ri, a, t, ta + N, selves]
+    dst = [rr[1], rr[0], a, ri, ta + N, t, selves]
+    if robot_target is not None:
+        si, sj = np.nonzero(robot_target)
+        src.append(sj + N + M)
+        dst.append(si)
+    return np.stack([np.concatenate(src), np.concatenate(dst)]).astype(np.int64)
+
+

@@ -1,0 +1,335 @@
+"""Graph-CAPT (Algorithm 2): the centralized expert the GNN imitates.
+
+Each step, for every robot i and target j, the graph distance e_ij is the
+shortest path in the router graph augmented with robot-router and
+target-router edges for every visible pair (visibility judged in the space the
+robots can actually occupy); the Hungarian method solves Eq. (1) on e_ij; each
+robot's control u_i heads for the next position on its assigned path, and ORCA
+modulates it (M) before the step.
+
+Choices where the paper is silent (all in the ``capt`` config section):
+* robot and target nodes are path endpoints, never relays: a path never passes
+  through another robot's or target's node (robots move; relaying through them
+  would make e_ij depend on where unrelated robots happen to be);
+* ``direct_edges``: a robot that sees a target may drive straight to it;
+* ``lookahead``: the robot heads for the farthest of the next nodes on its path
+  that it sees (string pulling, also past a node it does not see); this also moves a robot standing exactly on a
+  router on to the next one instead of "heading" to its own position;
+* ``reassign_every``: the assignment is recomputed every k steps (paper: 1);
+* ``square_weight`` w: the Hungarian method minimizes sum(e + w e^2). With
+  plain sums (w = 0, Eq. 1) a robot whose path runs past a robot parked on a
+  target ties with handing that target over (the parked robot moving on), and
+  the parked robot blocks a narrow passage for good; a small square term (the
+  kind C-CAPT's e_k uses) breaks such ties toward the hand-off;
+* ``switch_margin``: a new optimum replaces the current assignment only when it
+  is that fraction cheaper, so near-ties do not flip every step;
+* ``via_hold``: a robot keeps heading for its current router while the path
+  through it is at most that much longer than the best one;
+* ``handoff_after`` (an extension, 0 disables it): a robot whose cost-to-go has
+  not dropped for that many steps while a robot parked on its target sits
+  within a few radii swaps targets with it. A parked robot in a one-robot-wide
+  passage otherwise blocks the robot behind it for good (ORCA cannot pass it,
+  and Eq. 1 is indifferent to the swap, which costs the same).
+
+Router-router edges are the routers file's polylines; their interior vertices
+join the graph as pass-through nodes, so each hop is a straight drivable segment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from stages.geometry.points import clip_norm
+from stages.geometry.visibility import segment_free_grid, visibility_matrix
+from stages.scenes.plan import MapPlan
+
+BIG = 1e12  # finite stand-in for "no path" in the assignment
+
+
+@dataclass
+class CaptParams:
+    speed: float  # max step length (speed x dt)
+    direct: bool = True
+    lookahead: int = 8
+    reassign_every: int = 1
+    square_weight: float = 0.0
+    switch_margin: float = 0.0
+    handoff_after: int = 0
+    via_hold: float = 0.0
+    radius: float = 10.0
+    reach: float = 10.0
+
+    @staticmethod
+    def from_config(config) -> "CaptParams":
+        e = config.capt
+        return CaptParams(config.step_length, e.direct_edges, e.lookahead, e.reassign_every, e.square_weight, e.switch_margin,
+                          e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance)
+
+
+class ExpertBatch:
+    """Graph-CAPT for B environments with N robots each, stepped together.
+
+    The geometric work (visibility, e_ij, waypoints) runs in compiled kernels
+    over the whole batch; only the Hungarian method is called per environment.
+    Shapes: targets (B, N, 2); x (B, N, 2) -> u (B, N, 2), assignment (B, N).
+    """
+
+    name = "expert"
+
+    def __init__(self, plans: list[MapPlan], targets: np.ndarray, p: CaptParams):
+        self.p = p
+        self.targets = np.ascontiguousarray(targets, np.float64)
+        B, N = self.targets.shape[:2]
+        self.node_off = np.cumsum([0] + [len(pl.nodes) for pl in plans]).astype(np.int64)
+        self.edge_off = np.cumsum([0] + [len(pl.edges) for pl in plans]).astype(np.int64)
+        self.nodes = np.ascontiguousarray(np.concatenate([pl.nodes for pl in plans]))
+        self.edges = np.ascontiguousarray(np.concatenate([pl.edges for pl in plans]))
+        self.n_routers = np.array([pl.n_routers for pl in plans], np.int64)
+        self.grid_meta = np.stack([pl.grid.meta for pl in plans])
+        self.grid_start = np.concatenate([pl.grid.start for pl in plans])
+        self.grid_items = np.concatenate([pl.grid.items for pl in plans])
+        self.gs_off = np.cumsum([0] + [len(pl.grid.start) for pl in plans]).astype(np.int64)
+        self.gi_off = np.cumsum([0] + [len(pl.grid.items) for pl in plans]).astype(np.int64)
+        to_target, next_hop = zip(*(_target_trees(pl, t) for pl, t in zip(plans, self.targets)))
+        self.to_target = np.ascontiguousarray(np.concatenate(to_target))  # (sum G, N)
+        self.next_hop = np.ascontiguousarray(np.concatenate(next_hop))  # (sum G, N): local node, -1 target, -2 none
+        self.assignment = np.zeros((B, N), np.int64)
+        self.started = np.zeros(B, bool)
+        self.first = np.full((B, N), -2, np.int64)
+        self.waypoints = None
+        self.best_togo = np.full((B, N), np.inf)
+        self.stalled = np.zeros((B, N), np.int64)
+        self.frozen_until = np.zeros(B, np.int64)  # a hand-off holds the assignment for a while
+        self.steps = 0
+        self._last = None  # (positions, cost, via) of the previous distances() call
+
+    def distances(self, x: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Graph distances e_ij (B, N, N) robot -> target, and each path's first router (-1: straight to the target).
+
+        A robot exactly where it was at the previous call (parked on a target,
+        or held still) keeps its row: e_ij depends only on its position.
+        """
+        B, N = x.shape[:2]
+        x = np.ascontiguousarray(x, np.float64)
+        active = np.ones(B, np.bool_) if active is None else active
+        if self._last is None:
+            self._last = (np.full_like(x, np.nan), np.full((B, N, N), np.inf), np.full((B, N, N), -2, np.int64))
+        last_x, cost, via = self._last
+        moved = np.any(x != last_x, axis=-1)
+        cost[moved] = np.inf
+        via[moved] = -2
+        _batch_costs(x, self.targets, self.nodes, self.node_off, self.n_routers, self.edges, self.edge_off, self.grids(),
+                     self.to_target, self.p.direct, active, moved, cost, via)
+        self._last = (x.copy(), cost, via)
+        return cost.copy(), via.copy()
+
+    def controls(self, x: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Unmodulated controls u (B, N, 2) and the assignment (B, N) for the active environments."""
+        p = self.p
+        B, N = x.shape[:2]
+        active = np.ones(B, np.bool_) if active is None else np.asarray(active, np.bool_)
+        cost, via = self.distances(x, active)
+        before = self.assignment.copy()
+        rows = np.arange(N)
+        for b in np.flatnonzero(active):
+            if self.started[b] and not (self.steps % p.reassign_every == 0 and self.steps >= self.frozen_until[b]):
+                continue
+            c = np.full((N, N), BIG)
+            f = np.isfinite(cost[b])
+            c[f] = cost[b][f] + p.square_weight * cost[b][f] ** 2
+            _, cols = linear_sum_assignment(c)
+            if not self.started[b] or c[rows, cols].sum() < (1 - p.switch_margin) * c[rows, self.assignment[b]].sum():
+                self.assignment[b] = cols
+                self.started[b] = True
+        self.best_togo[self.assignment != before] = np.inf
+        if p.handoff_after > 0:
+            self._handoff(x, cost, active)
+        if self.waypoints is None:
+            self.waypoints = np.array(x, np.float64)
+        keep = (self.assignment == before) & (self.first >= 0)
+        _batch_waypoints(np.ascontiguousarray(x, np.float64), self.targets, self.assignment, keep, cost, via, self.first,
+                         self.nodes, self.node_off, self.edges, self.edge_off, self.grids(), self.to_target, self.next_hop,
+                         p.lookahead, p.via_hold, active, self.waypoints)
+        self.steps += 1
+        u = clip_norm(self.waypoints - x, p.speed)
+        u[~active] = 0.0
+        return u, self.assignment.copy()
+
+    def grids(self) -> tuple:
+        return self.grid_meta, self.grid_start, self.gs_off, self.grid_items, self.gi_off
+
+    @property
+    def expert_waypoints(self) -> np.ndarray:
+        """(B, N, 2) the next position on each robot's path, as of the last ``controls``."""
+        return self.waypoints
+
+    def _handoff(self, x: np.ndarray, cost: np.ndarray, active: np.ndarray) -> None:
+        p = self.p
+        B, N = x.shape[:2]
+        a = self.assignment
+        togo = np.take_along_axis(cost, a[:, :, None], axis=2)[:, :, 0]
+        better = togo < self.best_togo - 0.5
+        self.stalled = np.where(better, 0, self.stalled + 1)
+        self.best_togo = np.minimum(self.best_togo, togo)
+        parked = np.linalg.norm(x - np.take_along_axis(self.targets, a[:, :, None], axis=1), axis=-1) < p.reach
+        for b, i in np.argwhere((self.stalled > p.handoff_after) & ~parked & active[:, None]):
+            if parked[b, i]:
+                continue
+            d = np.linalg.norm(x[b] - x[b, i], axis=1)
+            near = np.flatnonzero(parked[b] & (d < 4 * p.radius))
+            if len(near) == 0:
+                continue
+            k = near[np.argmin(d[near])]
+            a[b, i], a[b, k] = a[b, k], a[b, i]
+            self.frozen_until[b] = self.steps + p.handoff_after
+            self.stalled[b, [i, k]] = 0
+            self.best_togo[b, [i, k]] = np.inf
+            parked[b, [i, k]] = False
+
+
+class GraphCAPT:
+    """Graph-CAPT for a single environment (a batch of one)."""
+
+    def __init__(self, plan: MapPlan, targets: np.ndarray, speed: float, **options):
+        self.batch = ExpertBatch([plan], np.asarray(targets)[None], CaptParams(speed=speed, **options))
+
+    def distances(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cost, via = self.batch.distances(np.asarray(x)[None])
+        return cost[0], via[0]
+
+    def controls(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u, a = self.batch.controls(np.asarray(x)[None])
+        return u[0], a[0]
+
+
+def _target_trees(plan: MapPlan, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from every graph node to every target, and the next node toward it.
+
+    Directed graph: base nodes both ways, target -> router one way, so a search
+    from target j never enters (relays through) another target. Base edges are
+    symmetric, so the distance from target j to node v is that of v to j and the
+    search tree's predecessor of v is v's next node toward j.
+    Shapes: returns (G, N) float64 and (G, N) int64 (local node, -1 the target, -2 unreachable).
+    """
+    G, N, M = len(plan.nodes), len(targets), plan.n_routers
+    vis_tr = visibility_matrix(np.ascontiguousarray(targets), plan.nodes[:M], plan.edges)
+    t_idx, r_idx = np.nonzero(vis_tr)
+    lengths = np.linalg.norm(targets[t_idx] - plan.nodes[r_idx], axis=1)
+    base = plan.graph.tocoo()
+    rows = np.concatenate([base.row, G + t_idx])
+    cols = np.concatenate([base.col, r_idx])
+    data = np.concatenate([base.data, lengths])
+    full = coo_matrix((data, (rows, cols)), shape=(G + N, G + N)).tocsr()
+    dist, pred = dijkstra(full, directed=True, indices=np.arange(G, G + N), return_predecessors=True)
+    nxt = pred[:, :G].T.astype(np.int64)
+    nxt = np.where(nxt >= G, -1, np.where(nxt < 0, -2, nxt))
+    return dist[:, :G].T, nxt
+
+
+@nb.njit(cache=True)
+def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, grids, to_target, direct, active, todo, cost, via):
+    """e_ij over the augmented graph for every environment; via: first router, -1 straight to the target.
+
+    Routers are tried nearest first and the (costly) visibility test is skipped
+    for a router through which no target would get cheaper: same result, far
+    fewer segment tests.
+    """
+    B, N = x.shape[0], x.shape[1]
+    for b in range(B):
+        if not active[b]:
+            continue
+        e = edges[edge_off[b]:edge_off[b + 1]]
+        meta, st, it = grids[0][b], grids[1][grids[2][b]:grids[2][b + 1]], grids[3][grids[4][b]:grids[4][b + 1]]
+        o = node_off[b]
+        M = n_routers[b]
+        d = np.empty(M)
+        for i in range(N):
+            if not todo[b, i]:
+                continue
+            px, py = x[b, i, 0], x[b, i, 1]
+            if direct:
+                for j in range(N):
+                    tx, ty = targets[b, j, 0], targets[b, j, 1]
+                    if segment_free_grid(px, py, tx, ty, e, meta, st, it):
+                        cost[b, i, j] = np.sqrt((px - tx) ** 2 + (py - ty) ** 2)
+                        via[b, i, j] = -1
+            for a in range(M):
+                d[a] = np.sqrt((px - nodes[o + a, 0]) ** 2 + (py - nodes[o + a, 1]) ** 2)
+            for a in np.argsort(d):
+                useful = False
+                for j in range(N):
+                    if d[a] + to_target[o + a, j] < cost[b, i, j] - 1e-9:
+                        useful = True
+                        break
+                if not useful or not segment_free_grid(px, py, nodes[o + a, 0], nodes[o + a, 1], e, meta, st, it):
+                    continue
+                for j in range(N):
+                    c = d[a] + to_target[o + a, j]
+                    if c < cost[b, i, j] - 1e-9:
+                        cost[b, i, j] = c
+                        via[b, i, j] = a
+
+
+@nb.njit(cache=True)
+def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off, edges, edge_off, grids, to_target, next_hop,
+                     lookahead, via_hold, active, waypoints):
+    """Next position on each robot's assigned path (Algorithm 2, line 12), with via hold and lookahead."""
+    B, N = x.shape[0], x.shape[1]
+    cx = np.empty(lookahead + 1)
+    cy = np.empty(lookahead + 1)
+    for b in range(B):
+        if not active[b]:
+            continue
+        e = edges[edge_off[b]:edge_off[b + 1]]
+        meta, st, it = grids[0][b], grids[1][grids[2][b]:grids[2][b + 1]], grids[3][grids[4][b]:grids[4][b + 1]]
+        o = node_off[b]
+        for i in range(N):
+            px, py = x[b, i, 0], x[b, i, 1]
+            j = assign[b, i]
+            f = via[b, i, j]
+            prev = first[b, i]
+            if keep[b, i] and f >= 0 and prev != f:
+                rx, ry = nodes[o + prev, 0], nodes[o + prev, 1]
+                if (np.sqrt((px - rx) ** 2 + (py - ry) ** 2) + to_target[o + prev, j] <= cost[b, i, j] + via_hold
+                        and segment_free_grid(px, py, rx, ry, e, meta, st, it)):
+                    f = prev
+            if f == -2:
+                continue  # sees nothing (not expected inside the free space): keep the last waypoint
+            first[b, i] = f
+            if f == -1:
+                waypoints[b, i, 0], waypoints[b, i, 1] = targets[b, j, 0], targets[b, j, 1]
+                continue
+            cx[0], cy[0] = nodes[o + f, 0], nodes[o + f, 1]
+            n = 1
+            v = f
+            for _ in range(lookahead):
+                v = next_hop[o + v, j]
+                if v == -2:
+                    break
+                if v == -1:
+                    cx[n], cy[n] = targets[b, j, 0], targets[b, j, 1]
+                    n += 1
+                    break
+                cx[n], cy[n] = nodes[o + v, 0], nodes[o + v, 1]
+                n += 1
+            k = n - 1
+            # The farthest visible of the next nodes, even past one it does not
+            # see: it lies on the path, so heading there never lengthens it.
+            while k > 0 and not segment_free_grid(px, py, cx[k], cy[k], e, meta, st, it):
+                k -= 1
+            waypoints[b, i, 0], waypoints[b, i, 1] = cx[k], cy[k]
+
+
+class ExpertPolicy:
+    """Graph-CAPT on every environment of a batch (registry name ``expert``)."""
+
+    name = "expert"
+
+    def controller(self, config, plans, targets, graphs) -> ExpertBatch:
+        return ExpertBatch(plans, targets, CaptParams.from_config(config))

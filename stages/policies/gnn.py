@@ -1,0 +1,92 @@
+"""The learned policy: the robot/router GNN (``stages.nn``) driving every robot of a batch.
+
+Registry name ``gnn``; built from a checkpoint path, so a rollout task naming it can
+be rebuilt in another process.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from stages.geometry.points import clip_norm
+from stages.nn.graphs import comm_edges, edges_of, node_types, reach_flags
+from stages.nn.model import NavGNN, label_to_displacement
+from stages.scenes.plan import MapPlan
+
+
+class GNNController:
+    """Decentralized policy: every H0 steps one GNN round on the communication graph
+    built from current positions; each robot then drives toward the waypoint its own
+    N_u output names, for H0 steps (ORCA modulates every step, in the simulator).
+
+    A robot's output depends only on its own hidden state, i.e. on what reached it
+    over its communication edges (visible routers within d_l) and on itself.
+    """
+
+    name = "gnn"
+
+    def __init__(self, model: NavGNN, config, plans: list[MapPlan], targets: np.ndarray, graphs):
+        self.model, self.config, self.plans, self.graphs = model, config, plans, graphs
+        self.sense_range = model.sense_range
+        self.targets = targets
+        self.H0 = config.scenario.comm_interval
+        self.L = config.label_reach
+        self.speed = config.step_length
+        self.tol = config.reach_tolerance
+        B, N = targets.shape[:2]
+        self.target_router = [comm_edges(p, t, config.scenario.comm_range) for p, t in zip(plans, targets)]
+        self.offsets = np.cumsum([0] + [2 * N + p.n_routers for p in plans])
+        self.robot_rows = torch.from_numpy(np.concatenate([o + np.arange(N) for o in self.offsets[:-1]]))
+        self.is_robot = torch.from_numpy(np.concatenate([np.r_[np.ones(N, bool), np.zeros(p.n_routers + N, bool)] for p in plans]))
+        self.h = model.initial_state(int(self.offsets[-1]))
+        self.hold = None
+        self.steps = 0
+
+    @torch.no_grad()
+    def communicate(self, x: np.ndarray) -> None:
+        pos, types, edges = [], [], []
+        N = x.shape[1]
+        for b, (p, g) in enumerate(zip(self.plans, self.graphs)):
+            M = p.n_routers
+            rr = comm_edges(p, x[b], self.config.scenario.comm_range)
+            rt = comm_edges(p, x[b], self.sense_range, self.targets[b])
+            rf, tf = reach_flags(x[b], self.targets[b], self.tol)
+            pos.append(np.concatenate([x[b], p.nodes[:M], self.targets[b]]).astype(np.float32))
+            types.append(node_types(N, M, rf, tf))
+            edges.append(edges_of(N, M, g.router_edges, rr, self.target_router[b], rt) + self.offsets[b])
+        self.model.eval()
+        self.h, out = self.model.step(self.h, torch.from_numpy(np.concatenate(pos)), torch.from_numpy(np.concatenate(types)),
+                                      self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale,
+                                      self.model.warmup_passes if self.steps == 0 else None)
+        w = out[self.robot_rows].numpy().astype(np.float64).reshape(x.shape)
+        self.hold = x + label_to_displacement(w, self.L)
+
+    def controls(self, x: np.ndarray, active: np.ndarray):
+        if self.steps % self.H0 == 0:
+            self.communicate(x)
+        self.steps += 1
+        u = clip_norm(self.hold - x, self.speed)
+        u[~active] = 0.0
+        nearest = np.linalg.norm(x[:, :, None] - self.targets[:, None], axis=-1).argmin(axis=2)
+        return u, nearest
+
+
+class GNNPolicy:
+    """The GNN's weights, bound to each batch as a ``GNNController``."""
+
+    name = "gnn"
+
+    def __init__(self, model: NavGNN):
+        self.model = model
+        model.eval()
+
+    @staticmethod
+    def from_checkpoint(path) -> "GNNPolicy":
+        from stages.artefacts.checkpoint import load_checkpoint
+        from stages.nn.model import model_from_checkpoint
+
+        return GNNPolicy(model_from_checkpoint(load_checkpoint(path)))
+
+    def controller(self, config, plans, targets, graphs) -> GNNController:
+        return GNNController(self.model, config, plans, targets, graphs)

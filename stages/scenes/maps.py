@@ -1,0 +1,115 @@
+"""Seeded scene generation: grid-like (training) and irregular (test) maps.
+
+A scene is kept only if its configuration free space (obstacles grown by the
+robot clearance) is one connected piece and can hold ``max_robots`` robots and
+as many targets at once; otherwise the same seeded generator draws again.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Iterable
+
+import numpy as np
+from shapely.geometry import Polygon, box
+from shapely.ops import unary_union
+
+from stages.artefacts import MapData, map_id
+from stages.config import Config, GridConfig, IrregularConfig
+from stages.errors import GnnnavError
+from stages.geometry.points import pack_points
+from stages.geometry.polygons import components, configuration_space, free_space, polygon_rings
+
+Progress = Callable[[Iterable, int, str], Iterable]
+
+
+def _no_progress(it, total, desc):
+    return it
+
+
+def map_seed(seed: int, index: int) -> int:
+    """Seed of scene ``index`` in a set: independent streams, stable under count changes."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+def generate(config: Config, kind: str, count: int, seed: int, progress: Progress = _no_progress) -> list[MapData]:
+    """Generate ``count`` scenes of ``kind`` ('grid' or 'irregular') from ``seed``."""
+    if kind not in ("grid", "irregular"):
+        raise GnnnavError(f"maps generate: kind must be 'grid' or 'irregular', got '{kind}'")
+    if count < 1:
+        raise GnnnavError(f"maps generate: count must be >= 1, got {count}")
+    m = config.maps
+    if m.width <= 4 * config.robot.clearance or m.height <= 4 * config.robot.clearance:
+        raise GnnnavError("maps: width and height must exceed 4 x robot clearance")
+    out = []
+    for index in progress(range(count), count, f"maps ({kind})"):
+        s = map_seed(seed, index)
+        rng = np.random.default_rng(s)
+        for _attempt in range(m.max_attempts):
+            shapes = _grid_obstacles(rng, m.width, m.height, m.grid) if kind == "grid" else _irregular_obstacles(rng, m.width, m.height, m.irregular)
+            rings = polygon_rings(unary_union(shapes).intersection(box(0, 0, m.width, m.height)))
+            if scene_fits(m.width, m.height, rings, config, rng):
+                break
+        else:
+            raise GnnnavError(
+                f"maps generate: no acceptable {kind} scene for map {map_id(index)} in {m.max_attempts} attempts; "
+                "lower the obstacle density or maps.max_robots"
+            )
+        out.append(MapData(map_id(index), m.width, m.height, kind, s, rings, {"obstacle_count": len(rings)}))
+    return out
+
+
+def scene_fits(width: float, height: float, rings: list[np.ndarray], config: Config, rng: np.random.Generator) -> bool:
+    """Connected configuration free space with room for 2 x max_robots well-separated disks."""
+    space = free_space(width, height, rings, config.robot.clearance)
+    if len(components(space)) != 1:
+        return False
+    space, _ = configuration_space(width, height, rings, config)
+    sep = 2 * config.robot.radius + config.robot.margin
+    return len(pack_points(space, 2 * config.maps.max_robots, sep, rng)) == 2 * config.maps.max_robots
+
+
+def _grid_obstacles(rng, width, height, g: GridConfig) -> list[Polygon]:
+    """Axis-aligned blocks on a lattice; some grow into walls toward a neighbour cell.
+
+    Gaps between neighbouring blocks range from wide corridors to slits narrower
+    than a robot, which is what makes these scenes maze-like (detours, dead ends).
+    """
+    nx, ny = int(width // g.cell), int(height // g.cell)
+    shapes = []
+    for i in range(nx):
+        for j in range(ny):
+            if rng.random() >= g.block_prob:
+                continue
+            w, h = rng.uniform(g.min_fill, g.max_fill, size=2) * g.cell
+            cx = (i + 0.5) * g.cell + rng.uniform(-0.5, 0.5) * (g.cell - w)
+            cy = (j + 0.5) * g.cell + rng.uniform(-0.5, 0.5) * (g.cell - h)
+            shapes.append(box(cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2))
+            if rng.random() < g.wall_prob:
+                t = min(w, h) * rng.uniform(0.3, 0.6)  # wall thickness
+                if rng.random() < 0.5 and i + 1 < nx:
+                    shapes.append(box(cx, cy - t / 2, cx + g.cell, cy + t / 2))
+                elif j + 1 < ny:
+                    shapes.append(box(cx - t / 2, cy, cx + t / 2, cy + g.cell))
+    return shapes
+
+
+def _irregular_obstacles(rng, width, height, g: IrregularConfig) -> list[Polygon]:
+    """Rotated star-shaped polygons with jagged radii: non-convex, not axis-aligned."""
+    nx, ny = int(width // g.cell), int(height // g.cell)
+    k = max(5, g.vertices)
+    shapes = []
+    for i in range(nx):
+        for j in range(ny):
+            if rng.random() >= g.block_prob:
+                continue
+            radius = rng.uniform(g.min_radius, g.max_radius) * g.cell
+            cx = (i + 0.5) * g.cell + rng.uniform(-0.25, 0.25) * g.cell
+            cy = (j + 0.5) * g.cell + rng.uniform(-0.25, 0.25) * g.cell
+            # Sorted angles around the centre keep the star simple (no self-crossing).
+            ang = np.sort(rng.uniform(0, 2 * np.pi, size=k)) + rng.uniform(0, 2 * np.pi)
+            rad = radius * rng.uniform(0.35, 1.0, size=k)
+            ring = np.stack([cx + rad * np.cos(ang), cy + rad * np.sin(ang)], axis=1)
+            poly = Polygon(ring)
+            if poly.is_valid and poly.area > 0:
+                shapes.append(poly)
+    return shapes

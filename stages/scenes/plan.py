@@ -1,0 +1,61 @@
+"""What a policy needs of a map at every step, computed once per map: the blocking edges
+of its visibility space and the router graph with the routers file's polylines as
+pass-through nodes (so each hop is a straight drivable segment)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+
+from stages.artefacts import MapData, RouterGraph
+from stages.geometry.polygons import free_space
+from stages.geometry.visibility import EdgeGrid
+
+
+@dataclass
+class MapPlan:
+    """Per-map static data: blocking edges and the router graph with pass-through nodes.
+
+    Shapes: nodes (G, 2), the first M of which are routers; adjacency as a sparse
+    (G, G) matrix of segment lengths; edges (K, 4) of the visibility space.
+    """
+
+    nodes: np.ndarray
+    n_routers: int
+    graph: object
+    edges: np.ndarray
+    grid: "EdgeGrid"
+
+
+def plan_map(m: MapData, g: RouterGraph, radius: float, buffer: float, eps: float = 0.05) -> MapPlan:
+    """Visibility space: obstacles grown by the ORCA radius (r + buffer) minus ``eps``,
+    so every robot centre ORCA allows lies strictly inside it (see NOTES: grazing)."""
+    space = free_space(m.width, m.height, m.obstacles, radius + buffer - eps)
+    rings = []
+    for part in getattr(space, "geoms", [space]):
+        rings += [np.asarray(part.exterior.coords)] + [np.asarray(h.coords) for h in part.interiors]
+    edges = np.concatenate([np.concatenate([r[:-1], r[1:]], axis=1) for r in rings])
+    edges = edges[np.argsort(np.minimum(edges[:, 0], edges[:, 2]), kind="stable")]
+    nodes = [g.router_positions]
+    M = len(g.router_positions)
+    rows, cols, w = [], [], []
+    nxt = M
+    for (a, b), path in zip(g.router_edges, g.edge_paths):
+        inner = path[1:-1]
+        ids = [int(a)] + list(range(nxt, nxt + len(inner))) + [int(b)]
+        nxt += len(inner)
+        nodes.append(inner.reshape(-1, 2))
+        for u, v, p0, p1 in zip(ids[:-1], ids[1:], path[:-1], path[1:]):
+            length = float(np.linalg.norm(p1 - p0))
+            rows += [u, v]
+            cols += [v, u]
+            w += [length, length]
+    nodes = np.concatenate(nodes)
+    G = len(nodes)
+    graph = coo_matrix((w, (rows, cols)), shape=(G, G)).tocsr()
+    edges = np.ascontiguousarray(edges)
+    return MapPlan(nodes, M, graph, edges, EdgeGrid.build(edges, cell=50.0))
+
+

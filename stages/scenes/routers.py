@@ -1,0 +1,442 @@
+"""Router-graph construction, Algorithm 1 of the paper.
+
+On the configuration free space C (obstacles grown by robot radius + margin):
+
+1. medial axis of C from the Voronoi diagram of densely sampled boundary
+   points (ridges kept when they lie inside C), pruned of sampling spurs and
+   straightened into a skeleton graph of moderate size;
+2. constrained Delaunay triangulation of C in which every skeleton edge is a
+   triangle edge (Triangle with the skeleton as extra segments);
+3. triangle T is visible from x when hull(T u {x}) lies in C; skeleton
+   vertices are removed greedily while every triangle stays visible;
+4. router edges are shortest skeleton paths between routers that pass no other
+   router; each keeps its geometry (pulled taut inside C), since two routers
+   joined along the skeleton need not see each other (E_r subset of E_f).
+
+Coverage of every triangle implies every point of C is seen by some router: a
+point p of T lies in hull(T u {x}), so segment x-p does too.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections import defaultdict
+
+import numpy as np
+import shapely
+import triangle as tr
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import Voronoi, cKDTree
+
+from stages.artefacts import MapData, RouterGraph
+from stages.config import Config, RoutersConfig
+from stages.errors import GnnnavError
+from stages.geometry.polygons import configuration_space, rings_of_space
+from stages.geometry.visibility import Visibility
+
+
+def run(config: Config, maps: list[MapData], progress=lambda it, total, desc: it) -> list[RouterGraph]:
+    """Build one router graph per map."""
+    return [build(m, config) for m in progress(maps, len(maps), "routers")]
+
+
+def build(m: MapData, config: Config) -> RouterGraph:
+    rc = config.routers
+    space, pieces = configuration_space(m.width, m.height, m.obstacles, config, m.map_id)
+    sight = Visibility(space)
+    sv, se = medial_axis(space, sight, rc)
+    verts, tris, offset = triangulate(space, sv, se)
+    vis = triangle_visibility(sight, sv, verts, tris)
+    sv, se, vis, extra = _cover_all(sight, sv, se, vis, verts, tris, offset)
+    keep = greedy_routers(vis)
+    edges, paths = router_edges(sight, sv, se, keep)
+    return RouterGraph(
+        m.map_id, config.robot.clearance, sv[keep], edges, sv, se, verts[tris],
+        rings_of_space(space), paths,
+        {"free_pieces": pieces, "free_area": float(space.area), "extra_candidates": extra},
+    )
+
+
+# --- 1. medial axis -------------------------------------------------------
+
+def medial_axis(space, sight: Visibility, rc: RoutersConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Skeleton graph of ``space``.
+
+    Shapes: returns vertices (S, 2) float64 and edges (F, 2) int64.
+    """
+    pts = _boundary_samples(space, rc.boundary_spacing)
+    vor = Voronoi(pts)
+    rv = np.asarray(vor.ridge_vertices)
+    ok = np.all(rv >= 0, axis=1)
+    rv = rv[ok]
+    inside = shapely.contains_xy(space, vor.vertices[:, 0], vor.vertices[:, 1])
+    # Vertices hugging the boundary (tips of branches into corners) would put
+    # routers where visibility tests graze; keep half the narrowest corridor.
+    # The nearest boundary sample is the Voronoi radius, close enough here.
+    radius, _ = cKDTree(pts).query(vor.vertices)
+    inside &= radius >= rc.min_width / 2
+    rv = rv[inside[rv[:, 0]] & inside[rv[:, 1]]]
+    rv = rv[sight.segments(vor.vertices[rv[:, 0]], vor.vertices[rv[:, 1]])]
+    if len(rv) == 0:
+        raise GnnnavError("free space too thin for a medial axis; lower routers.boundary_spacing")
+    used, inv = np.unique(rv, return_inverse=True)
+    v = vor.vertices[used]
+    e = inv.reshape(-1, 2)
+    v, e = _largest_component(v, e)
+    v, e = _prune_spurs(v, e, rc.prune_length)
+    return _straighten(sight, v, e, rc.chain_tolerance)
+
+
+def _boundary_samples(space, spacing: float) -> np.ndarray:
+    dense = shapely.segmentize(space, spacing)
+    rings = [dense.exterior, *dense.interiors]
+    return np.concatenate([np.asarray(r.coords)[:-1] for r in rings])
+
+
+def _adjacency(n: int, e: np.ndarray) -> list[list[int]]:
+    adj: list[list[int]] = [[] for _ in range(n)]
+    for a, b in e:
+        adj[a].append(b)
+        adj[b].append(a)
+    return adj
+
+
+def _largest_component(v, e):
+    n = len(v)
+    g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, lab = connected_components(g, directed=False)
+    big = np.bincount(lab[e[:, 0]]).argmax()
+    return _subgraph(v, e, lab == big)
+
+
+def _subgraph(v, e, keep: np.ndarray):
+    idx = -np.ones(len(v), dtype=np.int64)
+    idx[keep] = np.arange(int(keep.sum()))
+    e = idx[e]
+    e = e[np.all(e >= 0, axis=1)]
+    return v[keep], e
+
+
+def _prune_spurs(v, e, min_len: float):
+    """Drop leaf branches shorter than ``min_len``; repeat until none is left.
+
+    Voronoi of sampled boundaries grows short spurs toward every sample near a
+    concave stretch; real medial-axis branches (to corners of C) are longer.
+    """
+    alive = np.ones(len(v), bool)
+    changed = True
+    while changed:
+        changed = False
+        adj = _adjacency(len(v), e)
+        deg = np.array([len(a) for a in adj])
+        for leaf in np.flatnonzero(deg == 1):
+            chain, prev, cur, length = [leaf], -1, leaf, 0.0
+            while deg[cur] <= 2:
+                nxt = [u for u in adj[cur] if u != prev]
+                if not nxt:
+                    break
+                prev, cur = cur, nxt[0]
+                length += float(np.linalg.norm(v[cur] - v[prev]))
+                if deg[cur] <= 2:
+                    chain.append(cur)
+                if length >= min_len:
+                    break
+            if length < min_len and deg[cur] >= 3:
+                alive[chain] = False
+                changed = True
+        if changed:
+            keep_e = alive[e[:, 0]] & alive[e[:, 1]]
+            e = e[keep_e]
+            v, e = _subgraph(v, e, alive)
+            alive = np.ones(len(v), bool)
+    return v, e
+
+
+def _straighten(sight: Visibility, v, e, tol: float):
+    """Replace chains of degree-2 vertices by few straight segments inside C.
+
+    A segment may skip vertices while every skipped vertex lies within ``tol``
+    of it and the segment stays in C; junctions and leaves are always kept.
+    """
+    adj = _adjacency(len(v), e)
+    deg = np.array([len(a) for a in adj])
+    key = deg != 2
+    if not key.any():  # a pure loop (one hole, no branch): anchor it anywhere
+        key[0] = True
+    keep = key.copy()
+    new_edges = set()
+    seen_edge = set()
+    for start in np.flatnonzero(key):
+        for first in adj[start]:
+            if (start, first) in seen_edge:
+                continue
+            chain = [start, first]
+            while not key[chain[-1]]:
+                a, b = adj[chain[-1]]
+                chain.append(b if a == chain[-2] else a)
+            seen_edge.add((chain[-1], chain[-2]))
+            seen_edge.add((start, first))
+            kept = _simplify_chain(sight, v, chain, tol)
+            keep[kept] = True
+            for a, b in zip(kept[:-1], kept[1:]):
+                if a != b:
+                    new_edges.add((min(a, b), max(a, b)))
+    e2 = np.array(sorted(new_edges), dtype=np.int64).reshape(-1, 2)
+    return _subgraph(v, e2, keep)
+
+
+def _simplify_chain(sight: Visibility, v, chain: list[int], tol: float) -> list[int]:
+    kept = [chain[0]]
+    i = 0
+    while i < len(chain) - 1:
+        j = i + 1
+        for k in range(len(chain) - 1, i + 1, -1):
+            a, b = v[chain[i]], v[chain[k]]
+            mid = v[chain[i + 1:k]]
+            d = b - a
+            L = float(np.hypot(*d))
+            rel = mid - a
+            dev = np.abs(d[0] * rel[:, 1] - d[1] * rel[:, 0]) / L if L > 0 else np.linalg.norm(rel, axis=1)
+            if dev.max() <= tol and sight.segment(a, b):
+                j = k
+                break
+        kept.append(chain[j])
+        i = j
+    return kept
+
+
+# --- 2. constrained Delaunay triangulation --------------------------------
+
+def triangulate(space, sv: np.ndarray, se: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """CDT of ``space`` whose edges include the skeleton edges.
+
+    Shapes: returns vertices (P, 2), triangles (R, 3) int indices into them, and
+    the index of the first skeleton vertex (Triangle keeps input vertices first,
+    in order: boundary rings, then skeleton, then any Steiner points).
+    """
+    rings = rings_of_space(space)
+    verts, segs, start = [], [], 0
+    for r in rings:
+        n = len(r)
+        verts.append(r)
+        idx = np.arange(n) + start
+        segs.append(np.stack([idx, np.roll(idx, -1)], axis=1))
+        start += n
+    segs.append(se + start)
+    verts.append(sv)
+    holes = [np.asarray(shapely.Polygon(h).representative_point().coords[0]) for h in rings[1:]]
+    data = {"vertices": np.concatenate(verts), "segments": np.concatenate(segs)}
+    if holes:
+        data["holes"] = np.asarray(holes)
+    out = tr.triangulate(data, "pQ")
+    return np.asarray(out["vertices"], np.float64), np.asarray(out["triangles"], np.int64), start
+
+
+# --- 3. visibility and greedy simplification ------------------------------
+
+def triangle_visibility(sight: Visibility, cand: np.ndarray, verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """vis[s, t]: hull(triangle t u {cand s}) lies in C. Shapes: cand (S, 2), tris (R, 3) -> (S, R).
+
+    The hull is T plus the fan triangles (x, a, b); their edges lie in C when the
+    three segments x-a, x-b, x-c do, and then only a hole lying wholly inside a
+    fan triangle can break the hull, which one interior point per hole detects.
+    """
+    seg = sight.pairwise(cand, verts)
+    vis = seg[:, tris[:, 0]] & seg[:, tris[:, 1]] & seg[:, tris[:, 2]]
+    holes = [shapely.Polygon(h) for h in sight.space.interiors]
+    if holes and vis.any():
+        q = np.array([h.representative_point().coords[0] for h in holes])  # (H, 2)
+        s_idx, t_idx = np.nonzero(vis)
+        x = cand[s_idx]
+        tri = verts[tris[t_idx]]  # (K, 3, 2)
+        bad = np.zeros(len(s_idx), bool)
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            bad |= _points_in_triangles(q, x, tri[:, a], tri[:, b]).any(axis=1)
+        vis[s_idx[bad], t_idx[bad]] = False
+    return vis
+
+
+def _points_in_triangles(q, a, b, c) -> np.ndarray:
+    """inside[k, h]: point q[h] strictly inside triangle (a[k], b[k], c[k])."""
+    def side(p0, p1):
+        d = p1 - p0
+        return d[:, None, 0] * (q[None, :, 1] - p0[:, None, 1]) - d[:, None, 1] * (q[None, :, 0] - p0[:, None, 0])
+
+    s1, s2, s3 = side(a, b), side(b, c), side(c, a)
+    return ((s1 > 0) & (s2 > 0) & (s3 > 0)) | ((s1 < 0) & (s2 < 0) & (s3 < 0))
+
+
+def greedy_routers(vis: np.ndarray) -> np.ndarray:
+    """Algorithm 1 lines 3-12: drop candidates while every triangle stays visible.
+
+    Candidates that see the fewest triangles are tried first (deterministic ties
+    by index). One pass reaches the paper's fixed point: a candidate that is the
+    sole viewer of some triangle stays so as others are removed.
+    Shapes: vis (S, R) bool -> sorted indices of kept candidates.
+    """
+    count = vis.sum(axis=0)
+    if np.any(count == 0):
+        raise GnnnavError("internal: a triangle is visible from no candidate")
+    keep = np.ones(len(vis), bool)
+    for s in np.argsort(vis.sum(axis=1), kind="stable"):
+        seen = vis[s]
+        if np.all(count[seen] >= 2):
+            keep[s] = False
+            count[seen] -= 1
+    return np.flatnonzero(keep)
+
+
+def _cover_all(sight: Visibility, sv, se, vis, verts, tris, skel_offset: int):
+    """Give every triangle that no skeleton vertex sees a viewer of its own.
+
+    Such triangles sit in short dead-end pockets whose skeleton spurs were
+    pruned. The pocket's centroid sees it; it joins the skeleton along the dual
+    graph (centroid -> shared-edge midpoint -> next centroid ...) up to a
+    triangle with a skeleton vertex as corner: each hop stays inside a single
+    triangle, hence inside C.
+    """
+    lost = np.flatnonzero(~vis.any(axis=0))
+    if len(lost) == 0:
+        return sv, se, vis, 0
+    n_sv = len(sv)
+    k = tris - skel_offset
+    corner_skel = np.where((k >= 0) & (k < n_sv), k, -1)
+    nbr = _dual_neighbours(tris)
+    cent = verts[tris].mean(axis=1)
+    new_v: list[np.ndarray] = []
+    new_e: list[tuple[int, int]] = []
+    node_of_tri: dict[int, int] = {}
+
+    def add(p):
+        new_v.append(p)
+        return n_sv + len(new_v) - 1
+
+    for t0 in lost:
+        if t0 in node_of_tri:
+            continue
+        # Dijkstra over the dual graph to the nearest triangle with a skeleton corner.
+        dist, prev, heap, goal = {t0: 0.0}, {t0: -1}, [(0.0, t0)], -1
+        while heap:
+            d, t = heapq.heappop(heap)
+            if d > dist[t]:
+                continue
+            if t in node_of_tri or (corner_skel[t] >= 0).any():
+                goal = t
+                break
+            for u in nbr[t]:
+                nd = d + float(np.linalg.norm(cent[u] - cent[t]))
+                if nd < dist.get(u, np.inf):
+                    dist[u], prev[u] = nd, t
+                    heapq.heappush(heap, (nd, u))
+        if goal < 0:
+            raise GnnnavError("a pocket of the free space cannot be joined to the skeleton")
+        chain = [goal]
+        while prev[chain[-1]] != -1:
+            chain.append(prev[chain[-1]])
+        # chain runs goal -> ... -> t0; anchor at a skeleton corner or an existing pocket node.
+        if goal in node_of_tri:
+            last = node_of_tri[goal]
+        else:
+            last = int(corner_skel[goal][corner_skel[goal] >= 0][0])
+            node_of_tri[goal] = add(cent[goal])
+            new_e.append((last, node_of_tri[goal]))
+            last = node_of_tri[goal]
+        for a, b in zip(chain[:-1], chain[1:]):
+            shared = np.intersect1d(tris[a], tris[b])
+            mid = add(verts[shared].mean(axis=0))
+            new_e.append((last, mid))
+            node_of_tri[b] = add(cent[b])
+            new_e.append((mid, node_of_tri[b]))
+            last = node_of_tri[b]
+    new_v = np.asarray(new_v).reshape(-1, 2)
+    sv = np.concatenate([sv, new_v])
+    se = np.concatenate([se, np.asarray(new_e, np.int64).reshape(-1, 2)])
+    vis = np.concatenate([vis, triangle_visibility(sight, new_v, verts, tris)])
+    return sv, se, vis, len(new_v)
+
+
+def _dual_neighbours(tris: np.ndarray) -> list[list[int]]:
+    """Triangles sharing an edge with each triangle."""
+    owner: dict[tuple[int, int], list[int]] = defaultdict(list)
+    for t, (a, b, c) in enumerate(tris):
+        for u, v in ((a, b), (b, c), (c, a)):
+            owner[(min(u, v), max(u, v))].append(t)
+    nbr: list[list[int]] = [[] for _ in range(len(tris))]
+    for ts in owner.values():
+        if len(ts) == 2:
+            nbr[ts[0]].append(ts[1])
+            nbr[ts[1]].append(ts[0])
+    return nbr
+
+
+# --- 4. router edges ------------------------------------------------------
+
+def router_edges(sight: Visibility, sv, se, routers: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Lines 13-17: router pairs joined by a shortest skeleton path through no other router.
+
+    Each edge keeps its geometry: the skeleton path pulled taut (shortcuts taken
+    while they stay in C), so it lies in C, and it is a straight segment when the
+    two routers see each other. Later stages drive along these polylines.
+    Shapes: returns edges (E, 2) int64 indices into ``routers`` (i < j) and E
+    polylines (n_e, 2) running from router i to router j.
+    """
+    adj: dict[int, list[tuple[int, float]]] = defaultdict(list)
+    for a, b in se:
+        length = float(np.linalg.norm(sv[a] - sv[b]))
+        adj[a].append((b, length))
+        adj[b].append((a, length))
+    is_router = np.zeros(len(sv), bool)
+    is_router[routers] = True
+    local = {int(g): i for i, g in enumerate(routers)}
+    edges, paths = [], []
+    for src in routers:
+        for dst, path in sorted(_paths_to_next_routers(adj, is_router, int(src)).items()):
+            if src < dst:
+                edges.append((local[int(src)], local[dst]))
+                paths.append(sv[_taut(sight, sv, path)])
+    return np.array(edges, dtype=np.int64).reshape(-1, 2), paths
+
+
+def _paths_to_next_routers(adj, is_router, src):
+    """Shortest skeleton paths from ``src`` to the routers reachable without passing another router.
+
+    Dijkstra that does not expand through routers; a router reached this way at
+    the same distance as a route through another router is still its own
+    shortest path, which is the paper's test on line 16.
+    """
+    dist = {src: 0.0}
+    prev = {src: -1}
+    heap = [(0.0, src)]
+    found = {}
+    while heap:
+        d, u = heapq.heappop(heap)
+        if d > dist[u]:
+            continue
+        if u != src and is_router[u]:
+            path = [u]
+            while prev[path[-1]] != -1:
+                path.append(prev[path[-1]])
+            found[u] = path[::-1]
+            continue
+        for v, l in adj[u]:
+            nd = d + l
+            if nd < dist.get(v, np.inf) - 1e-12:
+                dist[v] = nd
+                prev[v] = u
+                heapq.heappush(heap, (nd, v))
+    return found
+
+
+def _taut(sight: Visibility, sv, path: list[int]) -> list[int]:
+    """Greedy shortcutting: from each kept vertex jump to the farthest path vertex it sees."""
+    out, i = [path[0]], 0
+    while i < len(path) - 1:
+        j = i + 1
+        for k in range(len(path) - 1, i + 1, -1):
+            if sight.segment(sv[path[i]], sv[path[k]]):
+                j = k
+                break
+        out.append(path[j])
+        i = j
+    return out

@@ -1,0 +1,117 @@
+"""The step loop: a robot model, a modulator and a controller over a batch of instances.
+
+Each step every controller output (a preferred displacement per step) is turned into a
+preferred velocity, the modulator computes all applied controls from one snapshot, and
+only then does every robot move. Environments of a batch run in lockstep; one that has
+every target reached stops (its arrays end there).
+
+Shapes: B environments, N robots each; positions (B, N, 2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from stages.artefacts import Episode, MapData
+from stages.geometry.points import reached
+from stages.sim.instances import episode_name
+from stages.sim.modulators.base import Modulator, Snapshot
+from stages.sim.robots import RobotModel
+
+
+class Controller(Protocol):
+    """A policy bound to one batch. ``controls`` returns the preferred displacement of one
+    step u (B, N, 2) (zero for inactive environments) and each robot's target index
+    (B, N). A controller with an ``expert_waypoints`` attribute (B, N, 2) has it logged
+    every step (the imitation labels)."""
+
+    name: str
+
+    def controls(self, x: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@dataclass
+class Instance:
+    """One episode's start. Shapes: starts, targets (N, 2)."""
+
+    episode: int
+    map: MapData
+    starts: np.ndarray
+    targets: np.ndarray
+
+
+@dataclass
+class Limits:
+    """How an episode is judged: horizon H, reach tolerance (d_s / 8), stall window."""
+
+    horizon: int
+    dt: float
+    reach_tolerance: float
+    deadlock_window: int
+
+
+def simulate(envs: list[Instance], robot: RobotModel, modulator: Modulator, controller: Controller, limits: Limits) -> list[Episode]:
+    """Run one batch to the end; one ``Episode`` per instance."""
+    H, dt, tol = limits.horizon, limits.dt, limits.reach_tolerance
+    B, N = len(envs), len(envs[0].starts)
+    targets = np.stack([e.targets for e in envs])
+    judge = robot.collision_judge([e.map for e in envs])
+    state = robot.initial_state(np.stack([e.starts for e in envs]))
+    radius = np.full((B, N), robot.footprint_radius)
+    vel = np.zeros((B, N, 2))
+    running = np.ones(B, bool)
+    end = np.full(B, H)
+    pos_log = np.zeros((H + 1, B, N, 2))
+    u_log = np.zeros((H, B, N, 2))
+    v_log = np.zeros((H, B, N, 2))
+    a_log = np.zeros((H, B, N), np.int64)
+    c_log = np.zeros((H, B, 2), np.int64)
+    w_log = np.zeros((H, B, N, 2)) if hasattr(controller, "expert_waypoints") else None
+    pos_log[0] = robot.position(state)
+    for k in range(H):
+        x = robot.position(state)
+        u, a_log[k] = controller.controls(x, running)
+        if w_log is not None:
+            w_log[k] = controller.expert_waypoints
+        snap = Snapshot(x, vel, robot.heading(state), radius, np.repeat(running[:, None], N, axis=1))
+        v = modulator.modulate(snap, u / dt)
+        state = np.where(running[:, None, None], robot.step(state, v, dt), state)
+        vel = v
+        u_log[k], v_log[k] = u / dt, v
+        x = robot.position(state)
+        pos_log[k + 1] = x
+        c_log[k] = judge.step(x, running)
+        done = running & (np.linalg.norm(x[:, :, None] - targets[:, None], axis=-1).min(axis=2) < tol).all(axis=1)
+        end[done] = k + 1
+        running &= ~done
+        if not running.any():
+            break
+    episodes = []
+    for b, env in enumerate(envs):
+        T, t = int(end[b]), env.targets
+        pos = pos_log[: T + 1, b]
+        col = c_log[:T, b]
+        if col.sum() > 0:
+            failure = "collision"
+        elif reached(pos[-1], t, tol).all():
+            failure = ""
+        else:
+            failure = "deadlock" if _stalled(pos, t, tol, robot.footprint_radius, limits.deadlock_window) else "timeout"
+        episodes.append(Episode(
+            episode_name(N, env.episode), env.map.map_id, robot.name, robot.footprint_radius, dt, H, tol, controller.name, t, pos,
+            u_log[:T, b], v_log[:T, b], a_log[:T, b], col, failure=failure,
+            expert_waypoints=None if w_log is None else w_log[:T, b],
+        ))
+    return episodes
+
+
+def _stalled(pos: np.ndarray, targets: np.ndarray, tol: float, radius: float, window: int) -> bool:
+    """No unreached robot moved more than one radius over the last ``window`` steps."""
+    if len(pos) <= window:
+        return False
+    todo = ~reached(pos[-1], targets, tol)
+    moved = np.linalg.norm(pos[-1] - pos[-1 - window], axis=-1)
+    return bool(np.all(moved[todo] < radius))

@@ -1,0 +1,60 @@
+"""Seeded rollouts of a policy: instances from ``instances``, batches through ``loop.simulate``.
+
+Environments are simulated in lockstep batches of ``sim.batch``: the modulator runs
+once per step for the whole batch.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from stages.artefacts import Episode, MapData, RouterGraph
+from stages.errors import GnnnavError
+from stages.geometry.polygons import configuration_space
+from stages.scenes.plan import MapPlan, plan_map
+from stages.sim.instances import instance_rng, sample_instance
+from stages.sim.loop import Controller, Instance, Limits, simulate
+from stages.sim.modulators import modulator_for
+from stages.sim.robots import robot_model
+
+
+class Policy(Protocol):
+    """What ``run`` rolls out: ``controller`` binds the policy to one batch (its maps' plans,
+    the targets (B, N, 2), the router graphs). ``stages.policies`` builds them from specs."""
+
+    name: str
+
+    def controller(self, config, plans: list[MapPlan], targets, graphs: list[RouterGraph]) -> Controller: ...
+
+
+def no_progress(it, total, desc):
+    return it
+
+
+def run(config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int, episodes: list[int], seed: int, horizon: int,
+        policy: Policy, progress=no_progress) -> list[Episode]:
+    """Rollouts of the given episode indices with ``robots`` robots each."""
+    sc = config.sim
+    missing = [m.map_id for m in maps if m.map_id not in graphs]
+    if missing:
+        raise GnnnavError(f"routers file has no graph for map {missing[0]}; rebuild it with gnnnav routers build")
+    robot = robot_model(config)
+    limits = Limits(horizon, sc.dt, config.reach_tolerance, sc.deadlock_window)
+    out: list[Episode] = []
+    batches = [episodes[i:i + sc.batch] for i in range(0, len(episodes), sc.batch)]
+    plans, spaces = {}, {}
+    for batch in progress(batches, len(batches), f"rollout N={robots}"):
+        envs = []
+        for e in batch:
+            m = maps[e % len(maps)]
+            if m.map_id not in plans:
+                plans[m.map_id] = plan_map(m, graphs[m.map_id], config.robot.radius, config.orca.buffer)
+                spaces[m.map_id] = configuration_space(m.width, m.height, m.obstacles, config, m.map_id)[0]
+            starts, targets = sample_instance(spaces[m.map_id], robots, config.robot.radius, config.robot.margin, instance_rng(seed, robots, e))
+            envs.append(Instance(e, m, starts, targets))
+        controller = policy.controller(config, [plans[i.map.map_id] for i in envs], np.stack([i.targets for i in envs]),
+                                       [graphs[i.map.map_id] for i in envs])
+        out.extend(simulate(envs, robot, modulator_for(config, [i.map for i in envs]), controller, limits))
+    return out
