@@ -11,7 +11,7 @@ import typer
 
 from gnnnav_cli.common import ConfigOpt, config, handle_errors, parse_shard, progress, torch_threads
 from gnnnav_cli.learn import run_options
-from stages.artefacts import atomic_write_text, merge_shards, read_maps, read_routers, sha256_file, write_rollouts
+from stages.artefacts import merge_shards, read_maps, read_routers, sha256_file, write_rollouts
 from stages.artefacts.summaries import read_evaluation, sweep_folders, write_evaluation, write_sweep
 from stages.errors import GnnnavError
 
@@ -136,8 +136,7 @@ def report(
     config_path: Optional[Path] = ConfigOpt,
 ):
     """Render the Markdown report: Tables III-V with the paper's numbers beside ours, plots, rollout GIFs."""
-    from stages.artefacts import atomic_write_bytes, read_rollouts
-    from stages.evaluate import render as rd
+    from stages.artefacts import atomic_write_bytes
     from stages.evaluate import report as rp
 
     config(config_path)  # a bad config is refused here too
@@ -150,25 +149,8 @@ def report(
             raise GnnnavError(f"--eval: expected LABEL=DIR such as unseen=data/eval/test, got '{item}'")
         summaries[label], dirs[label] = read_evaluation(Path(folder)), Path(folder)
     swept = [read_evaluation(f) for f in sweep_folders(sweep or [])]
+    files = rp.build(summaries, dirs, swept, title, gifs)
     out.mkdir(parents=True, exist_ok=True)
-    if swept:
-        atomic_write_bytes(out / "sweep.png", rp.sweep_plot(swept))
-    images = ["metrics.png"]
-    atomic_write_bytes(out / "metrics.png", rp.plot(summaries))
-    notes = [f"`{label}`: {dirs[label]} (maps {summaries[label].get('paths', {}).get('maps', '?')}, "
-             f"checkpoint {summaries[label].get('paths', {}).get('checkpoint', '?')})" for label in summaries]
-    if gifs:
-        for label, folder in dirs.items():
-            maps_path = Path(summaries[label].get("paths", {}).get("maps", ""))
-            if not maps_path.is_file():
-                notes.append(f"no GIFs for `{label}`: maps file {maps_path} not found")
-                continue
-            by_id = {m.map_id: m for m in read_maps(maps_path)}
-            eps, _ = read_rollouts(folder / "gnn.h5")
-            for kind, pick in (("success", [e for e in eps if e.success]), ("failure", [e for e in eps if not e.success])):
-                if pick:
-                    name = f"{label}-{kind}-{pick[0].episode_id}.gif"
-                    atomic_write_bytes(out / name, rd.render_gif(pick[0], by_id[pick[0].map_id], every=4))
-                    images.append(name)
-    atomic_write_text(out / "report.md", rp.markdown(summaries, title, notes, images, swept))
+    for name, data in files.items():
+        atomic_write_bytes(out / name, data)
     typer.echo(f"report: {out / 'report.md'}")

@@ -270,13 +270,15 @@ def load_config(path: str | Path) -> Config:
 
 
 def _refuse_legacy(data, file: str) -> None:
-    """A config file in the layout before the split gets told where each key went."""
+    """A config file in the layout before the split gets told where its first old key went."""
     if not isinstance(data, dict):
         return
-    for (section, key), target in LEGACY.items():
-        if isinstance(data.get(section), dict) and key in data[section]:
-            where = f"moved to {target[0]}.{target[1]}" if target else "removed (it was never read)"
-            raise GnnnavError(f"{file}: {section}.{key}: {where}; the expert section was split into sim, orca, capt and rollout")
+    for section, keys in data.items():
+        for key in keys if isinstance(keys, dict) else ():
+            if (section, key) in LEGACY:
+                target = LEGACY[section, key]
+                where = f"moved to {target[0]}.{target[1]}" if target else "removed (it was never read)"
+                raise GnnnavError(f"{file}: {section}.{key}: {where}; the expert section was split into sim, orca, capt and rollout")
 
 
 def from_dict(cls, data, file: str, prefix: str):

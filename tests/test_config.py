@@ -50,3 +50,65 @@ def test_bad_config_names_the_key(tmp_path, text, fragment):
 def test_missing_config_file(tmp_path):
     with pytest.raises(GnnnavError, match="config file not found"):
         load_config(tmp_path / "nope.yaml")
+
+
+def test_a_config_in_the_layout_before_the_split_is_told_where_keys_went(tmp_path):
+    with pytest.raises(GnnnavError) as e:
+        load_config(write(tmp_path, "expert:\n  robots: [5]\n  orca_buffer: 1.0\n"))
+    assert "expert.robots: moved to rollout.robots" in str(e.value) and "c.yaml" in str(e.value)
+    with pytest.raises(GnnnavError, match="imports.simplify: removed"):
+        load_config(write(tmp_path, "imports: {simplify: 1.0}\n"))
+
+
+def test_old_checkpoint_configs_translate_to_todays_sections():
+    import dataclasses
+
+    from stages.config import from_dict, translate_legacy
+
+    old = {"seed": 3, "expert": {"speed": 4.0, "dt": 0.5, "orca_buffer": 0.7, "time_horizon": 8.0, "lookahead": 5, "robots": [3, 5],
+                                 "horizon": 400, "batch": 16},
+           "imports": {"cell_size": 20.0, "simplify": 0.0}, "learn": {"hidden": 32}}
+    c = from_dict(Config, translate_legacy(old), "checkpoint", "")
+    assert (c.sim.speed, c.sim.dt, c.sim.batch) == (4.0, 0.5, 16)
+    assert (c.orca.buffer, c.orca.time_horizon, c.capt.lookahead) == (0.7, 8.0, 5)
+    assert (c.rollout.robots, c.rollout.horizon, c.imports.cell_size, c.learn.hidden, c.seed) == ([3, 5], 400, 20.0, 32, 3)
+    today = dataclasses.asdict(Config())
+    assert translate_legacy(today) == today  # idempotent on today's layout
+    assert c.step_length == 2.0 and c.label_reach == 2.0 * c.scenario.comm_interval and c.reach_tolerance == 10.0
+
+
+def test_the_shipped_checkpoint_loads_with_its_old_config():
+    pytest.importorskip("torch")
+    from stages.artefacts.checkpoint import load_checkpoint
+    from stages.nn.model import model_from_checkpoint
+
+    ck = load_checkpoint("models/point-paper.pt")
+    assert "expert" not in ck["config"] and ck["config"]["sim"]["speed"] == 3.0 and ck["config"]["orca"]["buffer"] == 0.5
+    assert model_from_checkpoint(ck).conv.aggr == "sum+max"
+
+
+def test_the_packaged_default_config_is_the_documented_copy():
+    from gnnnav_cli.common import DEFAULT_CONFIG
+
+    assert DEFAULT_CONFIG.read_text() == open("configs/default.yaml").read()
+
+
+def test_gnnnav_works_from_any_folder(tmp_path, monkeypatch, invoke):
+    """No --config: the packaged default, wherever the user works."""
+    monkeypatch.chdir(tmp_path)
+    r = invoke("maps", "generate", "--set", "test", "--count", "1", "--out", "m.h5")
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "m.h5").exists()
+
+
+def test_dataset_provenance_covers_the_simulation_sections():
+    """A dataset depends on where robots can go and how they move, not only on learn."""
+    from stages.artefacts import sha256_json
+    from stages.config import LEARNING
+
+    a, b = Config(), Config()
+    b.scenario.comm_range = 200.0
+    c = Config()
+    c.orca.buffer = 1.0
+    hashes = {sha256_json(x.sections(*LEARNING)) for x in (a, b, c)}
+    assert len(hashes) == 3

@@ -10,7 +10,7 @@ from stages.scenes import maps as M
 from stages.sim import rollout as RO
 from stages.scenes import routers as R
 from stages.artefacts import read_rollouts, write_maps
-from stages.policies.expert import ExpertPolicy, GraphCAPT
+from stages.policies.expert import CaptParams, ExpertBatch, ExpertPolicy
 from stages.scenes.plan import plan_map
 from stages.geometry.polygons import configuration_space, free_space
 from stages.sim.instances import sample_instance
@@ -37,9 +37,8 @@ def test_assignment_equals_brute_force(scene):
     plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
     for seed in range(4):
         x, t = instance(scene, 5, seed)
-        ex = GraphCAPT(plan, t, cfg.sim.speed)
-        cost, _ = ex.distances(x)
-        _, a = ex.controls(x)
+        ex = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed))
+        cost, a = ex.distances(x[None])[0][0], ex.controls(x[None])[1][0]
         best = min(sum(cost[i, p[i]] for i in range(5)) for p in itertools.permutations(range(5)))
         assert sorted(a.tolist()) == list(range(5))
         assert sum(cost[i, a[i]] for i in range(5)) == pytest.approx(best, rel=1e-12)
@@ -51,8 +50,7 @@ def test_distances_equal_networkx_on_augmented_graph(scene):
     plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
     vis_space = free_space(m.width, m.height, m.obstacles, cfg.robot.radius + cfg.orca.buffer - 0.05)
     x, t = instance(scene, 4, 11)
-    ex = GraphCAPT(plan, t, cfg.sim.speed)
-    cost, _ = ex.distances(x)
+    cost = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed)).distances(x[None])[0][0]
     base = nx.Graph()
     for (a, b), path in zip(g.router_edges, g.edge_paths):
         nodes = [("r", int(a))] + [("p", int(a), int(b), k) for k in range(1, len(path) - 1)] + [("r", int(b))]
@@ -83,7 +81,7 @@ def test_robot_standing_on_a_router_moves_on(scene):
     _, t = instance(scene, 3, 5)
     far = np.argsort(-np.linalg.norm(g.router_positions - t[0], axis=1))[:3]
     x = g.router_positions[far].copy()  # every robot exactly on a router, far from the targets
-    u, a = GraphCAPT(plan, t, cfg.sim.speed).controls(x)
+    u, a = (v[0] for v in ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed)).controls(x[None]))
     assert np.all(np.isfinite(u)) and np.all(np.linalg.norm(u, axis=1) > 0.5 * cfg.sim.speed)
 
 

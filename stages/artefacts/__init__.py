@@ -14,3 +14,8 @@ from stages.artefacts.rollouts import EPISODE_ARRAYS, ROLLOUTS, Episode, merge_s
 from stages.artefacts.routers import ROUTERS, RouterGraph, read_routers, write_routers
 
 SCHEMAS = {s.name: s for s in (MAPS, ROUTERS, ROLLOUTS, DATASET)}
+
+__all__ = ["DATASET", "DATASET_ARRAYS", "EPISODE_ARRAYS", "GNNNAV_VERSION", "MAPS", "ROLLOUTS", "ROUTERS", "SCHEMAS", "Episode", "MapData",
+           "RouterGraph", "Schema", "atomic_h5", "atomic_write_bytes", "atomic_write_text", "dataset_rounds", "map_id", "merge_shards",
+           "open_artefact", "pack_rings", "provenance", "read_dataset", "read_maps", "read_rollouts", "read_routers", "sha256_file",
+           "sha256_json", "unpack_rings", "write_dataset", "write_maps", "write_rollouts", "write_routers"]

@@ -132,3 +132,33 @@ def sweep_plot(summaries: list[dict], dpi: int = 100) -> bytes:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     return _png(fig, dpi)
+
+
+def build(summaries: dict[str, dict], dirs: dict, swept: list[dict], title: str, gifs: bool) -> dict[str, bytes]:
+    """Every file of a report folder by name: report.md, metrics.png, sweep.png (with ``swept``) and, with
+    ``gifs``, one GNN success and one failure per scenario (``dirs``: label -> evaluation folder)."""
+    from pathlib import Path
+
+    from stages.artefacts import read_maps, read_rollouts
+    from stages.evaluate.render import render_gif
+
+    files = {"metrics.png": plot(summaries)}
+    if swept:
+        files["sweep.png"] = sweep_plot(swept)
+    images = ["metrics.png"]
+    notes = [f"`{label}`: {dirs[label]} (maps {summaries[label].get('paths', {}).get('maps', '?')}, "
+             f"checkpoint {summaries[label].get('paths', {}).get('checkpoint', '?')})" for label in summaries]
+    for label, folder in dirs.items() if gifs else ():
+        maps_path = Path(summaries[label].get("paths", {}).get("maps", ""))
+        if not maps_path.is_file():
+            notes.append(f"no GIFs for `{label}`: maps file {maps_path} not found")
+            continue
+        by_id = {m.map_id: m for m in read_maps(maps_path)}
+        eps, _ = read_rollouts(Path(folder) / "gnn.h5")
+        for kind, pick in (("success", [e for e in eps if e.success]), ("failure", [e for e in eps if not e.success])):
+            if pick:
+                name = f"{label}-{kind}-{pick[0].episode_id}.gif"
+                files[name] = render_gif(pick[0], by_id[pick[0].map_id], every=4)
+                images.append(name)
+    files["report.md"] = markdown(summaries, title, notes, images, swept).encode()
+    return files

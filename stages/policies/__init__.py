@@ -3,3 +3,5 @@ the greedy baseline, each a class with ``name`` and ``controller(config, plans, 
 graphs)``, built by name through ``registry``."""
 
 from stages.policies.registry import POLICIES, PolicySpec, build_policy, register_policy
+
+__all__ = ["POLICIES", "PolicySpec", "build_policy", "register_policy"]

@@ -193,21 +193,6 @@ class ExpertBatch:
             parked[b, [i, k]] = False
 
 
-class GraphCAPT:
-    """Graph-CAPT for a single environment (a batch of one)."""
-
-    def __init__(self, plan: MapPlan, targets: np.ndarray, speed: float, **options):
-        self.batch = ExpertBatch([plan], np.asarray(targets)[None], CaptParams(speed=speed, **options))
-
-    def distances(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        cost, via = self.batch.distances(np.asarray(x)[None])
-        return cost[0], via[0]
-
-    def controls(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        u, a = self.batch.controls(np.asarray(x)[None])
-        return u[0], a[0]
-
-
 def _target_trees(plan: MapPlan, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distance from every graph node to every target, and the next node toward it.
 

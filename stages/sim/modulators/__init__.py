@@ -3,6 +3,8 @@
 from stages.sim.modulators.base import Modulator, Snapshot
 from stages.sim.modulators.orca import OrcaModulator
 
+__all__ = ["MODULATORS", "Modulator", "OrcaModulator", "Snapshot", "modulator_for"]
+
 MODULATORS = {"orca": OrcaModulator.for_maps}  # sim.modulator -> factory(config, maps)
 
 
