@@ -13,12 +13,10 @@
 
 from __future__ import annotations
 
-import os
 import shutil
-import tempfile
 from pathlib import Path
 
-from stages.artefacts.io import Schema, _attr_plain, _attr_str, _first_line, _publish, atomic_h5, open_artefact
+from stages.artefacts.io import Schema, _attr_str, atomic_h5, members, open_artefact, staged_file
 from stages.errors import GnnnavError
 
 DATASET = Schema("gnnnav/dataset", 1, "gnnnav dagger (or gnnnav dataset build)")
@@ -40,17 +38,10 @@ def write_dataset(path, episodes: list[dict], config_sha256: str, inputs: dict[s
     path = Path(path)
     if append and path.exists():
         open_artefact(path, DATASET).close()
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        try:
+        with staged_file(path) as tmp:
             shutil.copyfile(path, tmp)
             with h5py.File(tmp, "a") as f:
                 _dataset_groups(f["episodes"], episodes)
-            _publish(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
         return
     with atomic_h5(path, DATASET, config_sha256, inputs, input_sha256) as f:
         for k, v in run_attrs.items():
@@ -78,24 +69,18 @@ def dataset_rounds(path) -> list[int]:
 def read_dataset(path, max_round: int | None = None) -> tuple[list[dict], dict]:
     """Episodes (dicts as written) with dagger_round <= ``max_round``, and the root attributes."""
     out = []
-    with open_artefact(path, DATASET) as f:
-        root = {k: _attr_plain(v) for k, v in f.attrs.items()}
-        if "episodes" not in f:
-            raise GnnnavError(f"{path}: missing group /episodes")
-        try:
-            for eid, g in f["episodes"].items():
-                r = int(g.attrs.get("dagger_round", 0))
-                if max_round is not None and r > max_round:
-                    continue
-                missing = [n for n in DATASET_ARRAYS if n not in g]
-                if missing:
-                    raise GnnnavError(f"{path}:/episodes/{eid}: missing dataset '{missing[0]}'")
-                ep = {n: g[n][()] for n in DATASET_ARRAYS}
-                ep.update(id=eid, map_id=_attr_str(g, "map_id"), dagger_round=r, source=_attr_str(g, "source") or "",
-                          live_rounds=int(g.attrs.get("live_rounds", len(ep["positions"]))))
-                out.append(ep)
-        except (OSError, KeyError, ValueError) as e:
-            raise GnnnavError(f"{path}: corrupt or truncated HDF5 data: {_first_line(e)}") from None
+    with members(path, DATASET, "episodes") as (root, items):
+        for eid, g in items:
+            r = int(g.attrs.get("dagger_round", 0))
+            if max_round is not None and r > max_round:
+                continue
+            missing = [n for n in DATASET_ARRAYS if n not in g]
+            if missing:
+                raise GnnnavError(f"{path}:/episodes/{eid}: missing dataset '{missing[0]}'")
+            ep = {n: g[n][()] for n in DATASET_ARRAYS}
+            ep.update(id=eid, map_id=_attr_str(g, "map_id"), dagger_round=r, source=_attr_str(g, "source") or "",
+                      live_rounds=int(g.attrs.get("live_rounds", len(ep["positions"]))))
+            out.append(ep)
     return out, root
 
 

@@ -80,6 +80,22 @@ def unpack_rings(verts: np.ndarray, offsets: np.ndarray, where: str) -> list[np.
 
 
 @contextmanager
+def staged_file(path: str | os.PathLike) -> Iterator[str]:
+    """A temporary file beside ``path``, renamed onto it when the block succeeds and removed when it fails."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        _publish(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+@contextmanager
 def atomic_h5(path: str | os.PathLike, schema: Schema, config_sha256: str, inputs: dict[str, str],
               input_sha256: dict[str, str] | None = None) -> Iterator:
     """Open a temporary HDF5 file with the provenance stamped; rename it onto ``path`` on success.
@@ -89,38 +105,19 @@ def atomic_h5(path: str | os.PathLike, schema: Schema, config_sha256: str, input
     """
     import h5py
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w", track_order=True) as f:
-            f.attrs["schema"] = schema.name
-            f.attrs["schema_version"] = schema.version
-            f.attrs["config_sha256"] = config_sha256
-            hashes = dict(input_sha256 or {}) | {k: sha256_file(v) for k, v in inputs.items()}
-            f.attrs["inputs"] = json.dumps(hashes, sort_keys=True)
-            f.attrs["gnnnav_version"] = GNNNAV_VERSION
-            yield f
-        _publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with staged_file(path) as tmp, h5py.File(tmp, "w", track_order=True) as f:
+        f.attrs["schema"] = schema.name
+        f.attrs["schema_version"] = schema.version
+        f.attrs["config_sha256"] = config_sha256
+        hashes = dict(input_sha256 or {}) | {k: sha256_file(v) for k, v in inputs.items()}
+        f.attrs["inputs"] = json.dumps(hashes, sort_keys=True)
+        f.attrs["gnnnav_version"] = GNNNAV_VERSION
+        yield f
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        _publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with staged_file(path) as tmp:
+        Path(tmp).write_bytes(data)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
@@ -158,6 +155,19 @@ def open_artefact(path: str | os.PathLike, expected: Schema | None = None):
                 f"'{expected.name}' (regenerate with: {expected.regenerate})"
             )
     return f
+
+
+@contextmanager
+def members(path, schema: Schema, group: str):
+    """The root attributes and the (name, group) pairs under /``group`` of an artefact; a read
+    error inside the block (a truncated file) becomes a one-line GnnnavError."""
+    with open_artefact(path, schema) as f:
+        if group not in f:
+            raise GnnnavError(f"{path}: missing group /{group}")
+        try:
+            yield {k: _attr_plain(v) for k, v in f.attrs.items()}, f[group].items()
+        except (OSError, KeyError, ValueError) as e:
+            raise GnnnavError(f"{path}: corrupt or truncated HDF5 data: {_first_line(e)}") from None
 
 
 def provenance(f) -> dict:

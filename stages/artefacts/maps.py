@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stages.artefacts.io import Schema, _attr_plain, _attr_str, _first_line, atomic_h5, open_artefact, pack_rings, unpack_rings
+from stages.artefacts.io import Schema, _attr_plain, _attr_str, atomic_h5, members, pack_rings, unpack_rings
 from stages.errors import GnnnavError
 from stages.geometry.polygons import normalize_ring, validate_ring
 
@@ -54,37 +54,32 @@ def write_maps(path, maps: list[MapData], config_sha256: str, inputs: dict[str, 
 def read_maps(path) -> list[MapData]:
     """Read and validate every map of a maps file (ours or another tool's)."""
     out = []
-    with open_artefact(path, MAPS) as f:
-        if "maps" not in f:
-            raise GnnnavError(f"{path}: missing group /maps")
-        try:
-            for mid, g in f["maps"].items():
-                where = f"{path}:/maps/{mid}"
-                attrs = {}
-                for key in ("width", "height"):
-                    if key not in g.attrs:
-                        raise GnnnavError(f"{where}: missing attribute '{key}' (float)")
-                    attrs[key] = float(g.attrs[key])
-                    if not np.isfinite(attrs[key]) or attrs[key] <= 0:
-                        raise GnnnavError(f"{where}: attribute '{key}' must be a positive number")
-                kind = _attr_str(g, "kind") or "imported"
-                if kind not in ("grid", "irregular", "imported"):
-                    raise GnnnavError(f"{where}: attribute 'kind' must be grid, irregular or imported, got '{kind}'")
-                for ds in ("obstacle_vertices", "obstacle_offsets"):
-                    if ds not in g:
-                        raise GnnnavError(f"{where}: missing dataset '{ds}'")
-                verts = np.asarray(g["obstacle_vertices"][()], dtype=np.float64)
-                offsets = np.asarray(g["obstacle_offsets"][()])
-                if not np.issubdtype(offsets.dtype, np.integer):
-                    raise GnnnavError(f"{where}/obstacle_offsets: expected integers, got {offsets.dtype}")
-                rings = unpack_rings(verts, offsets.astype(np.int64), where)
-                rings = [normalize_ring(r) for r in rings]
-                for k, r in enumerate(rings):
-                    validate_ring(r, f"{where} obstacle {k}")
-                extra = {k: _attr_plain(v) for k, v in g.attrs.items() if k not in ("width", "height", "kind", "seed")}
-                out.append(MapData(mid, attrs["width"], attrs["height"], kind, int(g.attrs.get("seed", -1)), rings, extra))
-        except (OSError, KeyError, ValueError) as e:
-            raise GnnnavError(f"{path}: corrupt or truncated HDF5 data: {_first_line(e)}") from None
+    with members(path, MAPS, "maps") as (_, items):
+        for mid, g in items:
+            where = f"{path}:/maps/{mid}"
+            attrs = {}
+            for key in ("width", "height"):
+                if key not in g.attrs:
+                    raise GnnnavError(f"{where}: missing attribute '{key}' (float)")
+                attrs[key] = float(g.attrs[key])
+                if not np.isfinite(attrs[key]) or attrs[key] <= 0:
+                    raise GnnnavError(f"{where}: attribute '{key}' must be a positive number")
+            kind = _attr_str(g, "kind") or "imported"
+            if kind not in ("grid", "irregular", "imported"):
+                raise GnnnavError(f"{where}: attribute 'kind' must be grid, irregular or imported, got '{kind}'")
+            for ds in ("obstacle_vertices", "obstacle_offsets"):
+                if ds not in g:
+                    raise GnnnavError(f"{where}: missing dataset '{ds}'")
+            verts = np.asarray(g["obstacle_vertices"][()], dtype=np.float64)
+            offsets = np.asarray(g["obstacle_offsets"][()])
+            if not np.issubdtype(offsets.dtype, np.integer):
+                raise GnnnavError(f"{where}/obstacle_offsets: expected integers, got {offsets.dtype}")
+            rings = unpack_rings(verts, offsets.astype(np.int64), where)
+            rings = [normalize_ring(r) for r in rings]
+            for k, r in enumerate(rings):
+                validate_ring(r, f"{where} obstacle {k}")
+            extra = {k: _attr_plain(v) for k, v in g.attrs.items() if k not in ("width", "height", "kind", "seed")}
+            out.append(MapData(mid, attrs["width"], attrs["height"], kind, int(g.attrs.get("seed", -1)), rings, extra))
     if not out:
         raise GnnnavError(f"{path}: the file holds no maps")
     return out

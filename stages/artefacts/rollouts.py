@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.artefacts.io import Schema, _attr_plain, _attr_str, _first_line, atomic_h5, open_artefact, provenance
+from stages.artefacts.io import Schema, _attr_plain, _attr_str, atomic_h5, members, open_artefact, provenance
 from stages.errors import GnnnavError
 from stages.geometry.points import reached
 
@@ -90,34 +90,28 @@ def write_rollouts(path, episodes, config_sha256: str, inputs: dict[str, str], r
 def read_rollouts(path):
     """All episodes of a rollouts file, as ``Episode`` objects, plus the root attributes."""
     out = []
-    with open_artefact(path, ROLLOUTS) as f:
-        root = {k: _attr_plain(v) for k, v in f.attrs.items()}
-        if "episodes" not in f:
-            raise GnnnavError(f"{path}: missing group /episodes")
-        try:
-            for eid, g in f["episodes"].items():
-                where = f"{path}:/episodes/{eid}"
-                for name in EPISODE_ARRAYS:
-                    if name not in g:
-                        raise GnnnavError(f"{where}: missing dataset '{name}'")
-                for key in ("map_id", "radius", "dt", "horizon", "reach_tolerance", "policy"):
-                    if key not in g.attrs:
-                        raise GnnnavError(f"{where}: missing attribute '{key}'")
-                arrays = {name: g[name][()] for name in EPISODE_ARRAYS}
-                arrays["expert_waypoints"] = g["expert_waypoints"][()] if "expert_waypoints" in g else None
-                T = len(arrays["controls"])
-                if arrays["positions"].shape[0] != T + 1 or arrays["assignment"].shape[0] != T:
-                    raise GnnnavError(f"{where}: positions must have T+1 rows and assignment T rows (T = {T} controls)")
-                known = {"map_id", "robot", "radius", "dt", "horizon", "reach_tolerance", "success", "policy", "failure", "steps"}
-                out.append(Episode(
-                    eid, _attr_str(g, "map_id"), _attr_str(g, "robot") or "disk", float(g.attrs["radius"]), float(g.attrs["dt"]),
-                    int(g.attrs["horizon"]), float(g.attrs["reach_tolerance"]), _attr_str(g, "policy"),
-                    failure=_attr_str(g, "failure") or "",
-                    attrs={k: _attr_plain(v) for k, v in g.attrs.items() if k not in known},
-                    **arrays,
-                ))
-        except (OSError, KeyError, ValueError) as e:
-            raise GnnnavError(f"{path}: corrupt or truncated HDF5 data: {_first_line(e)}") from None
+    with members(path, ROLLOUTS, "episodes") as (root, items):
+        for eid, g in items:
+            where = f"{path}:/episodes/{eid}"
+            for name in EPISODE_ARRAYS:
+                if name not in g:
+                    raise GnnnavError(f"{where}: missing dataset '{name}'")
+            for key in ("map_id", "radius", "dt", "horizon", "reach_tolerance", "policy"):
+                if key not in g.attrs:
+                    raise GnnnavError(f"{where}: missing attribute '{key}'")
+            arrays = {name: g[name][()] for name in EPISODE_ARRAYS}
+            arrays["expert_waypoints"] = g["expert_waypoints"][()] if "expert_waypoints" in g else None
+            T = len(arrays["controls"])
+            if arrays["positions"].shape[0] != T + 1 or arrays["assignment"].shape[0] != T:
+                raise GnnnavError(f"{where}: positions must have T+1 rows and assignment T rows (T = {T} controls)")
+            known = {"map_id", "robot", "radius", "dt", "horizon", "reach_tolerance", "success", "policy", "failure", "steps"}
+            out.append(Episode(
+                eid, _attr_str(g, "map_id"), _attr_str(g, "robot") or "disk", float(g.attrs["radius"]), float(g.attrs["dt"]),
+                int(g.attrs["horizon"]), float(g.attrs["reach_tolerance"]), _attr_str(g, "policy"),
+                failure=_attr_str(g, "failure") or "",
+                attrs={k: _attr_plain(v) for k, v in g.attrs.items() if k not in known},
+                **arrays,
+            ))
     return out, root
 
 

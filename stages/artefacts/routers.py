@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stages.artefacts.io import Schema, _attr_plain, _first_line, atomic_h5, open_artefact, pack_rings, unpack_rings
+from stages.artefacts.io import Schema, _attr_plain, atomic_h5, members, pack_rings, unpack_rings
 from stages.errors import GnnnavError
 
 ROUTERS = Schema("gnnnav/routers", 1, "gnnnav routers build")
@@ -77,40 +77,35 @@ def write_routers(path, graphs: list[RouterGraph], config_sha256: str, inputs: d
 
 def read_routers(path) -> dict[str, RouterGraph]:
     out = {}
-    with open_artefact(path, ROUTERS) as f:
-        if "maps" not in f:
-            raise GnnnavError(f"{path}: missing group /maps")
-        try:
-            for mid, g in f["maps"].items():
-                where = f"{path}:/maps/{mid}"
-                need = ("router_positions", "router_edges", "skeleton_vertices", "skeleton_edges", "triangles")
-                for ds in need:
-                    if ds not in g:
-                        raise GnnnavError(f"{where}: missing dataset '{ds}'")
-                if "clearance" not in g.attrs:
-                    raise GnnnavError(f"{where}: missing attribute 'clearance'")
-                pos = np.asarray(g["router_positions"][()], np.float64)
-                edges = np.asarray(g["router_edges"][()], np.int64).reshape(-1, 2)
-                if pos.ndim != 2 or pos.shape[1] != 2 or len(pos) == 0:
-                    raise GnnnavError(f"{where}/router_positions: expected shape (M, 2) with M >= 1, got {pos.shape}")
-                if edges.size and (edges.min() < 0 or edges.max() >= len(pos)):
-                    raise GnnnavError(f"{where}/router_edges: indices must lie in [0, {len(pos)})")
-                free = _rings(g, "free", where)
-                paths = _rings(g, "edge", where)
-                if paths and len(paths) != len(edges):
-                    raise GnnnavError(f"{where}/edge_offsets: {len(paths)} polylines for {len(edges)} router edges")
-                if not paths:  # another tool's file: straight router edges
-                    paths = [pos[list(e)] for e in edges]
-                stats = {k: _attr_plain(v) for k, v in g.attrs.items() if k != "clearance"}
-                out[mid] = RouterGraph(
-                    mid, float(g.attrs["clearance"]), pos, edges,
-                    np.asarray(g["skeleton_vertices"][()], np.float64).reshape(-1, 2),
-                    np.asarray(g["skeleton_edges"][()], np.int64).reshape(-1, 2),
-                    np.asarray(g["triangles"][()], np.float64).reshape(-1, 3, 2),
-                    free, paths, stats,
-                )
-        except (OSError, KeyError, ValueError) as e:
-            raise GnnnavError(f"{path}: corrupt or truncated HDF5 data: {_first_line(e)}") from None
+    with members(path, ROUTERS, "maps") as (_, items):
+        for mid, g in items:
+            where = f"{path}:/maps/{mid}"
+            need = ("router_positions", "router_edges", "skeleton_vertices", "skeleton_edges", "triangles")
+            for ds in need:
+                if ds not in g:
+                    raise GnnnavError(f"{where}: missing dataset '{ds}'")
+            if "clearance" not in g.attrs:
+                raise GnnnavError(f"{where}: missing attribute 'clearance'")
+            pos = np.asarray(g["router_positions"][()], np.float64)
+            edges = np.asarray(g["router_edges"][()], np.int64).reshape(-1, 2)
+            if pos.ndim != 2 or pos.shape[1] != 2 or len(pos) == 0:
+                raise GnnnavError(f"{where}/router_positions: expected shape (M, 2) with M >= 1, got {pos.shape}")
+            if edges.size and (edges.min() < 0 or edges.max() >= len(pos)):
+                raise GnnnavError(f"{where}/router_edges: indices must lie in [0, {len(pos)})")
+            free = _rings(g, "free", where)
+            paths = _rings(g, "edge", where)
+            if paths and len(paths) != len(edges):
+                raise GnnnavError(f"{where}/edge_offsets: {len(paths)} polylines for {len(edges)} router edges")
+            if not paths:  # another tool's file: straight router edges
+                paths = [pos[list(e)] for e in edges]
+            stats = {k: _attr_plain(v) for k, v in g.attrs.items() if k != "clearance"}
+            out[mid] = RouterGraph(
+                mid, float(g.attrs["clearance"]), pos, edges,
+                np.asarray(g["skeleton_vertices"][()], np.float64).reshape(-1, 2),
+                np.asarray(g["skeleton_edges"][()], np.int64).reshape(-1, 2),
+                np.asarray(g["triangles"][()], np.float64).reshape(-1, 3, 2),
+                free, paths, stats,
+            )
     if not out:
         raise GnnnavError(f"{path}: the file holds no router graphs")
     return out

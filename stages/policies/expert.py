@@ -217,6 +217,12 @@ def _target_trees(plan: MapPlan, targets: np.ndarray) -> tuple[np.ndarray, np.nd
     return dist[:, :G].T, nxt
 
 
+@nb.njit(cache=True, inline="always")
+def _environment(b, edges, edge_off, grids):
+    """Environment b's slice of the batch's blocking edges and of its edge grid (``ExpertBatch.grids``)."""
+    return edges[edge_off[b]:edge_off[b + 1]], grids[0][b], grids[1][grids[2][b]:grids[2][b + 1]], grids[3][grids[4][b]:grids[4][b + 1]]
+
+
 @nb.njit(cache=True)
 def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, grids, to_target, direct, active, todo, cost, via):
     """e_ij over the augmented graph for every environment; via: first router, -1 straight to the target.
@@ -229,8 +235,7 @@ def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, grids,
     for b in range(B):
         if not active[b]:
             continue
-        e = edges[edge_off[b]:edge_off[b + 1]]
-        meta, st, it = grids[0][b], grids[1][grids[2][b]:grids[2][b + 1]], grids[3][grids[4][b]:grids[4][b + 1]]
+        e, meta, st, it = _environment(b, edges, edge_off, grids)
         o = node_off[b]
         M = n_routers[b]
         d = np.empty(M)
@@ -271,8 +276,7 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
     for b in range(B):
         if not active[b]:
             continue
-        e = edges[edge_off[b]:edge_off[b + 1]]
-        meta, st, it = grids[0][b], grids[1][grids[2][b]:grids[2][b + 1]], grids[3][grids[4][b]:grids[4][b + 1]]
+        e, meta, st, it = _environment(b, edges, edge_off, grids)
         o = node_off[b]
         for i in range(N):
             px, py = x[b, i, 0], x[b, i, 1]
