@@ -103,11 +103,7 @@ def merge(
 
     if out.exists() and not out.is_dir():
         raise GnnnavError(f"--out {out}: expected a folder")
-    parts = [read_evaluation(d) for d in shards]
-    keep = ("horizon", "seed", "robots", "comm_range", "inputs")
-    for d, p in zip(shards[1:], parts[1:]):
-        if any(p.get(k) != parts[0].get(k) for k in keep):
-            raise GnnnavError(f"{d}: another evaluation than {shards[0]} (horizon, seed, robots, d_l or inputs differ)")
+    summary = ev.merged_summary(shards, [read_evaluation(d) for d in shards])
     fresh = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     try:
@@ -116,9 +112,6 @@ def merge(
         if fresh:
             shutil.rmtree(out)  # no half-merged folder
         raise
-    summary = {k: v for k, v in parts[0].items() if k != "policies"}
-    summary |= {"shard": "0/1", "episodes_per_count": sum(p["episodes_per_count"] for p in parts),
-                "merged_from": [str(d) for d in shards]}
     result = ev.compare(runs)
     write_evaluation(out, summary, result, ev.table(result))
     echo_table(out, result)

@@ -87,3 +87,17 @@ def evaluate_at(config, comm_range: float, maps, graphs, policies: dict, robots:
     at = replace(config, scenario=replace(config.scenario, comm_range=comm_range))
     runs = run(at, maps, graphs, policies, robots, episodes, seed, horizon, progress)
     return at, runs, compare(runs)
+
+
+def merged_summary(shards: list, parts: list[dict]) -> dict:
+    """The metrics.json header of the merge of evaluation shards (``parts``: their metrics.json), which
+    must be shards of one evaluation."""
+    from stages.errors import GnnnavError
+
+    keep = ("horizon", "seed", "robots", "comm_range", "inputs")
+    for d, p in zip(shards[1:], parts[1:]):
+        if any(p.get(k) != parts[0].get(k) for k in keep):
+            raise GnnnavError(f"{d}: another evaluation than {shards[0]} (horizon, seed, robots, d_l or inputs differ)")
+    summary = {k: v for k, v in parts[0].items() if k not in ("policies", "schema", "schema_version")}
+    return summary | {"shard": "0/1", "episodes_per_count": sum(p["episodes_per_count"] for p in parts),
+                      "merged_from": [str(d) for d in shards]}
