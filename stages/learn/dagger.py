@@ -59,21 +59,38 @@ def collect_round(config, maps, graphs, plans: dict, model, r: int, beta: float,
 def dagger(config, maps, graphs, plans: dict, out_dir: Path, rounds: int, progress, say, maps_sha: str = "") -> int:
     """Algorithm 3 through round ``rounds``: ``out_dir`` holds checkpoint.pt, dataset.h5, train_log.jsonl,
     loss.png (and best.pt, the best validated round). Returns how many rounds this call ran."""
-    lc = config.learn
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ckpt, data_path, log_path = out_dir / "checkpoint.pt", out_dir / "dataset.h5", out_dir / "train_log.jsonl"
-    model = new_model(config)
-    optimizer = torch.optim.Adam(model.parameters(), lr=lc.lr)
-    # The policy that rolls out, validates and ships: the weights' moving average, or the weights.
-    policy = copy.deepcopy(model) if lc.ema_decay > 0 else model
-    start = 0
-    data: list[dict] = []
+    run = _Run(config, maps, graphs, plans, out_dir, progress, say, maps_sha)
+    start = run.resume() if run.ckpt.exists() else 0
+    if start > rounds:
+        say(f"already trained through round {start - 1}")
+    schedule = betas(config.learn.gamma, rounds)
+    for r in range(start, rounds + 1):
+        run.round(r, schedule[r])
+    return max(0, rounds + 1 - start)
 
-    def store(episodes: list[dict], append: bool) -> None:
-        write_dataset(data_path, episodes, sha256_json(config.sections(*LEARNING)), {}, dataset_attrs(config), append=append,
-                      input_sha256={"maps": maps_sha})
 
-    if ckpt.exists():
+class _Run:
+    """One run folder of ``dagger``: the network, its optimizer, the policy's weights and the aggregate dataset."""
+
+    def __init__(self, config, maps, graphs, plans: dict, out_dir: Path, progress, say, maps_sha: str):
+        self.config, self.maps, self.graphs, self.plans = config, maps, graphs, plans
+        self.progress, self.say, self.maps_sha, self.out_dir = progress, say, maps_sha, out_dir
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self.ckpt, self.data_path, self.log_path = out_dir / "checkpoint.pt", out_dir / "dataset.h5", out_dir / "train_log.jsonl"
+        self.model = new_model(config)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learn.lr)
+        # The policy that rolls out, validates and ships: the weights' moving average, or the weights.
+        self.policy = copy.deepcopy(self.model) if config.learn.ema_decay > 0 else self.model
+        self.data: list[dict] = []
+
+    def store(self, episodes: list[dict], append: bool) -> None:
+        c = self.config
+        write_dataset(self.data_path, episodes, sha256_json(c.sections(*LEARNING)), {}, dataset_attrs(c), append=append,
+                      input_sha256={"maps": self.maps_sha})
+
+    def resume(self) -> int:
+        """Load the checkpoint and the dataset up to its round (rebuilt if missing); the next round."""
+        lc, ckpt, data_path, say = self.config.learn, self.ckpt, self.data_path, self.say
         ck = load_checkpoint(ckpt)
         # Threads change speed and validation only reports: neither changes the weights.
         # A key the checkpoint predates means what the code meant before it (load_checkpoint fills it), or,
@@ -81,57 +98,56 @@ def dagger(config, maps, graphs, plans: dict, out_dir: Path, rounds: int, progre
         old_lc = ck["config"]["learn"]
         same = lambda d: {k: v for k, v in d.items() if k not in ("threads", "val_episodes") and k in old_lc}
         if same(old_lc) != same(asdict(lc)):
-            raise GnnnavError(f"{ckpt}: trained with other learn settings; use another --out or delete {out_dir}")
-        if maps_sha and ck.get("maps_sha256") not in (None, maps_sha):
-            raise GnnnavError(f"{ckpt}: trained on other maps than these; use another --out or delete {out_dir}")
-        model.load_state_dict(ck["state_dict"])
-        optimizer.load_state_dict(ck["optimizer"])
-        policy.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))
-        start = ck["round"] + 1
+            raise GnnnavError(f"{ckpt}: trained with other learn settings; use another --out or delete {self.out_dir}")
+        if self.maps_sha and ck.get("maps_sha256") not in (None, self.maps_sha):
+            raise GnnnavError(f"{ckpt}: trained on other maps than these; use another --out or delete {self.out_dir}")
+        self.model.load_state_dict(ck["state_dict"])
+        self.optimizer.load_state_dict(ck["optimizer"])
+        self.policy.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))
         if data_path.exists():
-            data, _ = read_dataset(data_path, max_round=ck["round"])
+            self.data, _ = read_dataset(data_path, max_round=ck["round"])
             if max(dataset_rounds(data_path), default=0) > ck["round"]:
                 # Stopped between the dataset append and the checkpoint: that round starts over.
                 say(f"{data_path}: dropping the episodes of unfinished round {ck['round'] + 1}")
-                store(data, append=False)
+                self.store(self.data, append=False)
         else:
             # A checkpoint travels (it is small and committed); its dataset does not. Rebuild it:
             # round 0 exactly (pure expert), later rounds re-rolled on their own episodes and beta
             # with the checkpoint's weights: a valid DAgger aggregate, not byte for byte the lost one.
             say(f"{data_path} is missing: rebuilding rounds 0..{ck['round']} (round 0 exactly, later rounds with these weights)")
-            for r in range(start):
-                new, _ = collect_round(config, maps, graphs, plans, policy, r, betas(lc.gamma, r)[r], progress)
-                store(new, append=r > 0)
-                data += new
-        say(f"resuming after round {ck['round']} ({len(data)} dataset episodes)")
-    schedule = betas(lc.gamma, rounds)
-    if start > rounds:
-        say(f"already trained through round {start - 1}")
-    for r in range(start, rounds + 1):
-        beta = schedule[r]
+            for r in range(ck["round"] + 1):
+                new, _ = collect_round(self.config, self.maps, self.graphs, self.plans, self.policy, r, betas(lc.gamma, r)[r],
+                                       self.progress)
+                self.store(new, append=r > 0)
+                self.data += new
+        say(f"resuming after round {ck['round']} ({len(self.data)} dataset episodes)")
+        return ck["round"] + 1
+
+    def round(self, r: int, beta: float) -> None:
+        """Roll out, aggregate, train, validate, checkpoint, log."""
+        config, lc, model, policy = self.config, self.config.learn, self.model, self.policy
         t0 = time.perf_counter()
-        new, eps = collect_round(config, maps, graphs, plans, policy, r, beta, progress)
-        store(new, append=r > 0 or data_path.exists())
-        data += new
+        new, eps = collect_round(config, self.maps, self.graphs, self.plans, policy, r, beta, self.progress)
+        self.store(new, append=r > 0 or self.data_path.exists())
+        self.data += new
         t1 = time.perf_counter()
         rng = np.random.default_rng([lc.seed, r])
-        losses = train_epochs(model, optimizer, data, config, lc.pretrain_epochs if r == 0 else lc.epochs, rng, progress,
-                              policy if policy is not model else None)
+        losses = train_epochs(model, self.optimizer, self.data, config, lc.pretrain_epochs if r == 0 else lc.epochs, rng,
+                              self.progress, policy if policy is not model else None)
         t2 = time.perf_counter()
         sr = float(np.mean([e.success for e in eps]))
-        val = validate(config, maps, graphs, policy, progress)
+        val = validate(config, self.maps, self.graphs, policy, self.progress)
         t3 = time.perf_counter()
-        extra = {"maps_sha256": maps_sha} | ({"ema_state_dict": policy.state_dict()} if policy is not model else {})
-        save_checkpoint(ckpt, model, optimizer, config, r, beta, extra)
-        line = {"round": r, "beta": beta, "new_episodes": len(new), "dataset_episodes": len(data), "rollout_success_rate": sr,
+        extra = {"maps_sha256": self.maps_sha} | ({"ema_state_dict": policy.state_dict()} if policy is not model else {})
+        save_checkpoint(self.ckpt, model, self.optimizer, config, r, beta, extra)
+        line = {"round": r, "beta": beta, "new_episodes": len(new), "dataset_episodes": len(self.data), "rollout_success_rate": sr,
                 "epoch_losses": losses, "loss": losses[-1], "seconds_rollout": t1 - t0, "seconds_train": t2 - t1,
                 **val, "seconds_validation": t3 - t2}
-        if val and better(val, read_log(log_path) if log_path.exists() else []):
-            save_checkpoint(out_dir / "best.pt", model, optimizer, config, r, beta, extra | val)
-        with open(log_path, "a") as f:
+        if val and better(val, read_log(self.log_path) if self.log_path.exists() else []):
+            save_checkpoint(self.out_dir / "best.pt", model, self.optimizer, config, r, beta, extra | val)
+        with open(self.log_path, "a") as f:
             f.write(json.dumps(line) + "\n")
         shown = f", GNN alone SR {val['val_success_rate']:.2f} RR {val['val_reach_rate']:.2f}" if val else ""
-        say(f"round {r}: beta {beta:.3f}, {len(data)} episodes, loss {losses[-1]:.4f}, rollout SR {sr:.2f}{shown}, "
-            f"{t1 - t0:.0f}s rollout + {t2 - t1:.0f}s training")
-        plot_log(log_path, out_dir / "loss.png")
-    return max(0, rounds + 1 - start)
+        self.say(f"round {r}: beta {beta:.3f}, {len(self.data)} episodes, loss {losses[-1]:.4f}, rollout SR {sr:.2f}{shown}, "
+                 f"{t1 - t0:.0f}s rollout + {t2 - t1:.0f}s training")
+        plot_log(self.log_path, self.out_dir / "loss.png")
