@@ -16,7 +16,7 @@ from shapely.geometry import Polygon, box
 from stages.artefacts import read_maps, write_maps
 from stages.errors import GnnnavError
 from stages.geometry.polygons import components, free_space, ring_area
-from stages.scenes.imports import grid_to_rings, import_any, import_movingai, import_polygons, import_ros
+from stages.scenes.imports import grid_to_rings, import_any, import_movingai
 
 FIXTURES = Path(__file__).parent / "fixtures"
 CLEARANCE = 12.0  # robot radius 10 + margin 2
@@ -216,7 +216,7 @@ def ros_pixels() -> np.ndarray:
 def test_ros_occupied_and_unknown_are_blocked(tmp_path, negate):
     a = ros_pixels()
     path = ros_map(tmp_path, 255 - a if negate else a, negate=negate)
-    (m,) = import_ros(path, scale=None, units_per_meter=50.0)
+    (m,) = import_any(path, scale=None, units_per_meter=50.0)
     assert m.attrs["scale"] == pytest.approx(5.0)  # 50 units/m * 0.1 m
     assert (m.width, m.height) == pytest.approx((50.0, 40.0))
     assert_rings_ok(m.obstacles)
@@ -228,7 +228,7 @@ def test_ros_occupied_and_unknown_are_blocked(tmp_path, negate):
 
 def test_ros_thresholds_decide_unknown(tmp_path):
     path = ros_map(tmp_path, ros_pixels(), free_thresh=0.25, suffix=".png")  # 205 -> p 0.196: now free
-    (m,) = import_ros(path, scale=2.0, units_per_meter=50.0)
+    (m,) = import_any(path, scale=2.0, units_per_meter=50.0)
     assert m.attrs["scale"] == 2.0
     assert union(m.obstacles).symmetric_difference(box(0, 12, 6, 16)).area < 1e-9
 
@@ -263,7 +263,7 @@ def test_polygons_yaml_fixture():
 
 
 def test_polygons_json_list_of_maps_and_frame():
-    maps = import_polygons(FIXTURES / "polygons.json")
+    maps = import_any(FIXTURES / "polygons.json")
     assert [m.map_id for m in maps] == ["000000", "000001"]
     assert [len(m.obstacles) for m in maps][0] == 2
     frame = maps[1]  # four border walls and a box: the walled room must stay free
@@ -288,7 +288,7 @@ def test_polygons_inner_ring_obstacle_fills_its_pocket(tmp_path):
     u1 = [[10, 10], [90, 10], [90, 50], [70, 50], [70, 30], [30, 30], [30, 50], [10, 50]]
     u2 = [[10, 50], [30, 50], [30, 70], [70, 70], [70, 50], [90, 50], [90, 90], [10, 90]]
     path.write_text(json.dumps({"width": 100, "height": 100, "obstacles": [u1, u2]}))
-    (m,) = import_polygons(path)
+    (m,) = import_any(path)
     assert union(m.obstacles).symmetric_difference(Polygon(outer)).area < 1e-9
 
 
@@ -363,13 +363,13 @@ def test_fully_blocked_map(tmp_path):
 def test_ros_missing_key_bad_values_and_missing_image(tmp_path):
     p = tmp_path / "noimg.yaml"
     p.write_text("resolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.2\n")
-    bad(import_ros, p, "missing key 'image'", scale=None, units_per_meter=50.0)
+    bad(import_any, p, "missing field 'width'")  # no 'image': read as a polygon file
     path = ros_map(tmp_path, ros_pixels())
     text = path.read_text()
     path.write_text(text.replace("resolution: 0.1", "resolution: fast"))
-    bad(import_ros, path, "key 'resolution'", scale=None, units_per_meter=50.0)
+    bad(import_any, path, "key 'resolution'")
     path.write_text(text.replace("origin: [2.0, -3.0, 0.5]", "origin: [2.0]"))
-    bad(import_ros, path, "key 'origin'", scale=None, units_per_meter=50.0)
+    bad(import_any, path, "key 'origin'")
     path.write_text(text.replace("negate: 0", "negate: 2"))
     bad(import_any, path, "key 'negate'")
     path.write_text(text.replace("image: occ.pgm", "image: gone.pgm"))
@@ -386,16 +386,16 @@ def test_polygon_errors(tmp_path):
         return p
 
     p = poly_file("two.json", {"width": 10, "height": 10, "obstacles": [[[1, 1], [2, 2]]]})
-    bad(import_polygons, p, "two.json: maps[0].obstacles[0]: degenerate polygon with 2 vertices")
+    bad(import_any, p, "two.json: maps[0].obstacles[0]: degenerate polygon with 2 vertices")
     bowtie = [[0, 0], [6, 6], [6, 0], [0, 3]]  # lobes of unequal area
     p = poly_file("bow.json", {"maps": [{"width": 10, "height": 10}, {"width": 10, "height": 10, "obstacles": [bowtie]}]})
-    bad(import_polygons, p, "maps[1].obstacles[0]: invalid polygon")
+    bad(import_any, p, "maps[1].obstacles[0]: invalid polygon")
     p = poly_file("neg.json", {"width": -5, "height": 10})
-    bad(import_polygons, p, "maps[0].width must be a positive number")
+    bad(import_any, p, "maps[0].width must be a positive number")
     p = poly_file("noh.json", [{"width": 5}])
-    bad(import_polygons, p, "missing field 'height'")
+    bad(import_any, p, "missing field 'height'")
     p = poly_file("pts.json", {"width": 5, "height": 5, "obstacles": [[1, 2, 3]]})
-    bad(import_polygons, p, "obstacles[0]: expected a list of [x, y] number pairs")
+    bad(import_any, p, "obstacles[0]: expected a list of [x, y] number pairs")
     p = tmp_path / "broken.yaml"
     p.write_text("width: [1, 2\n")
     bad(import_any, p, "invalid YAML")

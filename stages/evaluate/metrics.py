@@ -76,10 +76,10 @@ def visibility_graph_lengths(space, starts: np.ndarray, targets: np.ndarray) -> 
     from scipy.optimize import linear_sum_assignment
     from scipy.sparse.csgraph import dijkstra
 
+    from stages.geometry.polygons import rings_of_space
     from stages.geometry.visibility import Visibility
 
-    rings = [np.asarray(space.exterior.coords)[:-1]] + [np.asarray(h.coords)[:-1] for h in space.interiors]
-    pts = np.concatenate([starts, targets] + rings)
+    pts = np.concatenate([starts, targets] + rings_of_space(space, oriented=False))
     sight = Visibility(space)
     vis = sight.pairwise(pts, pts)
     w = np.linalg.norm(pts[:, None] - pts[None], axis=-1)

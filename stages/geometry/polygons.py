@@ -118,11 +118,18 @@ def components(space) -> list[Polygon]:
     return sorted(parts, key=lambda p: -p.area)
 
 
-def rings_of_space(space: Polygon) -> list[np.ndarray]:
-    """Exterior (CCW) then holes (CW) of a polygon, not closed."""
-    space = shapely.geometry.polygon.orient(space, sign=1.0)
-    out = [np.asarray(space.exterior.coords)[:-1]]
-    out += [np.asarray(h.coords)[:-1] for h in space.interiors]
-    return [np.ascontiguousarray(r, dtype=np.float64) for r in out]
+def rings_of_space(space, oriented: bool = True, closed: bool = False) -> list[np.ndarray]:
+    """Exterior then holes of each polygon of ``space`` (a Polygon or MultiPolygon), polygon by polygon.
 
-
+    ``oriented``: exterior CCW, holes CW (shapely ``orient``); otherwise as stored
+    (a ``shapely.normalize``d space has them the other way round). ``closed``:
+    keep the repeated closing vertex. Shapes: rings (n, 2) float64.
+    """
+    out = []
+    for part in getattr(space, "geoms", [space]):
+        if oriented:
+            part = shapely.geometry.polygon.orient(part, sign=1.0)
+        for ring in (part.exterior, *part.interiors):
+            r = np.asarray(ring.coords)
+            out.append(np.ascontiguousarray(r if closed else r[:-1], dtype=np.float64))
+    return out

@@ -16,7 +16,7 @@ import shapely
 
 from stages.artefacts import MapData, RouterGraph
 from stages.config import Config
-from stages.geometry.polygons import configuration_space
+from stages.geometry.polygons import configuration_space, rings_of_space
 
 
 @dataclass
@@ -76,8 +76,7 @@ def sample_free(space, n: int, rng: np.random.Generator) -> np.ndarray:
     gx, gy = np.meshgrid(np.arange(x0, x1, step), np.arange(y0, y1, step))
     lattice = np.stack([gx.ravel(), gy.ravel()], axis=1) + rng.uniform(0, step, size=(gx.size, 2))
     # Corners are where coverage fails first: sample just inside every boundary vertex too.
-    rings = [np.asarray(space.exterior.coords)[:-1]] + [np.asarray(h.coords)[:-1] for h in space.interiors]
-    corners = np.concatenate(rings)
+    corners = np.concatenate(rings_of_space(space, oriented=False))
     near = corners[:, None, :] + rng.normal(0, 1.5, size=(len(corners), 4, 2))
     pts = np.concatenate([lattice, near.reshape(-1, 2)])
     return pts[shapely.contains_xy(space, pts[:, 0], pts[:, 1])]

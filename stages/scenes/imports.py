@@ -96,18 +96,6 @@ def import_movingai(path, scale: float) -> list[MapData]:
     return [MapData(map_id(0), w * scale, h * scale, "imported", 0, rings, attrs)]
 
 
-def import_ros(path, scale: float | None, units_per_meter: float) -> list[MapData]:
-    """One map from a ROS map_server YAML; ``scale`` None means ``units_per_meter * resolution``."""
-    path = Path(path)
-    return _ros(path, _load_yaml(path), scale, units_per_meter)
-
-
-def import_polygons(path) -> list[MapData]:
-    """Maps from a YAML or JSON polygon file (see ``_polygons`` for the accepted forms)."""
-    path = Path(path)
-    return _polygons(path, _load_json(path) if path.suffix.lower() == ".json" else _load_yaml(path))
-
-
 def grid_to_rings(blocked: np.ndarray, scale: float) -> list[np.ndarray]:
     """Obstacle rings covering the blocked cells of a grid, one edge per straight wall.
 

@@ -10,7 +10,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 
 from stages.artefacts import MapData, RouterGraph
-from stages.geometry.polygons import free_space
+from stages.geometry.polygons import free_space, rings_of_space
 from stages.geometry.visibility import EdgeGrid
 
 
@@ -33,9 +33,7 @@ def plan_map(m: MapData, g: RouterGraph, radius: float, buffer: float, eps: floa
     """Visibility space: obstacles grown by the ORCA radius (r + buffer) minus ``eps``,
     so every robot centre ORCA allows lies strictly inside it (see NOTES: grazing)."""
     space = free_space(m.width, m.height, m.obstacles, radius + buffer - eps)
-    rings = []
-    for part in getattr(space, "geoms", [space]):
-        rings += [np.asarray(part.exterior.coords)] + [np.asarray(h.coords) for h in part.interiors]
+    rings = rings_of_space(space, oriented=False, closed=True)
     edges = np.concatenate([np.concatenate([r[:-1], r[1:]], axis=1) for r in rings])
     edges = edges[np.argsort(np.minimum(edges[:, 0], edges[:, 2]), kind="stable")]
     nodes = [g.router_positions]

@@ -21,12 +21,13 @@ from __future__ import annotations
 
 import heapq
 from collections import defaultdict
+from dataclasses import dataclass
 
 import numpy as np
 import shapely
 import triangle as tr
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
+from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import Voronoi, cKDTree
 
 from stages.artefacts import MapData, RouterGraph
@@ -89,9 +90,7 @@ def medial_axis(space, sight: Visibility, rc: RoutersConfig) -> tuple[np.ndarray
 
 
 def _boundary_samples(space, spacing: float) -> np.ndarray:
-    dense = shapely.segmentize(space, spacing)
-    rings = [dense.exterior, *dense.interiors]
-    return np.concatenate([np.asarray(r.coords)[:-1] for r in rings])
+    return np.concatenate(rings_of_space(shapely.segmentize(space, spacing), oriented=False))
 
 
 def _adjacency(n: int, e: np.ndarray) -> list[list[int]]:
@@ -177,7 +176,7 @@ def _straighten(sight: Visibility, v, e, tol: float):
                 chain.append(b if a == chain[-2] else a)
             seen_edge.add((chain[-1], chain[-2]))
             seen_edge.add((start, first))
-            kept = _simplify_chain(sight, v, chain, tol)
+            kept = _shortcut(sight, v, chain, tol)
             keep[kept] = True
             for a, b in zip(kept[:-1], kept[1:]):
                 if a != b:
@@ -186,24 +185,32 @@ def _straighten(sight: Visibility, v, e, tol: float):
     return _subgraph(v, e2, keep)
 
 
-def _simplify_chain(sight: Visibility, v, chain: list[int], tol: float) -> list[int]:
+def _shortcut(sight: Visibility, pts: np.ndarray, chain: list[int], tol: float = np.inf) -> list[int]:
+    """Greedy string pulling of the polyline ``pts[chain]``: from each kept vertex jump to
+    the farthest later one it sees, provided every vertex jumped over lies within ``tol``
+    of the jump (``inf``: no such limit, the path is pulled taut). Returns the kept indices.
+    """
     kept = [chain[0]]
     i = 0
     while i < len(chain) - 1:
         j = i + 1
         for k in range(len(chain) - 1, i + 1, -1):
-            a, b = v[chain[i]], v[chain[k]]
-            mid = v[chain[i + 1:k]]
-            d = b - a
-            L = float(np.hypot(*d))
-            rel = mid - a
-            dev = np.abs(d[0] * rel[:, 1] - d[1] * rel[:, 0]) / L if L > 0 else np.linalg.norm(rel, axis=1)
-            if dev.max() <= tol and sight.segment(a, b):
+            a, b = pts[chain[i]], pts[chain[k]]
+            if (tol == np.inf or _deviation(pts[chain[i + 1:k]], a, b) <= tol) and sight.segment(a, b):
                 j = k
                 break
         kept.append(chain[j])
         i = j
     return kept
+
+
+def _deviation(mid: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Largest distance of the points ``mid`` (k, 2) from the line through a and b (from a when a == b)."""
+    d = b - a
+    L = float(np.hypot(*d))
+    rel = mid - a
+    dev = np.abs(d[0] * rel[:, 1] - d[1] * rel[:, 0]) / L if L > 0 else np.linalg.norm(rel, axis=1)
+    return dev.max()
 
 
 # --- 2. constrained Delaunay triangulation --------------------------------
@@ -302,8 +309,12 @@ def _cover_all(sight: Visibility, sv, se, vis, verts, tris, skel_offset: int):
     n_sv = len(sv)
     k = tris - skel_offset
     corner_skel = np.where((k >= 0) & (k < n_sv), k, -1)
+    has_corner = (corner_skel >= 0).any(axis=1)
     nbr = _dual_neighbours(tris)
     cent = verts[tris].mean(axis=1)
+    ta = np.repeat(np.arange(len(tris)), [len(us) for us in nbr])
+    tb = np.array([u for us in nbr for u in us], np.int64)
+    dual = _Graph(len(tris), ta, tb, np.linalg.norm(cent[tb] - cent[ta], axis=1))
     new_v: list[np.ndarray] = []
     new_e: list[tuple[int, int]] = []
     node_of_tri: dict[int, int] = {}
@@ -315,25 +326,19 @@ def _cover_all(sight: Visibility, sv, se, vis, verts, tris, skel_offset: int):
     for t0 in lost:
         if t0 in node_of_tri:
             continue
-        # Dijkstra over the dual graph to the nearest triangle with a skeleton corner.
-        dist, prev, heap, goal = {t0: 0.0}, {t0: -1}, [(0.0, t0)], -1
-        while heap:
-            d, t = heapq.heappop(heap)
-            if d > dist[t]:
-                continue
-            if t in node_of_tri or (corner_skel[t] >= 0).any():
-                goal = t
-                break
-            for u in nbr[t]:
-                nd = d + float(np.linalg.norm(cent[u] - cent[t]))
-                if nd < dist.get(u, np.inf):
-                    dist[u], prev[u] = nd, t
-                    heapq.heappush(heap, (nd, u))
-        if goal < 0:
+        # Shortest dual-graph path to the nearest triangle with a skeleton corner or a pocket node.
+        is_goal = has_corner.copy()
+        is_goal[list(node_of_tri)] = True
+        chain = dual.shortest([int(t0)]).to_nearest(0, is_goal)
+        if chain is None:
+            # A tie within _TIE: the hand-written Dijkstra's tie-break (heap order, first relaxation wins) decides.
+            found = _dijkstra(lambda t: ((u, float(np.linalg.norm(cent[u] - cent[t]))) for u in nbr[t]),
+                              int(t0), lambda t: bool(is_goal[t]), tol=0.0, first=True)
+            chain = next(iter(found.values()), [])
+        if not chain:
             raise GnnnavError("a pocket of the free space cannot be joined to the skeleton")
-        chain = [goal]
-        while prev[chain[-1]] != -1:
-            chain.append(prev[chain[-1]])
+        chain = chain[::-1]
+        goal = chain[0]
         # chain runs goal -> ... -> t0; anchor at a skeleton corner or an existing pocket node.
         if goal in node_of_tri:
             last = node_of_tri[goal]
@@ -380,30 +385,128 @@ def router_edges(sight: Visibility, sv, se, routers: np.ndarray) -> tuple[np.nda
     two routers see each other. Later stages drive along these polylines.
     Shapes: returns edges (E, 2) int64 indices into ``routers`` (i < j) and E
     polylines (n_e, 2) running from router i to router j.
+
+    Paths never pass through a router: the skeleton graph is directed both ways
+    and every router is split in two, its incoming edges ending at the vertex
+    itself (a dead end) and its outgoing ones leaving from a copy n + k, the
+    source of the search from router k. A router reached this way at the same
+    distance as a route through another router is still its own shortest path,
+    which is the paper's test on line 16.
     """
+    n, r = len(sv), len(routers)
+    routers = np.asarray(routers, dtype=np.int64)
+    slot = -np.ones(n, np.int64)
+    slot[routers] = np.arange(r)
+    a, b = np.concatenate([se[:, 0], se[:, 1]]), np.concatenate([se[:, 1], se[:, 0]])
+    length = np.linalg.norm(sv[a] - sv[b], axis=1)
+    skel = _Graph(n + r, np.where(slot[a] >= 0, n + slot[a], a), b, length)
+    src_of = np.append(np.arange(n), routers)  # vertex of each graph node
+    adj = None
+    edges, paths = [], []
+    trees = skel.shortest(n + np.arange(r))
+    for k, src in enumerate(routers.tolist()):
+        found = trees.paths(k, routers[routers > src].tolist())
+        if found is None:
+            # A tie within _TIE: the hand-written Dijkstra's tie-break (heap order, first relaxation wins) decides.
+            if adj is None:
+                adj = _skeleton_adjacency(sv, se)
+            found = _dijkstra(adj.__getitem__, src, lambda u: u != src and slot[u] >= 0, tol=1e-12)
+        else:
+            found = {dst: src_of[p].tolist() for dst, p in found.items()}
+        for dst, path in sorted(found.items()):
+            if src < dst:
+                edges.append((k, int(slot[dst])))
+                paths.append(sv[_shortcut(sight, sv, path)])
+    return np.array(edges, dtype=np.int64).reshape(-1, 2), paths
+
+
+def _skeleton_adjacency(sv, se) -> dict[int, list[tuple[int, float]]]:
     adj: dict[int, list[tuple[int, float]]] = defaultdict(list)
     for a, b in se:
         length = float(np.linalg.norm(sv[a] - sv[b]))
         adj[a].append((b, length))
         adj[b].append((a, length))
-    is_router = np.zeros(len(sv), bool)
-    is_router[routers] = True
-    local = {int(g): i for i, g in enumerate(routers)}
-    edges, paths = [], []
-    for src in routers:
-        for dst, path in sorted(_paths_to_next_routers(adj, is_router, int(src)).items()):
-            if src < dst:
-                edges.append((local[int(src)], local[dst]))
-                paths.append(sv[_taut(sight, sv, path)])
-    return np.array(edges, dtype=np.int64).reshape(-1, 2), paths
+    return adj
 
 
-def _paths_to_next_routers(adj, is_router, src):
-    """Shortest skeleton paths from ``src`` to the routers reachable without passing another router.
+# --- shortest paths -------------------------------------------------------
 
-    Dijkstra that does not expand through routers; a router reached this way at
-    the same distance as a route through another router is still its own
-    shortest path, which is the paper's test on line 16.
+# Two routes closer in length than this count as a tie. Where no tie decides a
+# path, it is the one shortest path and scipy's Dijkstra finds it. Where one
+# does, the hand-written ``_dijkstra`` runs, so the path (and the artefact)
+# stays the one it has always been: equal distances leave its heap smallest
+# node first and the first relaxation wins, which scipy's Fibonacci heap does
+# not reproduce, and its edge lengths (np.linalg.norm of one vector, a BLAS
+# dot) may differ from the vectorised ones in the last bit. 1e-6 is far above
+# such rounding (and the 1e-12 relaxation tolerance of the router search) and
+# far below any real difference of lengths.
+_TIE = 1e-6
+
+
+class _Graph:
+    """Directed graph (edges a[i] -> b[i] of length w[i]) for scipy's Dijkstra."""
+
+    def __init__(self, n: int, a: np.ndarray, b: np.ndarray, w: np.ndarray):
+        order = np.lexsort((w, b, a))  # parallel edges: keep the shortest
+        a, b, w = a[order], b[order], w[order]
+        first = np.ones(len(a), bool)
+        first[1:] = (a[1:] != a[:-1]) | (b[1:] != b[:-1])
+        self.n, self.a, self.b, self.w = n, a[first], b[first], w[first]
+        self.csr = csr_matrix((self.w, (self.a, self.b)), shape=(n, n))
+
+    def shortest(self, sources) -> "_Trees":
+        dist, pred = dijkstra(self.csr, directed=True, indices=sources, return_predecessors=True)
+        # tied[k, v]: two edges into v come within _TIE of its distance from sources[k]
+        cand = dist[:, self.a] + self.w
+        row, e = np.nonzero(np.isfinite(cand) & (cand <= dist[:, self.b] + _TIE))
+        tied = np.bincount(row * self.n + self.b[e], minlength=dist.size).reshape(dist.shape) >= 2
+        return _Trees(list(sources), dist, pred, tied)
+
+
+@dataclass
+class _Trees:
+    """Shortest paths from ``sources[k]`` (row k of dist, pred, tied: (K, n)).
+
+    An answer is given only where no tie (see ``_TIE``) can decide it, so it is the
+    one every Dijkstra gives; ``None`` tells the caller to break the ties.
+    """
+
+    sources: list[int]
+    dist: np.ndarray
+    pred: np.ndarray
+    tied: np.ndarray
+
+    def path(self, k: int, dst: int) -> list[int] | None:
+        """Path sources[k] -> dst (reachable), or None."""
+        path, src = [dst], self.sources[k]
+        while path[-1] != src:
+            if self.tied[k, path[-1]]:
+                return None
+            path.append(int(self.pred[k, path[-1]]))
+        return path[::-1]
+
+    def paths(self, k: int, targets: list[int]) -> dict[int, list[int]] | None:
+        """Paths sources[k] -> each reachable target, or None."""
+        out = {dst: self.path(k, dst) for dst in targets if self.dist[k, dst] < np.inf}
+        return None if None in out.values() else out
+
+    def to_nearest(self, k: int, is_goal: np.ndarray) -> list[int] | None:
+        """Path sources[k] -> the nearest goal, [] when none is reachable, or None."""
+        d = np.where(is_goal, self.dist[k], np.inf)
+        goal = int(np.argmin(d))
+        if d[goal] == np.inf:
+            return []
+        return self.path(k, goal) if np.count_nonzero(d <= d[goal] + _TIE) == 1 else None
+
+
+def _dijkstra(neighbours, src: int, is_target, tol: float, first: bool = False) -> dict[int, list[int]]:
+    """Hand-written Dijkstra from ``src`` that stops at targets (they are not expanded).
+
+    ``neighbours(u)`` yields (v, length); an edge replaces a node's predecessor
+    only when it is shorter by more than ``tol``, and equal distances leave the
+    heap smallest node first: that is the tie-break scipy cannot reproduce.
+    Returns {target: path from src} for every target reached, or the first one
+    only when ``first``.
     """
     dist = {src: 0.0}
     prev = {src: -1}
@@ -413,30 +516,18 @@ def _paths_to_next_routers(adj, is_router, src):
         d, u = heapq.heappop(heap)
         if d > dist[u]:
             continue
-        if u != src and is_router[u]:
+        if is_target(u):
             path = [u]
             while prev[path[-1]] != -1:
                 path.append(prev[path[-1]])
             found[u] = path[::-1]
+            if first:
+                break
             continue
-        for v, l in adj[u]:
+        for v, l in neighbours(u):
             nd = d + l
-            if nd < dist.get(v, np.inf) - 1e-12:
+            if nd < dist.get(v, np.inf) - tol:
                 dist[v] = nd
                 prev[v] = u
                 heapq.heappush(heap, (nd, v))
     return found
-
-
-def _taut(sight: Visibility, sv, path: list[int]) -> list[int]:
-    """Greedy shortcutting: from each kept vertex jump to the farthest path vertex it sees."""
-    out, i = [path[0]], 0
-    while i < len(path) - 1:
-        j = i + 1
-        for k in range(len(path) - 1, i + 1, -1):
-            if sight.segment(sv[path[i]], sv[path[k]]):
-                j = k
-                break
-        out.append(path[j])
-        i = j
-    return out
