@@ -60,29 +60,14 @@ def test_router_edges_on_four_node_graph():
     assert np.allclose(paths[k], [[100, 0], [0, 100]])
 
 
-def test_router_edges_tie_keeps_the_heap_tie_break():
-    """Square 0-1-2-3-0 around a hole, routers 0 and 2: both ways round are 200 long.
-
-    The edge has always gone by vertex 1 (equal distances leave the heap smallest
-    vertex first); scipy's Dijkstra would go by 3, so ties go to the hand-written one.
-    """
+def test_router_edges_tie_takes_one_of_the_shortest_paths():
+    """Square 0-1-2-3-0 around a hole, routers 0 and 2: both ways round are 200 long; one edge, by either."""
     space = box(-10, -10, 110, 110).difference(box(10, 10, 90, 90))
     sv = np.array([[0, 0], [100, 0], [100, 100], [0, 100]], float)
     se = np.array([[0, 1], [1, 2], [2, 3], [3, 0]])
     edges, paths = R.router_edges(Visibility(space), sv, se, np.array([0, 2]))
     assert edges.tolist() == [[0, 1]]
-    assert np.array_equal(paths[0], [[0, 0], [100, 0], [100, 100]])
-
-
-def test_shortest_paths_report_ties():
-    """Node 0 with goals 1 and 2 at the same distance: scipy's answer is withheld."""
-    a, b, w = np.array([0, 1, 0, 2]), np.array([1, 0, 2, 0]), np.ones(4)
-    tree = R._Graph(3, a, b, w).shortest([0])
-    assert tree.to_nearest(0, np.array([False, True, True])) is None
-    assert tree.to_nearest(0, np.array([False, False, True])) == [0, 2]
-    assert tree.to_nearest(0, np.array([False, False, False])) == []
-    adj = {0: [(2, 1.0), (1, 1.0)], 1: [(0, 1.0)], 2: [(0, 1.0)]}
-    assert R._dijkstra(adj.__getitem__, 0, lambda u: u > 0, tol=0.0, first=True) == {1: [0, 1]}
+    assert any(np.array_equal(paths[0], [[0, 0], c, [100, 100]]) for c in ([100, 0], [0, 100]))
 
 
 def test_hull_visibility_detects_hole_inside_fan():

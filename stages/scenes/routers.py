@@ -19,9 +19,7 @@ point p of T lies in hull(T u {x}), so segment x-p does too.
 
 from __future__ import annotations
 
-import heapq
 from collections import defaultdict
-from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -314,7 +312,7 @@ def _cover_all(sight: Visibility, sv, se, vis, verts, tris, skel_offset: int):
     cent = verts[tris].mean(axis=1)
     ta = np.repeat(np.arange(len(tris)), [len(us) for us in nbr])
     tb = np.array([u for us in nbr for u in us], np.int64)
-    dual = _Graph(len(tris), ta, tb, np.linalg.norm(cent[tb] - cent[ta], axis=1))
+    dual = _graph(len(tris), ta, tb, np.linalg.norm(cent[tb] - cent[ta], axis=1))
     new_v: list[np.ndarray] = []
     new_e: list[tuple[int, int]] = []
     node_of_tri: dict[int, int] = {}
@@ -329,14 +327,11 @@ def _cover_all(sight: Visibility, sv, se, vis, verts, tris, skel_offset: int):
         # Shortest dual-graph path to the nearest triangle with a skeleton corner or a pocket node.
         is_goal = has_corner.copy()
         is_goal[list(node_of_tri)] = True
-        chain = dual.shortest([int(t0)]).to_nearest(0, is_goal)
-        if chain is None:
-            # A tie within _TIE: the hand-written Dijkstra's tie-break (heap order, first relaxation wins) decides.
-            found = _dijkstra(lambda t: ((u, float(np.linalg.norm(cent[u] - cent[t]))) for u in nbr[t]),
-                              int(t0), lambda t: bool(is_goal[t]), tol=0.0, first=True)
-            chain = next(iter(found.values()), [])
-        if not chain:
+        dist, pred = dijkstra(dual, indices=int(t0), return_predecessors=True)
+        dist = np.where(is_goal, dist, np.inf)
+        if not np.isfinite(dist).any():
             raise GnnnavError("a pocket of the free space cannot be joined to the skeleton")
+        chain = _path(pred, int(t0), int(np.argmin(dist)))
         chain = chain[::-1]
         goal = chain[0]
         # chain runs goal -> ... -> t0; anchor at a skeleton corner or an existing pocket node.
@@ -398,136 +393,29 @@ def router_edges(sight: Visibility, sv, se, routers: np.ndarray) -> tuple[np.nda
     slot = -np.ones(n, np.int64)
     slot[routers] = np.arange(r)
     a, b = np.concatenate([se[:, 0], se[:, 1]]), np.concatenate([se[:, 1], se[:, 0]])
-    length = np.linalg.norm(sv[a] - sv[b], axis=1)
-    skel = _Graph(n + r, np.where(slot[a] >= 0, n + slot[a], a), b, length)
-    src_of = np.append(np.arange(n), routers)  # vertex of each graph node
-    adj = None
+    skel = _graph(n + r, np.where(slot[a] >= 0, n + slot[a], a), b, np.linalg.norm(sv[a] - sv[b], axis=1))
+    dist, pred = dijkstra(skel, indices=n + np.arange(r), return_predecessors=True)
+    vertex = np.append(np.arange(n), routers)  # the skeleton vertex of each graph node
     edges, paths = [], []
-    trees = skel.shortest(n + np.arange(r))
     for k, src in enumerate(routers.tolist()):
-        found = trees.paths(k, routers[routers > src].tolist())
-        if found is None:
-            # A tie within _TIE: the hand-written Dijkstra's tie-break (heap order, first relaxation wins) decides.
-            if adj is None:
-                adj = _skeleton_adjacency(sv, se)
-            found = _dijkstra(adj.__getitem__, src, lambda u: u != src and slot[u] >= 0, tol=1e-12)
-        else:
-            found = {dst: src_of[p].tolist() for dst, p in found.items()}
-        for dst, path in sorted(found.items()):
-            if src < dst:
-                edges.append((k, int(slot[dst])))
-                paths.append(sv[_shortcut(sight, sv, path)])
+        for dst in sorted(d for d in routers.tolist() if d > src and np.isfinite(dist[k, d])):
+            edges.append((k, int(slot[dst])))
+            paths.append(sv[_shortcut(sight, sv, vertex[_path(pred[k], n + k, dst)].tolist())])
     return np.array(edges, dtype=np.int64).reshape(-1, 2), paths
 
 
-def _skeleton_adjacency(sv, se) -> dict[int, list[tuple[int, float]]]:
-    adj: dict[int, list[tuple[int, float]]] = defaultdict(list)
-    for a, b in se:
-        length = float(np.linalg.norm(sv[a] - sv[b]))
-        adj[a].append((b, length))
-        adj[b].append((a, length))
-    return adj
+def _graph(n: int, a: np.ndarray, b: np.ndarray, w: np.ndarray) -> csr_matrix:
+    """Directed graph a[i] -> b[i] of length w[i] for scipy's Dijkstra (of parallel edges the shortest)."""
+    order = np.lexsort((w, b, a))
+    a, b, w = a[order], b[order], w[order]
+    first = np.ones(len(a), bool)
+    first[1:] = (a[1:] != a[:-1]) | (b[1:] != b[:-1])
+    return csr_matrix((w[first], (a[first], b[first])), shape=(n, n))
 
 
-# --- shortest paths -------------------------------------------------------
-
-# Two routes closer in length than this count as a tie. Where no tie decides a
-# path, it is the one shortest path and scipy's Dijkstra finds it. Where one
-# does, the hand-written ``_dijkstra`` runs, so the path (and the artefact)
-# stays the one it has always been: equal distances leave its heap smallest
-# node first and the first relaxation wins, which scipy's Fibonacci heap does
-# not reproduce, and its edge lengths (np.linalg.norm of one vector, a BLAS
-# dot) may differ from the vectorised ones in the last bit. 1e-6 is far above
-# such rounding (and the 1e-12 relaxation tolerance of the router search) and
-# far below any real difference of lengths.
-_TIE = 1e-6
-
-
-class _Graph:
-    """Directed graph (edges a[i] -> b[i] of length w[i]) for scipy's Dijkstra."""
-
-    def __init__(self, n: int, a: np.ndarray, b: np.ndarray, w: np.ndarray):
-        order = np.lexsort((w, b, a))  # parallel edges: keep the shortest
-        a, b, w = a[order], b[order], w[order]
-        first = np.ones(len(a), bool)
-        first[1:] = (a[1:] != a[:-1]) | (b[1:] != b[:-1])
-        self.n, self.a, self.b, self.w = n, a[first], b[first], w[first]
-        self.csr = csr_matrix((self.w, (self.a, self.b)), shape=(n, n))
-
-    def shortest(self, sources) -> "_Trees":
-        dist, pred = dijkstra(self.csr, directed=True, indices=sources, return_predecessors=True)
-        # tied[k, v]: two edges into v come within _TIE of its distance from sources[k]
-        cand = dist[:, self.a] + self.w
-        row, e = np.nonzero(np.isfinite(cand) & (cand <= dist[:, self.b] + _TIE))
-        tied = np.bincount(row * self.n + self.b[e], minlength=dist.size).reshape(dist.shape) >= 2
-        return _Trees(list(sources), dist, pred, tied)
-
-
-@dataclass
-class _Trees:
-    """Shortest paths from ``sources[k]`` (row k of dist, pred, tied: (K, n)).
-
-    An answer is given only where no tie (see ``_TIE``) can decide it, so it is the
-    one every Dijkstra gives; ``None`` tells the caller to break the ties.
-    """
-
-    sources: list[int]
-    dist: np.ndarray
-    pred: np.ndarray
-    tied: np.ndarray
-
-    def path(self, k: int, dst: int) -> list[int] | None:
-        """Path sources[k] -> dst (reachable), or None."""
-        path, src = [dst], self.sources[k]
-        while path[-1] != src:
-            if self.tied[k, path[-1]]:
-                return None
-            path.append(int(self.pred[k, path[-1]]))
-        return path[::-1]
-
-    def paths(self, k: int, targets: list[int]) -> dict[int, list[int]] | None:
-        """Paths sources[k] -> each reachable target, or None."""
-        out = {dst: self.path(k, dst) for dst in targets if self.dist[k, dst] < np.inf}
-        return None if None in out.values() else out
-
-    def to_nearest(self, k: int, is_goal: np.ndarray) -> list[int] | None:
-        """Path sources[k] -> the nearest goal, [] when none is reachable, or None."""
-        d = np.where(is_goal, self.dist[k], np.inf)
-        goal = int(np.argmin(d))
-        if d[goal] == np.inf:
-            return []
-        return self.path(k, goal) if np.count_nonzero(d <= d[goal] + _TIE) == 1 else None
-
-
-def _dijkstra(neighbours, src: int, is_target, tol: float, first: bool = False) -> dict[int, list[int]]:
-    """Hand-written Dijkstra from ``src`` that stops at targets (they are not expanded).
-
-    ``neighbours(u)`` yields (v, length); an edge replaces a node's predecessor
-    only when it is shorter by more than ``tol``, and equal distances leave the
-    heap smallest node first: that is the tie-break scipy cannot reproduce.
-    Returns {target: path from src} for every target reached, or the first one
-    only when ``first``.
-    """
-    dist = {src: 0.0}
-    prev = {src: -1}
-    heap = [(0.0, src)]
-    found = {}
-    while heap:
-        d, u = heapq.heappop(heap)
-        if d > dist[u]:
-            continue
-        if is_target(u):
-            path = [u]
-            while prev[path[-1]] != -1:
-                path.append(prev[path[-1]])
-            found[u] = path[::-1]
-            if first:
-                break
-            continue
-        for v, l in neighbours(u):
-            nd = d + l
-            if nd < dist.get(v, np.inf) - tol:
-                dist[v] = nd
-                prev[v] = u
-                heapq.heappush(heap, (nd, v))
-    return found
+def _path(pred: np.ndarray, src: int, dst: int) -> list[int]:
+    """The nodes src ... dst of a shortest-path tree given by its predecessors (a row of scipy's)."""
+    path = [dst]
+    while path[-1] != src:
+        path.append(int(pred[path[-1]]))
+    return path[::-1]
