@@ -60,6 +60,16 @@ def test_router_edges_on_four_node_graph():
     assert np.allclose(paths[k], [[100, 0], [0, 100]])
 
 
+def test_router_edges_tie_takes_one_of_the_shortest_paths():
+    """Square 0-1-2-3-0 around a hole, routers 0 and 2: both ways round are 200 long; one edge, by either."""
+    space = box(-10, -10, 110, 110).difference(box(10, 10, 90, 90))
+    sv = np.array([[0, 0], [100, 0], [100, 100], [0, 100]], float)
+    se = np.array([[0, 1], [1, 2], [2, 3], [3, 0]])
+    edges, paths = R.router_edges(Visibility(space), sv, se, np.array([0, 2]))
+    assert edges.tolist() == [[0, 1]]
+    assert any(np.array_equal(paths[0], [[0, 0], c, [100, 100]]) for c in ([100, 0], [0, 100]))
+
+
 def test_hull_visibility_detects_hole_inside_fan():
     space = box(0, 0, 100, 100).difference(box(48, 48, 52, 52))
     verts = np.array([[80, 30], [80, 70], [95, 90]], float)
