@@ -50,20 +50,13 @@ def import_(
     config_path: Optional[Path] = ConfigOpt,
 ):
     """Import maps drawn elsewhere: blocked cells become merged polygons."""
-    from stages.scenes.imports import import_any
-    from stages.artefacts import map_id
+    from stages.scenes.imports import import_files
 
     cfg = config(config_path)
     check_out(out, (".h5", ".hdf5"))
     if scale is not None and scale <= 0:
         raise GnnnavError(f"--scale: expected a positive number, got {scale}")
-    maps = []
-    for f in files:
-        if not f.exists():
-            raise GnnnavError(f"{f}: no such file")
-        maps.extend(import_any(f, scale=scale, cell_size=cfg.imports.cell_size, units_per_meter=cfg.imports.ros_units_per_meter))
-    for i, m in enumerate(maps):
-        m.map_id = map_id(i)
+    maps = import_files(files, cfg.imports, scale)
     inputs = {f"file{i}:{f.name}": str(f) for i, f in enumerate(files)}
     write_maps(out, maps, sha256_json(cfg.sections("robot", "imports") | {"scale": scale}), inputs)
     typer.echo(f"wrote {len(maps)} imported maps to {out}")

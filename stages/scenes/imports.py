@@ -38,6 +38,18 @@ _TERRAIN[list(b".GS")] = 0
 _TERRAIN[list(b"@TOW")] = 1
 
 
+def import_files(paths: list, imports, scale: float | None = None) -> list[MapData]:
+    """Every map of the files, numbered 000000, 000001, ... in order (``imports``: the config section)."""
+    maps = []
+    for p in map(Path, paths):
+        if not p.exists():
+            raise GnnnavError(f"{p}: no such file")
+        maps.extend(import_any(p, scale=scale, cell_size=imports.cell_size, units_per_meter=imports.ros_units_per_meter))
+    for i, m in enumerate(maps):
+        m.map_id = map_id(i)
+    return maps
+
+
 def import_any(path, scale: float | None = None, cell_size: float = 30.0, units_per_meter: float = 50.0) -> list[MapData]:
     """Import by suffix: .map (MovingAI), .yaml/.yml (ROS if it has 'image', else polygons), .json.
 
