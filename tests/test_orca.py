@@ -1,3 +1,5 @@
+import importlib.util
+
 import numpy as np
 import pytest
 
@@ -6,19 +8,20 @@ from stages.sim.modulators.orca import ObstacleSet, OrcaParams, compute_velociti
 R, VMAX = 10.0, 3.0
 
 
-def simulate(start, goal, rings=(), steps=200, params=None):
-    """Agents heading straight for their goals at full speed, ORCA in between."""
+def simulate(start, goal, rings=(), steps=200, params=None, radius=None):
+    """Agents heading straight for their goals at full speed, ORCA in between (``radius``: one per agent)."""
     obs = ObstacleSet.build([list(rings)])
     p = params or OrcaParams(radius=R, max_speed=VMAX)
     pos = np.asarray(start, float)[None].copy()
     goal = np.asarray(goal, float)[None]
+    radius = None if radius is None else np.asarray(radius, float)[None]
     vel = np.zeros_like(pos)
     traj = [pos[0].copy()]
     for _ in range(steps):
         d = goal - pos
         n = np.linalg.norm(d, axis=-1, keepdims=True)
         pref = np.where(n > VMAX, d / np.maximum(n, 1e-12) * VMAX, d)
-        vel = compute_velocities(pos, vel, pref, obs, p)
+        vel = compute_velocities(pos, vel, pref, obs, p, radius=radius)
         pos = pos + vel
         traj.append(pos[0].copy())
     return np.array(traj)
@@ -139,3 +142,60 @@ def test_batched_environments_are_independent():
     both = compute_velocities(pos, np.zeros_like(pos), pref, obs, p)
     alone = compute_velocities(pos[1:], np.zeros_like(pos[1:]), pref[1:], ObstacleSet.build([rings_b]), p)
     assert np.array_equal(both[1], alone[0])
+
+
+@pytest.mark.parametrize("gap", [0.0, 0.5])
+def test_touching_the_end_of_an_edge_square_on_stays_out(gap):
+    """s = 1: the agent projects exactly on the edge's end vertex and touches it (gap 0) or
+    overlaps it (gap 0.5). RVO2's older ``s < 1`` test sent this case to the legs, where
+    sqrt(distSq2 - r^2) is NaN with an overlap: the NaN line was never enforced and the
+    agent walked into the obstacle. The segment case takes it now: velocities stay finite
+    and never point into the edge."""
+    block = box(0, -10, 10, 0)  # top edge runs (10, 0) -> (0, 0); the agent stands above (0, 0)
+    obs = ObstacleSet.build([[block]])
+    p = OrcaParams(radius=R, max_speed=VMAX)
+    pos = np.array([[[0.0, R - gap]]])
+    prefs = [(0.0, -VMAX), (2.0, -2.0), (-2.0, -2.0), (VMAX, 0.0)]
+    got = [compute_velocities(pos, np.zeros_like(pos), np.array([[pref]]), obs, p)[0, 0] for pref in prefs]
+    for pref, v in zip(prefs, got):
+        assert np.isfinite(v).all()
+        assert v[1] >= -1e-12  # the edge's outward normal is +y
+        assert np.allclose(v, [pref[0], max(pref[1], 0.0)])  # slides along the edge, as RVO2 does
+    if importlib.util.find_spec("pyrvo"):
+        import pyrvo
+
+        for pref, v in zip(prefs, got):
+            sim = pyrvo.RVOSimulator(1.0, p.neighbor_dist, p.max_neighbors, p.time_horizon, p.time_horizon_obst, R, VMAX)
+            sim.add_agent(tuple(pos[0, 0]))
+            sim.add_obstacle([tuple(c) for c in block])
+            sim.process_obstacles()
+            sim.set_agent_pref_velocity(0, pref)
+            sim.do_step()
+            assert np.allclose(sim.get_agent_velocity(0).to_tuple(), v, atol=1e-6)
+
+
+def test_unequal_radii_keep_the_sum_apart():
+    # params.radius (10) is not what they plan with: radii 5 and 25 must keep 30 apart.
+    traj = simulate([[50, 100], [250, 100.5]], [[250, 100], [50, 100.5]], params=OrcaParams(radius=R, max_speed=VMAX),
+                    radius=[5.0, 25.0], steps=250)
+    assert min_pair_distance(traj) >= 30 - 1e-6
+    assert np.allclose(traj[-1], [[250, 100], [50, 100.5]], atol=1e-6)
+
+
+def test_obstacles_keep_each_agent_own_radius_away():
+    wall = box(0, 0, 400, 40)
+    radii = np.array([5.0, 15.0])
+    start = [[100, 40 + radii[0] + 0.5], [250, 40 + radii[1] + 0.5]]
+    traj = simulate(start, [[200, 0], [390, 0]], rings=[wall], radius=radii, steps=100)
+    assert (traj[:, :, 1].min(axis=0) >= 40 + radii - 1e-6).all()
+    assert traj[:, :, 1].min(axis=0)[0] < 40 + radii[1] - 1  # the small one does go closer than the large one may
+
+
+def test_default_radius_is_params_radius_bit_for_bit():
+    rng = np.random.default_rng(5)
+    boxes = [box(100, 100, 130, 130), box(170, 130, 200, 160)]
+    start = np.array([[20, 20], [20, 280], [280, 20], [280, 280], [150, 20], [150, 280]], float)
+    goal = start[[3, 2, 1, 0, 5, 4]] + rng.normal(0, 1, (6, 2))
+    default = simulate(start, goal, rings=boxes, steps=150)
+    explicit = simulate(start, goal, rings=boxes, steps=150, radius=np.full(6, R))
+    assert np.array_equal(default, explicit)

@@ -1,14 +1,22 @@
 """ORCA velocity modulation M (van den Berg et al., "Reciprocal n-body collision avoidance").
 
-Laid out like RVO2: the three small linear programs are free functions; each
-agent builds its obstacle half-planes first, then one half-plane per
-neighbouring agent, and solves for the velocity closest to its preferred one.
-All new velocities come from one snapshot of positions and velocities; the
-caller integrates. Compiled with numba (the per-agent programs are short
-sequential loops that numpy cannot batch), batched over environments.
+Laid out like RVO2 (Agent.cc): the three small linear programs are free
+functions; each agent queries its neighbours (obstacle edges in range and the
+nearest agents, both nearest first), builds its obstacle half-planes first,
+then one half-plane per neighbouring agent, and solves for the velocity
+closest to its preferred one. All new velocities come from one snapshot of
+positions and velocities; the caller integrates. Compiled with numba (the
+per-agent programs are short sequential loops that numpy cannot batch),
+batched over environments.
+
+A half-plane ("line") is a row of 4 floats: a point on it (PX, PY) and its unit
+direction (DX, DY); the permitted velocities lie on its left. The obstacle cases of
+computeNewVelocity are small helpers that take and return scalars (a line as a tuple):
+each array handed to a numba function costs reference counting that numba cannot
+always prune, so per edge only the helpers that read or write the lines take an array.
 
 Shapes (B environments, N agents each, V obstacle vertices over all of them):
-    pos, vel, pref: (B, N, 2)
+    pos, vel, pref: (B, N, 2); radius: (B, N), each agent's planning radius
     obstacles: see ``ObstacleSet``; one CSR slice of vertices per environment.
 """
 
@@ -22,6 +30,7 @@ import numpy as np
 from stages.sim.modulators.base import Modulator, Snapshot
 
 EPS = 1e-5  # RVO2's RVO_EPSILON: the one tolerance of every test below
+PX, PY, DX, DY = 0, 1, 2, 3  # fields of a line (numba freezes module-level ints as constants)
 
 
 @dataclass
@@ -75,33 +84,43 @@ class OrcaParams:
     max_neighbors: int = 10
 
 
-def compute_velocities(pos, vel, pref, obstacles: ObstacleSet, p: OrcaParams, active=None) -> np.ndarray:
+def compute_velocities(pos, vel, pref, obstacles: ObstacleSet, p: OrcaParams, active=None, radius=None) -> np.ndarray:
     """New velocities of all agents of all environments (one snapshot).
 
     ``active`` (B, N) bool: inactive agents are ignored as neighbours and keep
-    velocity zero (used for padded batches).
+    velocity zero (used for padded batches). ``radius`` (B, N): each agent's
+    planning radius (default ``p.radius`` for all); a pair of agents keeps
+    the sum of their radii apart, an agent and an obstacle the agent's own.
     """
     pos = np.ascontiguousarray(pos, np.float64)
     if active is None:
         active = np.ones(pos.shape[:2], np.bool_)
+    radius = np.full(pos.shape[:2], p.radius) if radius is None else np.ascontiguousarray(radius, np.float64)
     out = np.zeros_like(pos)
     _batch(
-        pos, np.ascontiguousarray(vel, np.float64), np.ascontiguousarray(pref, np.float64), active, out,
+        pos, np.ascontiguousarray(vel, np.float64), np.ascontiguousarray(pref, np.float64), active, radius, out,
         obstacles.point, obstacles.unit_dir, obstacles.convex, obstacles.next, obstacles.prev, obstacles.env_offsets,
-        p.radius, p.max_speed, p.time_step, p.time_horizon, p.time_horizon_obst, p.neighbor_dist, p.max_neighbors,
+        p.max_speed, p.time_step, p.time_horizon, p.time_horizon_obst, p.neighbor_dist, p.max_neighbors,
     )
     return out
 
 
 @nb.njit(cache=True, inline="always")
 def _det(ax, ay, bx, by):
+    """RVO2's det(a, b) (Vector2.h): > 0 when b points to the left of a."""
     return ax * by - ay * bx
+
+
+@nb.njit(cache=True, inline="always")
+def _set_line(lines, k, px, py, dx, dy):
+    """orcaLines_.push_back(line): row ``k`` of ``lines`` becomes point p, direction d."""
+    lines[k, PX], lines[k, PY], lines[k, DX], lines[k, DY] = px, py, dx, dy
 
 
 @nb.njit(cache=True)
 def linear_program1(lines, line_no, radius, opt, direction_opt, result):
     """Optimize on line ``line_no`` subject to lines[:line_no] and the speed circle."""
-    px, py, dx, dy = lines[line_no, 0], lines[line_no, 1], lines[line_no, 2], lines[line_no, 3]
+    px, py, dx, dy = lines[line_no, PX], lines[line_no, PY], lines[line_no, DX], lines[line_no, DY]
     dot = px * dx + py * dy
     disc = dot * dot + radius * radius - (px * px + py * py)
     if disc < 0.0:
@@ -110,7 +129,7 @@ def linear_program1(lines, line_no, radius, opt, direction_opt, result):
     t_left = -dot - sq
     t_right = -dot + sq
     for i in range(line_no):
-        qx, qy, ex, ey = lines[i, 0], lines[i, 1], lines[i, 2], lines[i, 3]
+        qx, qy, ex, ey = lines[i, PX], lines[i, PY], lines[i, DX], lines[i, DY]
         denom = _det(dx, dy, ex, ey)
         numer = _det(ex, ey, px - qx, py - qy)
         if abs(denom) <= EPS:
@@ -146,7 +165,7 @@ def linear_program2(lines, n_lines, radius, opt, direction_opt, result):
         result[0], result[1] = opt[0], opt[1]
     tmp = np.empty(2)
     for i in range(n_lines):
-        if _det(lines[i, 2], lines[i, 3], lines[i, 0] - result[0], lines[i, 1] - result[1]) > 0.0:
+        if _det(lines[i, DX], lines[i, DY], lines[i, PX] - result[0], lines[i, PY] - result[1]) > 0.0:
             tmp[0], tmp[1] = result[0], result[1]
             if not linear_program1(lines, i, radius, opt, direction_opt, result):
                 result[0], result[1] = tmp[0], tmp[1]
@@ -161,25 +180,25 @@ def linear_program3(lines, n_lines, n_obst, begin, radius, result, proj):
     opt = np.empty(2)
     tmp = np.empty(2)
     for i in range(begin, n_lines):
-        px, py, dx, dy = lines[i, 0], lines[i, 1], lines[i, 2], lines[i, 3]
+        px, py, dx, dy = lines[i, PX], lines[i, PY], lines[i, DX], lines[i, DY]
         if _det(dx, dy, px - result[0], py - result[1]) > distance:
             proj[:n_obst] = lines[:n_obst]
             k = n_obst
             for j in range(n_obst, i):
-                qx, qy, ex, ey = lines[j, 0], lines[j, 1], lines[j, 2], lines[j, 3]
+                qx, qy, ex, ey = lines[j, PX], lines[j, PY], lines[j, DX], lines[j, DY]
                 determinant = _det(dx, dy, ex, ey)
                 if abs(determinant) <= EPS:
                     if dx * ex + dy * ey > 0.0:
                         continue  # same direction: line j adds nothing
-                    proj[k, 0] = 0.5 * (px + qx)
-                    proj[k, 1] = 0.5 * (py + qy)
+                    proj[k, PX] = 0.5 * (px + qx)
+                    proj[k, PY] = 0.5 * (py + qy)
                 else:
                     s = _det(ex, ey, px - qx, py - qy) / determinant
-                    proj[k, 0] = px + s * dx
-                    proj[k, 1] = py + s * dy
+                    proj[k, PX] = px + s * dx
+                    proj[k, PY] = py + s * dy
                 ux, uy = ex - dx, ey - dy
                 n = np.sqrt(ux * ux + uy * uy)
-                proj[k, 2], proj[k, 3] = ux / n, uy / n
+                proj[k, DX], proj[k, DY] = ux / n, uy / n
                 k += 1
             tmp[0], tmp[1] = result[0], result[1]
             opt[0], opt[1] = -dy, dx
@@ -189,172 +208,270 @@ def linear_program3(lines, n_lines, n_obst, begin, radius, result, proj):
             distance = _det(dx, dy, px - result[0], py - result[1])
 
 
+@nb.njit(cache=True, inline="always")
+def _insert_sorted(ids, dists, k, idx, d):
+    """Agent::insertAgentNeighbor / insertObstacleNeighbor: put ``idx`` at distance ``d``
+    into slot ``k`` of a list kept nearest first, moving farther ones up a slot."""
+    # The caller decides whether and where to insert, so that this is one loop with one exit:
+    # numba then prunes the reference counting of ids and dists (with an early return it kept
+    # four atomic NRT calls per insertion, some 4% of ORCA's instructions).
+    while k > 0 and dists[k - 1] > d:
+        dists[k] = dists[k - 1]
+        ids[k] = ids[k - 1]
+        k -= 1
+    dists[k] = d
+    ids[k] = idx
+
+
 @nb.njit(cache=True)
-def _obstacle_lines(px, py, vx, vy, radius, inv_tau_o, vo, ve, vp, vdir, vconv, vnext, vprev, range_sq, lines, ids, dists):
-    """Append obstacle half-planes of one agent to ``lines``; returns their count."""
-    # Neighbouring edges the agent faces (it is to their right), nearest first.
+def _obstacle_neighbors(px, py, first_vertex, end_vertex, vp, vnext, range_sq, ids, dists):
+    """Agent::computeNeighbors, obstacle part (KdTree::computeObstacleNeighbors without the tree):
+    the edges closer than sqrt(range_sq) that face the agent, nearest first, into ``ids``;
+    returns their count."""
     m = 0
-    for i in range(vo, ve):
+    for i in range(first_vertex, end_vertex):
         j = vnext[i]
         ax, ay, bx, by = vp[i, 0], vp[i, 1], vp[j, 0], vp[j, 1]
-        left = _det(ax - px, ay - py, bx - px, by - py)  # > 0: agent left of edge a->b
-        if left >= 0.0:
-            continue
+        if _det(ax - px, ay - py, bx - px, by - py) >= 0.0:
+            continue  # agent on the edge's left: it sees the edge's back (or the agent is inside)
         ex, ey = bx - ax, by - ay
         s = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
         s = min(max(s, 0.0), 1.0)
         qx, qy = ax + s * ex - px, ay + s * ey - py
         d = qx * qx + qy * qy
-        if d >= range_sq:
-            continue
-        k = m
-        while k > 0 and dists[k - 1] > d:
-            dists[k] = dists[k - 1]
-            ids[k] = ids[k - 1]
-            k -= 1
-        dists[k] = d
-        ids[k] = i
-        m += 1
-    n = 0
-    r2 = radius * radius
-    for q in range(m):
-        o1 = ids[q]
-        o2 = vnext[o1]
-        r1x, r1y = vp[o1, 0] - px, vp[o1, 1] - py
-        r2x, r2y = vp[o2, 0] - px, vp[o2, 1] - py
-        covered = False
-        for k in range(n):
-            lpx, lpy, ldx, ldy = lines[k, 0], lines[k, 1], lines[k, 2], lines[k, 3]
-            if (_det(inv_tau_o * r1x - lpx, inv_tau_o * r1y - lpy, ldx, ldy) - inv_tau_o * radius >= -EPS
-                    and _det(inv_tau_o * r2x - lpx, inv_tau_o * r2y - lpy, ldx, ldy) - inv_tau_o * radius >= -EPS):
-                covered = True
-                break
-        if covered:
-            continue
-        d1 = r1x * r1x + r1y * r1y
-        d2 = r2x * r2x + r2y * r2y
-        ox, oy = vp[o2, 0] - vp[o1, 0], vp[o2, 1] - vp[o1, 1]
-        s = (-r1x * ox - r1y * oy) / (ox * ox + oy * oy)
-        lx, ly = -r1x - s * ox, -r1y - s * oy
-        dline = lx * lx + ly * ly
-        if s < 0.0 and d1 <= r2:
-            if vconv[o1]:  # collision with the left vertex
-                nrm = np.sqrt(d1)
-                lines[n, 0], lines[n, 1], lines[n, 2], lines[n, 3] = 0.0, 0.0, -r1y / nrm, r1x / nrm
-                n += 1
-            continue
-        elif s > 1.0 and d2 <= r2:
-            if vconv[o2] and _det(r2x, r2y, vdir[o2, 0], vdir[o2, 1]) >= 0.0:  # right vertex
-                nrm = np.sqrt(d2)
-                lines[n, 0], lines[n, 1], lines[n, 2], lines[n, 3] = 0.0, 0.0, -r2y / nrm, r2x / nrm
-                n += 1
-            continue
-        elif s >= 0.0 and s < 1.0 and dline <= r2:  # collision with the edge
-            lines[n, 0], lines[n, 1], lines[n, 2], lines[n, 3] = 0.0, 0.0, -vdir[o1, 0], -vdir[o1, 1]
-            n += 1
-            continue
-        # No collision: legs of the velocity obstacle.
-        same = False
-        if s < 0.0 and dline <= r2:
-            if not vconv[o1]:
-                continue  # seen obliquely through a non-convex vertex: the neighbour edge handles it
-            o2 = o1
-            same = True
-            leg = np.sqrt(d1 - r2)
-            llx, lly = (r1x * leg - r1y * radius) / d1, (r1x * radius + r1y * leg) / d1
-            rlx, rly = (r1x * leg + r1y * radius) / d1, (-r1x * radius + r1y * leg) / d1
-        elif s > 1.0 and dline <= r2:
-            if not vconv[o2]:
-                continue
-            o1 = o2
-            same = True
-            leg = np.sqrt(d2 - r2)
-            llx, lly = (r2x * leg - r2y * radius) / d2, (r2x * radius + r2y * leg) / d2
-            rlx, rly = (r2x * leg + r2y * radius) / d2, (-r2x * radius + r2y * leg) / d2
-        else:
-            if vconv[o1]:
-                leg = np.sqrt(d1 - r2)
-                llx, lly = (r1x * leg - r1y * radius) / d1, (r1x * radius + r1y * leg) / d1
-            else:
-                llx, lly = -vdir[o1, 0], -vdir[o1, 1]
-            if vconv[o2]:
-                leg = np.sqrt(d2 - r2)
-                rlx, rly = (r2x * leg + r2y * radius) / d2, (-r2x * radius + r2y * leg) / d2
-            else:
-                rlx, rly = vdir[o1, 0], vdir[o1, 1]
-        # A leg through a convex vertex never points into the neighbouring edge;
-        # it is replaced by that edge's cut-off line, and then adds no constraint itself.
-        left_foreign = False
-        right_foreign = False
-        lnb = vprev[o1]
-        if vconv[o1] and _det(llx, lly, -vdir[lnb, 0], -vdir[lnb, 1]) >= 0.0:
-            llx, lly = -vdir[lnb, 0], -vdir[lnb, 1]
-            left_foreign = True
-        if vconv[o2] and _det(rlx, rly, vdir[o2, 0], vdir[o2, 1]) <= 0.0:
-            rlx, rly = vdir[o2, 0], vdir[o2, 1]
-            right_foreign = True
-        lcx, lcy = inv_tau_o * (vp[o1, 0] - px), inv_tau_o * (vp[o1, 1] - py)
-        rcx, rcy = inv_tau_o * (vp[o2, 0] - px), inv_tau_o * (vp[o2, 1] - py)
-        cvx, cvy = rcx - lcx, rcy - lcy
-        if same:
-            t = 0.5
-        else:
-            t = ((vx - lcx) * cvx + (vy - lcy) * cvy) / (cvx * cvx + cvy * cvy)
-        t_left = (vx - lcx) * llx + (vy - lcy) * lly
-        t_right = (vx - rcx) * rlx + (vy - rcy) * rly
-        if (t < 0.0 and t_left < 0.0) or (same and t_left < 0.0 and t_right < 0.0):
-            wx, wy = vx - lcx, vy - lcy  # left cut-off circle
-            wl = np.sqrt(wx * wx + wy * wy)
-            ux, uy = wx / wl, wy / wl
-            lines[n, 0], lines[n, 1] = lcx + radius * inv_tau_o * ux, lcy + radius * inv_tau_o * uy
-            lines[n, 2], lines[n, 3] = uy, -ux
-            n += 1
-            continue
-        elif t > 1.0 and t_right < 0.0:
-            wx, wy = vx - rcx, vy - rcy  # right cut-off circle
-            wl = np.sqrt(wx * wx + wy * wy)
-            ux, uy = wx / wl, wy / wl
-            lines[n, 0], lines[n, 1] = rcx + radius * inv_tau_o * ux, rcy + radius * inv_tau_o * uy
-            lines[n, 2], lines[n, 3] = uy, -ux
-            n += 1
-            continue
-        inf = np.inf
-        if t < 0.0 or t > 1.0 or same:
-            dcut = inf
-        else:
-            qx, qy = vx - (lcx + t * cvx), vy - (lcy + t * cvy)
-            dcut = qx * qx + qy * qy
-        if t_left < 0.0:
-            dleft = inf
-        else:
-            qx, qy = vx - (lcx + t_left * llx), vy - (lcy + t_left * lly)
-            dleft = qx * qx + qy * qy
-        if t_right < 0.0:
-            dright = inf
-        else:
-            qx, qy = vx - (rcx + t_right * rlx), vy - (rcy + t_right * rly)
-            dright = qx * qx + qy * qy
-        if dcut <= dleft and dcut <= dright:  # cut-off line
-            ddx, ddy = -vdir[o1, 0], -vdir[o1, 1]
-            lines[n, 0], lines[n, 1] = lcx + radius * inv_tau_o * -ddy, lcy + radius * inv_tau_o * ddx
-        elif dleft <= dright:  # left leg
-            if left_foreign:
-                continue
-            ddx, ddy = llx, lly
-            lines[n, 0], lines[n, 1] = lcx + radius * inv_tau_o * -ddy, lcy + radius * inv_tau_o * ddx
-        else:  # right leg
-            if right_foreign:
-                continue
-            ddx, ddy = -rlx, -rly
-            lines[n, 0], lines[n, 1] = rcx + radius * inv_tau_o * -ddy, rcy + radius * inv_tau_o * ddx
-        lines[n, 2], lines[n, 3] = ddx, ddy
-        n += 1
-    return n
+        if d < range_sq:
+            _insert_sorted(ids, dists, m, i, d)
+            m += 1
+    return m
 
 
 @nb.njit(cache=True)
-def _agent_line(px, py, vx, vy, ox, oy, ovx, ovy, combined, inv_tau, inv_dt, line):
-    """The ORCA half-plane induced by one neighbour (each agent takes half the avoidance)."""
+def _agent_neighbors(pos, active, i, range_sq, max_neighbors, ids, dists):
+    """Agent::computeNeighbors, agent part (KdTree::computeAgentNeighbors without the tree):
+    the other active agents of one environment closer than sqrt(range_sq), nearest first,
+    at most ``max_neighbors`` (local sensing only), into ``ids``; returns their count."""
+    if max_neighbors == 0:
+        return 0
+    px, py = pos[i, 0], pos[i, 1]
+    m = 0
+    for j in range(pos.shape[0]):
+        if j == i or not active[j]:
+            continue
+        dx, dy = pos[j, 0] - px, pos[j, 1] - py
+        d = dx * dx + dy * dy
+        if d < range_sq and (m < max_neighbors or d < dists[m - 1]):
+            m = min(m + 1, max_neighbors)  # when full, the farthest drops out
+            _insert_sorted(ids, dists, m - 1, j, d)
+    return m
+
+
+@nb.njit(cache=True, inline="always")
+def _edge_from_agent(ax, ay, bx, by, px, py):
+    """computeNewVelocity, the edge a -> b seen from the agent at p: the vertices' relative
+    positions r1, r2 and squared distances, where the agent projects on the edge (s: 0 at
+    a, 1 at b) and its squared distance to the edge's line."""
+    r1x, r1y = ax - px, ay - py
+    r2x, r2y = bx - px, by - py
+    ox, oy = bx - ax, by - ay
+    s = (-r1x * ox - r1y * oy) / (ox * ox + oy * oy)
+    lx, ly = -r1x - s * ox, -r1y - s * oy
+    return r1x, r1y, r2x, r2y, r1x * r1x + r1y * r1y, r2x * r2x + r2y * r2y, s, lx * lx + ly * ly
+
+
+@nb.njit(cache=True, inline="always")
+def _already_covered(lines, n, r1x, r1y, r2x, r2y, radius, inv_tau_o):
+    """computeNewVelocity, "already taken care of by previously constructed obstacle ORCA
+    lines": both cut-off centres of the edge lie at least the agent's radius beyond one of
+    the first ``n`` lines."""
+    for k in range(n):
+        lpx, lpy, ldx, ldy = lines[k, PX], lines[k, PY], lines[k, DX], lines[k, DY]
+        if (_det(inv_tau_o * r1x - lpx, inv_tau_o * r1y - lpy, ldx, ldy) - inv_tau_o * radius >= -EPS
+                and _det(inv_tau_o * r2x - lpx, inv_tau_o * r2y - lpy, ldx, ldy) - inv_tau_o * radius >= -EPS):
+            return True
+    return False
+
+
+@nb.njit(cache=True, inline="always")
+def _collision(r1x, r1y, r2x, r2y, dist_sq1, dist_sq2, s, dist_sq_line, radius_sq, convex1, convex2,
+               dir1x, dir1y, dir2x, dir2y):
+    """computeNewVelocity, "Check for collisions": the agent already overlaps the edge
+    (vertex 1 -> vertex 2, dir1/dir2 the directions of the edges leaving them). Returns
+    (1, d) for a line through the origin of direction d, (0, _) when the edge adds no line,
+    or (-1, _) when there is no collision (go on to the legs).
+
+    The segment case takes s == 1 (the agent square on to the end vertex) too, as current
+    RVO2 (the copy pyrvo builds) does: older RVO2 releases test s < 1 and leave it to the
+    legs, whose sqrt(dist_sq2 - radius_sq) is NaN there, and a NaN line, never violated,
+    is never enforced: the agent could move into the edge.
+    """
+    if s < 0.0 and dist_sq1 <= radius_sq:
+        if convex1:  # a non-convex vertex is covered by its neighbouring edge
+            nrm = np.sqrt(dist_sq1)
+            return 1, -r1y / nrm, r1x / nrm
+        return 0, 0.0, 0.0
+    if s > 1.0 and dist_sq2 <= radius_sq:
+        # Non-convex, or facing the next edge, which then covers it: nothing here.
+        if convex2 and _det(r2x, r2y, dir2x, dir2y) >= 0.0:
+            nrm = np.sqrt(dist_sq2)
+            return 1, -r2y / nrm, r2x / nrm
+        return 0, 0.0, 0.0
+    if s >= 0.0 and s <= 1.0 and dist_sq_line <= radius_sq:
+        return 1, -dir1x, -dir1y
+    return -1, 0.0, 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def _left_leg(rx, ry, dist_sq, radius):
+    """Agent.cc's leftLegDirection: unit direction of the left tangent from the agent to the
+    disc of ``radius`` around relative position r."""
+    leg = np.sqrt(dist_sq - radius * radius)
+    return (rx * leg - ry * radius) / dist_sq, (rx * radius + ry * leg) / dist_sq
+
+
+@nb.njit(cache=True, inline="always")
+def _right_leg(rx, ry, dist_sq, radius):
+    """Agent.cc's rightLegDirection: as ``_left_leg``, the right tangent."""
+    leg = np.sqrt(dist_sq - radius * radius)
+    return (rx * leg + ry * radius) / dist_sq, (-rx * radius + ry * leg) / dist_sq
+
+
+@nb.njit(cache=True, inline="always")
+def _legs(o1, o2, r1x, r1y, r2x, r2y, dist_sq1, dist_sq2, s, dist_sq_line, radius, convex1, convex2, dir1x, dir1y):
+    """computeNewVelocity, "No collision. Compute legs": the left and right legs of the
+    velocity obstacle of edge o1 -> o2. Seen obliquely, both legs come from one vertex
+    (then the returned o1 == o2); a non-convex vertex's leg extends the cut-off line.
+    Returns (keep, o1, o2, left leg, right leg); keep is False when the edge is seen
+    obliquely through a non-convex vertex (the neighbouring edge handles it)."""
+    radius_sq = radius * radius
+    if s < 0.0 and dist_sq_line <= radius_sq:
+        llx, lly = _left_leg(r1x, r1y, dist_sq1, radius)
+        rlx, rly = _right_leg(r1x, r1y, dist_sq1, radius)
+        return convex1, o1, o1, llx, lly, rlx, rly
+    if s > 1.0 and dist_sq_line <= radius_sq:
+        llx, lly = _left_leg(r2x, r2y, dist_sq2, radius)
+        rlx, rly = _right_leg(r2x, r2y, dist_sq2, radius)
+        return convex2, o2, o2, llx, lly, rlx, rly
+    if convex1:
+        llx, lly = _left_leg(r1x, r1y, dist_sq1, radius)
+    else:
+        llx, lly = -dir1x, -dir1y
+    if convex2:
+        rlx, rly = _right_leg(r2x, r2y, dist_sq2, radius)
+    else:
+        rlx, rly = dir1x, dir1y
+    return True, o1, o2, llx, lly, rlx, rly
+
+
+@nb.njit(cache=True, inline="always")
+def _foreign_legs(llx, lly, rlx, rly, convex1, convex2, back_x, back_y, dir2x, dir2y):
+    """computeNewVelocity, "Legs can never point into neighboring edge when convex vertex":
+    such a leg is replaced by the neighbouring edge (back: the edge arriving at the left
+    vertex, reversed; dir2: the edge leaving the right vertex) and marked foreign (a
+    velocity projected on it adds no constraint: that edge's own line does).
+    Returns (left leg, left foreign, right leg, right foreign)."""
+    left_foreign = convex1 and _det(llx, lly, back_x, back_y) >= 0.0
+    if left_foreign:
+        llx, lly = back_x, back_y
+    right_foreign = convex2 and _det(rlx, rly, dir2x, dir2y) <= 0.0
+    if right_foreign:
+        rlx, rly = dir2x, dir2y
+    return llx, lly, left_foreign, rlx, rly, right_foreign
+
+
+@nb.njit(cache=True, inline="always")
+def _cutoff_circle_line(vx, vy, cx, cy, scaled_radius):
+    """computeNewVelocity, "Project on left / right cut-off circle" (centre c, radius
+    ``scaled_radius`` = radius / time_horizon_obst): the tangent where v - c leaves it."""
+    wx, wy = vx - cx, vy - cy
+    wl = np.sqrt(wx * wx + wy * wy)
+    ux, uy = wx / wl, wy / wl
+    return cx + scaled_radius * ux, cy + scaled_radius * uy, uy, -ux
+
+
+@nb.njit(cache=True, inline="always")
+def _offset_line(cx, cy, dx, dy, scaled_radius):
+    """computeNewVelocity, "Project on cut-off line / left leg / right leg": the line of
+    direction d through centre c, moved ``scaled_radius`` to its left."""
+    return cx + scaled_radius * -dy, cy + scaled_radius * dx, dx, dy
+
+
+@nb.njit(cache=True, inline="always")
+def _dist_sq_to(vx, vy, cx, cy, t, dx, dy):
+    """Squared distance from v to the point c + t d."""
+    qx, qy = vx - (cx + t * dx), vy - (cy + t * dy)
+    return qx * qx + qy * qy
+
+
+@nb.njit(cache=True, inline="always")
+def _project_on_obstacle(vx, vy, lcx, lcy, rcx, rcy, llx, lly, left_foreign, rlx, rly, right_foreign,
+                         one_vertex, edge_dx, edge_dy, scaled_radius):
+    """computeNewVelocity, "Project current velocity on velocity obstacle": the line of the
+    part of the velocity obstacle (left / right cut-off circle around lc / rc, cut-off line,
+    left / right leg) nearest to the current velocity v. ``one_vertex``: both legs come
+    from one vertex (lc == rc); edge d: the edge's direction.
+    Returns (added, line); added is False on a foreign leg."""
+    cvx, cvy = rcx - lcx, rcy - lcy
+    if one_vertex:
+        t = 0.5
+    else:
+        t = ((vx - lcx) * cvx + (vy - lcy) * cvy) / (cvx * cvx + cvy * cvy)
+    t_left = (vx - lcx) * llx + (vy - lcy) * lly
+    t_right = (vx - rcx) * rlx + (vy - rcy) * rly
+    if (t < 0.0 and t_left < 0.0) or (one_vertex and t_left < 0.0 and t_right < 0.0):
+        return (True,) + _cutoff_circle_line(vx, vy, lcx, lcy, scaled_radius)
+    if t > 1.0 and t_right < 0.0:
+        return (True,) + _cutoff_circle_line(vx, vy, rcx, rcy, scaled_radius)
+    d_cutoff = np.inf if t < 0.0 or t > 1.0 or one_vertex else _dist_sq_to(vx, vy, lcx, lcy, t, cvx, cvy)
+    d_left = np.inf if t_left < 0.0 else _dist_sq_to(vx, vy, lcx, lcy, t_left, llx, lly)
+    d_right = np.inf if t_right < 0.0 else _dist_sq_to(vx, vy, rcx, rcy, t_right, rlx, rly)
+    if d_cutoff <= d_left and d_cutoff <= d_right:
+        return (True,) + _offset_line(lcx, lcy, -edge_dx, -edge_dy, scaled_radius)
+    if d_left <= d_right:
+        return (not left_foreign,) + _offset_line(lcx, lcy, llx, lly, scaled_radius)
+    return (not right_foreign,) + _offset_line(rcx, rcy, -rlx, -rly, scaled_radius)
+
+
+@nb.njit(cache=True)
+def _obstacle_lines(lines, ids, m, px, py, vx, vy, radius, inv_tau_o, vp, vdir, vconv, vnext, vprev):
+    """computeNewVelocity, "Create obstacle ORCA lines": for the agent at p with velocity v,
+    one line per neighbouring edge ``ids[:m]`` (nearest first) that earlier lines do not
+    cover, into ``lines``; returns their count."""
+    n = 0
+    for q in range(m):
+        o1 = ids[q]
+        o2 = vnext[o1]
+        r1x, r1y, r2x, r2y, d1, d2, s, d_line = _edge_from_agent(vp[o1, 0], vp[o1, 1], vp[o2, 0], vp[o2, 1], px, py)
+        if _already_covered(lines, n, r1x, r1y, r2x, r2y, radius, inv_tau_o):
+            continue
+        hit, dx, dy = _collision(r1x, r1y, r2x, r2y, d1, d2, s, d_line, radius * radius, vconv[o1], vconv[o2],
+                                 vdir[o1, 0], vdir[o1, 1], vdir[o2, 0], vdir[o2, 1])
+        if hit >= 0:
+            if hit:
+                _set_line(lines, n, 0.0, 0.0, dx, dy)
+                n += 1
+            continue
+        keep, o1, o2, llx, lly, rlx, rly = _legs(o1, o2, r1x, r1y, r2x, r2y, d1, d2, s, d_line, radius,
+                                                  vconv[o1], vconv[o2], vdir[o1, 0], vdir[o1, 1])
+        if not keep:
+            continue
+        back = vprev[o1]
+        llx, lly, left_foreign, rlx, rly, right_foreign = _foreign_legs(
+            llx, lly, rlx, rly, vconv[o1], vconv[o2], -vdir[back, 0], -vdir[back, 1], vdir[o2, 0], vdir[o2, 1])
+        lcx, lcy = inv_tau_o * (vp[o1, 0] - px), inv_tau_o * (vp[o1, 1] - py)
+        rcx, rcy = inv_tau_o * (vp[o2, 0] - px), inv_tau_o * (vp[o2, 1] - py)
+        added, lpx, lpy, ldx, ldy = _project_on_obstacle(vx, vy, lcx, lcy, rcx, rcy, llx, lly, left_foreign, rlx, rly,
+                                                         right_foreign, o1 == o2, vdir[o1, 0], vdir[o1, 1], radius * inv_tau_o)
+        if added:
+            _set_line(lines, n, lpx, lpy, ldx, ldy)
+            n += 1
+    return n
+
+
+@nb.njit(cache=True, inline="always")
+def _agent_line(px, py, vx, vy, ox, oy, ovx, ovy, combined, inv_tau, inv_dt):
+    """computeNewVelocity, "Create agent ORCA lines": the line (point, direction) for one
+    neighbour at o with velocity ov, ``combined`` = the sum of both radii; each agent of
+    the pair takes half the avoidance."""
     rx, ry = ox - px, oy - py
     wvx, wvy = vx - ovx, vy - ovy
     dist_sq = rx * rx + ry * ry
@@ -370,11 +487,11 @@ def _agent_line(px, py, vx, vy, ox, oy, ovx, ovy, combined, inv_tau, inv_dt, lin
             s = combined * inv_tau - wl
             uvx, uvy = s * ux, s * uy
         else:  # legs
-            leg = np.sqrt(dist_sq - c2)
             if _det(rx, ry, wx, wy) > 0.0:
-                dx, dy = (rx * leg - ry * combined) / dist_sq, (rx * combined + ry * leg) / dist_sq
+                dx, dy = _left_leg(rx, ry, dist_sq, combined)
             else:
-                dx, dy = -(rx * leg + ry * combined) / dist_sq, -(-rx * combined + ry * leg) / dist_sq
+                dx, dy = _right_leg(rx, ry, dist_sq, combined)
+                dx, dy = -dx, -dy
             dot2 = wvx * dx + wvy * dy
             uvx, uvy = dot2 * dx - wvx, dot2 * dy - wvy
     else:  # already overlapping: resolve within one time step
@@ -384,12 +501,14 @@ def _agent_line(px, py, vx, vy, ox, oy, ovx, ovy, combined, inv_tau, inv_dt, lin
         dx, dy = uy, -ux
         s = combined * inv_dt - wl
         uvx, uvy = s * ux, s * uy
-    line[0], line[1], line[2], line[3] = vx + 0.5 * uvx, vy + 0.5 * uvy, dx, dy
+    return vx + 0.5 * uvx, vy + 0.5 * uvy, dx, dy
 
 
 @nb.njit(cache=True)
-def _batch(pos, vel, pref, active, out, vp, vdir, vconv, vnext, vprev, voff,
-           radius, max_speed, dt, tau, tau_o, neighbor_dist, max_neighbors):
+def _batch(pos, vel, pref, active, radius, out, vp, vdir, vconv, vnext, vprev, voff,
+           max_speed, dt, tau, tau_o, neighbor_dist, max_neighbors):
+    """Agent::computeNeighbors + Agent::computeNewVelocity for every active agent of every
+    environment, into ``out``."""
     B, N = pos.shape[0], pos.shape[1]
     max_v = 0
     for b in range(B):
@@ -403,43 +522,22 @@ def _batch(pos, vel, pref, active, out, vp, vdir, vconv, vnext, vprev, voff,
     nb_d = np.empty(max_neighbors + 1)
     result = np.empty(2)
     opt = np.empty(2)
-    inv_tau_o = 1.0 / tau_o
-    inv_tau = 1.0 / tau
-    inv_dt = 1.0 / dt
-    range_o = tau_o * max_speed + radius
-    nd2 = neighbor_dist * neighbor_dist
+    inv_tau_o, inv_tau, inv_dt = 1.0 / tau_o, 1.0 / tau, 1.0 / dt
     for b in range(B):
         for i in range(N):
             if not active[b, i]:
                 continue
-            px, py, vx, vy = pos[b, i, 0], pos[b, i, 1], vel[b, i, 0], vel[b, i, 1]
-            n_obst = _obstacle_lines(px, py, vx, vy, radius, inv_tau_o, voff[b], voff[b + 1], vp, vdir, vconv,
-                                     vnext, vprev, range_o * range_o, lines, ids, dists)
-            # Nearest max_neighbors agents within neighbor_dist (local sensing only).
-            m = 0
-            for j in range(N):
-                if j == i or not active[b, j]:
-                    continue
-                dx, dy = pos[b, j, 0] - px, pos[b, j, 1] - py
-                d = dx * dx + dy * dy
-                if d >= nd2:
-                    continue
-                if m == max_neighbors and d >= nb_d[m - 1]:
-                    continue
-                k = min(m, max_neighbors - 1) if m == max_neighbors else m
-                if m < max_neighbors:
-                    m += 1
-                while k > 0 and nb_d[k - 1] > d:
-                    nb_d[k] = nb_d[k - 1]
-                    nb_ids[k] = nb_ids[k - 1]
-                    k -= 1
-                nb_d[k] = d
-                nb_ids[k] = j
+            px, py, vx, vy, ri = pos[b, i, 0], pos[b, i, 1], vel[b, i, 0], vel[b, i, 1], radius[b, i]
+            range_o = tau_o * max_speed + ri
+            m = _obstacle_neighbors(px, py, voff[b], voff[b + 1], vp, vnext, range_o * range_o, ids, dists)
+            n_obst = _obstacle_lines(lines, ids, m, px, py, vx, vy, ri, inv_tau_o, vp, vdir, vconv, vnext, vprev)
             n = n_obst
+            m = _agent_neighbors(pos[b], active[b], i, neighbor_dist * neighbor_dist, max_neighbors, nb_ids, nb_d)
             for q in range(m):
                 j = nb_ids[q]
-                _agent_line(px, py, vx, vy, pos[b, j, 0], pos[b, j, 1], vel[b, j, 0], vel[b, j, 1],
-                            2.0 * radius, inv_tau, inv_dt, lines[n])
+                lpx, lpy, ldx, ldy = _agent_line(px, py, vx, vy, pos[b, j, 0], pos[b, j, 1], vel[b, j, 0], vel[b, j, 1],
+                                                 ri + radius[b, j], inv_tau, inv_dt)
+                _set_line(lines, n, lpx, lpy, ldx, ldy)
                 n += 1
             opt[0], opt[1] = pref[b, i, 0], pref[b, i, 1]
             fail = linear_program2(lines, n, max_speed, opt, False, result)
@@ -468,4 +566,5 @@ class OrcaModulator(Modulator):
         return OrcaModulator(ObstacleSet.build([[walls(m)] + list(m.obstacles) for m in maps]), params, oc.buffer)
 
     def modulate(self, snapshot: Snapshot, preferred: np.ndarray) -> np.ndarray:
-        return compute_velocities(snapshot.position, snapshot.velocity, preferred, self.obstacles, self.params, active=snapshot.active)
+        return compute_velocities(snapshot.position, snapshot.velocity, preferred, self.obstacles, self.params,
+                                  active=snapshot.active, radius=snapshot.radius + self.buffer)
