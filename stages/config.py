@@ -227,7 +227,7 @@ class Config:
 SIMULATION = ("robot", "scenario", "sim", "orca", "capt")  # any rollout
 LEARNING = SIMULATION + ("learn",)  # datasets and checkpoints
 
-# Keys of configs written before the sections were split (gnnnav 0.1), where they went.
+# Keys of configs written before the sections were split (gnnnav 0.1), where they went (gnnnav 0.2).
 LEGACY = {
     ("expert", "speed"): ("sim", "speed"), ("expert", "dt"): ("sim", "dt"), ("expert", "batch"): ("sim", "batch"),
     ("expert", "deadlock_window"): ("sim", "deadlock_window"),
