@@ -13,6 +13,7 @@ EVAL_SETS := train test irregular
 NSHARDS ?= 2
 SHARD_IDS := $(shell seq 0 $$(($(NSHARDS) - 1)))
 MOVINGAI := $(sort $(wildcard tests/fixtures/*.map))
+SHIPPED := models/point-paper.pt
 
 .DEFAULT_GOAL := help
 .DELETE_ON_ERROR:
@@ -36,10 +37,12 @@ all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) \
      $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json $(DATA)/render/$(s)-rollouts.png) \
      $(DATA)/report/report.md ## Whole pipeline on CONFIG; prints where the results are
 	@for s in $(EVAL_SETS); do echo "== $$s: GNN, expert and greedy baseline on the same instances ($(DATA)/eval/$$s/)"; cat $(DATA)/eval/$$s/table.txt; done
+	@echo "== the shipped paper-scale GNN ($(SHIPPED)) on the test maps, same instances as the test set above ($(DATA)/eval/shipped/)"
+	@cat $(DATA)/eval/shipped/table.txt
 	@echo "router checks:  $(DATA)/checks/*.json"
 	@echo "expert metrics: $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json)"
 	@echo "GNN:            $(DATA)/model/ (checkpoint.pt, train_log.jsonl, loss.png)"
-	@echo "evaluation:     $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/) (gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt)"
+	@echo "evaluation:     $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/) $(DATA)/eval/shipped/ (gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt)"
 	@echo "pictures:       $(foreach s,$(SETS),$(DATA)/render/$(s).png) $(foreach s,$(ROLL_SETS),$(DATA)/render/$(s)-rollouts.png $(DATA)/render/$(s)-rollouts.gif)"
 	@echo "report:         $(DATA)/report/report.md"
 
@@ -90,9 +93,12 @@ $(DATA)/eval/%/metrics.json: $(DATA)/model/checkpoint.pt $(DATA)/maps/%.h5 $(DAT
 $(DATA)/eval/sweep/sweep.json: $(DATA)/model/checkpoint.pt $(DATA)/maps/test.h5 $(DATA)/routers/test.h5 ## Test set at every d_l of evaluate.comm_ranges (Fig. 6)
 	$(GNNNAV) evaluate --config $(CONFIG) --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --sweep --out $(@D)
 
-$(DATA)/report/report.md: $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/metrics.json) $(DATA)/eval/sweep/sweep.json ## Markdown report: Tables III-V beside the paper's, d_l sweep, plots, GIFs
+$(DATA)/eval/shipped/metrics.json: $(SHIPPED) $(DATA)/maps/test.h5 $(DATA)/routers/test.h5 ## The shipped models/point-paper.pt on the test maps
+	$(GNNNAV) evaluate --config $(CONFIG) --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --out $(@D)
+
+$(DATA)/report/report.md: $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/metrics.json) $(DATA)/eval/sweep/sweep.json $(DATA)/eval/shipped/metrics.json ## Markdown report: Tables III-V beside the paper's, d_l sweep, the shipped model, plots, GIFs
 	$(GNNNAV) report --config $(CONFIG) --eval seen=$(DATA)/eval/train --eval unseen=$(DATA)/eval/test --eval irregular=$(DATA)/eval/irregular \
-	  --sweep $(DATA)/eval/sweep --out $(@D)
+	  --eval shipped-unseen=$(DATA)/eval/shipped --sweep $(DATA)/eval/sweep --out $(@D)
 
 $(DATA)/metrics/%.json: $(DATA)/rollouts/%.h5 ## SR / RR / path length / collisions of rollouts %
 	$(GNNNAV) metrics $< --out $@

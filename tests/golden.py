@@ -25,6 +25,10 @@ ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "fixtures" / "golden.json"
 CHECKPOINT = ROOT / "models" / "point-paper.pt"
 STAMP = {"config_sha256", "inputs", "gnnnav_version"}
+# The fields of an evaluation row when the digests were recorded; fields added since (the
+# standard errors) are new information, not changed behaviour.
+METRIC_KEYS = {"both_solved", "collision_episodes", "collision_rate", "episodes", "failures", "mean_path_length", "mean_steps_success",
+               "policies", "reach_rate", "robot_obstacle_overlaps", "robot_robot_overlaps", "success_rate", "trajectory_optimality"}
 CONFIG = """\
 seed: 0
 maps:
@@ -127,7 +131,8 @@ def build(work: Path) -> dict[str, dict | str]:
     for p in ("gnn", "expert", "greedy"):
         out[f"eval/{p}"] = h5_digest(d / "eval" / f"{p}.h5")
     metrics = json.loads((d / "eval" / "metrics.json").read_text())
-    out["eval/metrics"] = hashlib.sha256(json.dumps(metrics["policies"], sort_keys=True).encode()).hexdigest()
+    rows = {p: {n: {k: v for k, v in row.items() if k in METRIC_KEYS} for n, row in s.items()} for p, s in metrics["policies"].items()}
+    out["eval/metrics"] = hashlib.sha256(json.dumps(rows, sort_keys=True).encode()).hexdigest()
     return out
 
 

@@ -142,7 +142,7 @@ def test_report_tables_put_the_paper_beside_ours():
     assert "| SR | paper | 0.830 |" not in text  # the paper has no 2-robot column
     summary5 = {"policies": {p: {"5": s["2"]} for p, s in summary["policies"].items()}, "episodes_per_count": 3}
     text = scenario_table("irregular", summary5)
-    assert f"| SR | paper | {paper_value('irregular', 'SR', 5):.3f} |" in text and "| SR | **GNN (ours)** | 0.333 |" in text
+    assert f"| SR | paper | {paper_value('irregular', 'SR', 5):.3f} |" in text and "| SR | **GNN (ours)** | 0.333 ± 0.333 |" in text
     assert "| TO | **GNN (ours)** | 2.429 |" in text
     md = markdown({"irregular": summary5}, "t", [], ["metrics.png"])
     assert "Table V" in md and "![metrics.png](metrics.png)" in md and "1/0/1" in md

@@ -43,3 +43,17 @@ def test_visibility_graph_lengths_around_a_block():
     # Two robots, one target on each side: the min-sum assignment keeps both on their side.
     two = visibility_graph_lengths(space, np.array([[20, 10.0], [80, 50.0]]), np.array([[80, 10.0], [20, 50.0]]))
     assert two.tolist() == pytest.approx([40.0, 40.0])
+
+
+def test_standard_errors_beside_the_rates():
+    """SE of a mean over episodes: 1 of 3 succeeded -> sqrt(1/3 * 2/3 * 3/2 / 3) = 1/3; one episode has none."""
+    from stages.evaluate.metrics import standard_error
+
+    t = [[0, 0], [100, 0]]
+    at = [[[0, 0], [100, 0]], [[0, 0], [100, 0]]]
+    far = [[[0, 0], [100, 0]], [[50, 50], [100, 0]]]
+    s = summarize([episode("a", at, t), episode("b", far, t, "timeout"), episode("c", far, t, "timeout")])[2]
+    assert s["success_rate"] == pytest.approx(1 / 3) and s["success_rate_se"] == pytest.approx(1 / 3)
+    assert s["reach_rate"] == pytest.approx(2 / 3) and s["reach_rate_se"] == pytest.approx(standard_error([1.0, 0.5, 0.5]))
+    assert np.isnan(summarize([episode("a", at, t)])[2]["success_rate_se"])
+    assert "± SE" in table({2: s})

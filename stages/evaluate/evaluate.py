@@ -60,7 +60,7 @@ def compare(runs: dict[str, list]) -> dict[str, dict[int, dict]]:
 
 def table(result: dict[str, dict[int, dict]]) -> str:
     """Plain-text comparison: one row per (robot count, policy)."""
-    head = f"{'N':>4} {'policy':<8} {'episodes':>8} {'SR':>6} {'RR':>6} {'TO':>6} {'coll.':>6} {'timeout':>7} {'deadlock':>8}"
+    head = f"{'N':>4} {'policy':<8} {'episodes':>8} {'SR':>6} {'± SE':>6} {'RR':>6} {'TO':>6} {'coll.':>6} {'timeout':>7} {'deadlock':>8}"
     rows = [head, "-" * len(head)]
     counts = sorted({n for s in result.values() for n in s})
     for n in counts:
@@ -68,7 +68,7 @@ def table(result: dict[str, dict[int, dict]]) -> str:
             if n not in s:
                 continue
             r, f = s[n], s[n]["failures"]
-            rows.append(f"{n:>4} {name:<8} {r['episodes']:>8} {r['success_rate']:>6.3f} {r['reach_rate']:>6.3f} "
+            rows.append(f"{n:>4} {name:<8} {r['episodes']:>8} {r['success_rate']:>6.3f} {r['success_rate_se']:>6.3f} {r['reach_rate']:>6.3f} "
                         f"{r['trajectory_optimality']:>6.3f} {r['collision_rate']:>6.3f} {f['timeout']:>7} {f['deadlock']:>8}")
     return "\n".join(rows)
 

@@ -81,7 +81,8 @@ def summarize_checkpoint(path) -> list[tuple[str, str]]:
             ("trained on", f"{lc['robots']} robots, D = {lc['pretrain_envs']}, D' = {lc['dagger_envs']}, "
                            f"{lc.get('pretrain_epochs', lc['epochs'])} pre-training epochs, then {lc['epochs']} per round")]
     if "val_success_rate" in ck:
-        rows.append(("validation", f"SR {ck['val_success_rate']:.2f} / RR {ck['val_reach_rate']:.2f}"))
+        se = f" ± {ck['val_success_rate_se']:.2f}" if "val_success_rate_se" in ck else ""
+        rows.append(("validation", f"SR {ck['val_success_rate']:.2f}{se} / RR {ck['val_reach_rate']:.2f}"))
     if ck.get("maps_sha256"):
         rows.append(("maps_sha256", str(ck["maps_sha256"])[:12]))
     return rows

@@ -5,6 +5,9 @@ Definitions (per robot count N):
   of some target at the end, within the horizon, and no collision happened;
 * SR = succeeded episodes / episodes;
 * RR = mean fraction of robots that reached some target, over collision-free episodes;
+* the standard error of SR and of RR (``success_rate_se``, ``reach_rate_se``) is that of a mean
+  over independent episodes, s / sqrt(n) with the sample standard deviation s: with 100
+  episodes an SR of 0.7 is known to +-0.046, with 50 to +-0.065;
 * path length = distance a robot travelled, averaged over robots and episodes;
 * collisions are counted, never hidden: episodes with any overlap, robot-robot
   overlapping pair-steps, robot-obstacle overlapping robot-steps;
@@ -24,6 +27,12 @@ def path_lengths(ep) -> np.ndarray:
     return np.linalg.norm(np.diff(ep.positions, axis=0), axis=-1).sum(axis=0)
 
 
+def standard_error(values) -> float:
+    """Standard error of the mean of per-episode values (NaN for fewer than two)."""
+    v = np.asarray(values, float)
+    return float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan")
+
+
 def summarize(episodes) -> dict[int, dict]:
     """Metrics per robot count, keyed by N (sorted)."""
     groups: dict[int, list] = defaultdict(list)
@@ -41,7 +50,9 @@ def summarize(episodes) -> dict[int, dict]:
         out[n] = {
             "episodes": len(eps),
             "success_rate": float(np.mean([e.success for e in eps])),
+            "success_rate_se": standard_error([e.success for e in eps]),
             "reach_rate": float(np.mean([e.reached.mean() for e in free])) if free else float("nan"),
+            "reach_rate_se": standard_error([e.reached.mean() for e in free]),
             "mean_path_length": float(np.mean([path_lengths(e).mean() for e in eps])),
             "mean_steps_success": float(np.mean([len(e.controls) for e in ok])) if ok else float("nan"),
             "collision_episodes": len(eps) - len(free),
@@ -55,12 +66,12 @@ def summarize(episodes) -> dict[int, dict]:
 
 def table(summary: dict[int, dict]) -> str:
     """Plain-text table, one row per robot count."""
-    head = f"{'N':>4} {'episodes':>8} {'SR':>6} {'RR':>6} {'path':>8} {'steps':>7} {'coll.ep':>7} {'timeout':>7} {'deadlock':>8}"
+    head = f"{'N':>4} {'episodes':>8} {'SR':>6} {'± SE':>6} {'RR':>6} {'path':>8} {'steps':>7} {'coll.ep':>7} {'timeout':>7} {'deadlock':>8}"
     rows = [head, "-" * len(head)]
     for n, s in summary.items():
         f = s["failures"]
         rows.append(
-            f"{n:>4} {s['episodes']:>8} {s['success_rate']:>6.3f} {s['reach_rate']:>6.3f} {s['mean_path_length']:>8.1f} "
+            f"{n:>4} {s['episodes']:>8} {s['success_rate']:>6.3f} {s['success_rate_se']:>6.3f} {s['reach_rate']:>6.3f} {s['mean_path_length']:>8.1f} "
             f"{s['mean_steps_success']:>7.1f} {s['collision_episodes']:>7} {f['timeout']:>7} {f['deadlock']:>8}"
         )
     return "\n".join(rows)

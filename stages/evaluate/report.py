@@ -27,6 +27,8 @@ PAPER = {
         "RR": (0.938, 0.956, 0.967, 0.974, 0.970, 0.964, 0.948),
         "TO": (1.190, 1.314, 1.443, 1.559, 1.712, 1.836, 2.118)}),
 }
+# `make all` also evaluates the shipped paper-scale model on its (small) test set.
+PAPER["shipped-unseen"] = ("models/point-paper.pt on the unseen regular maps (paper: Table IV)", PAPER["unseen"][1])
 KEYS = {"SR": "success_rate", "RR": "reach_rate", "TO": "trajectory_optimality"}
 POLICY_NAMES = {"gnn": "GNN (ours)", "expert": "expert (centralized)", "greedy": "greedy (no comm.)"}
 
@@ -41,6 +43,12 @@ def _fmt(v) -> str:
     return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"
 
 
+def _cell(row: dict, key: str) -> str:
+    """A measured value with its standard error where the metrics have one (evaluations before it did not)."""
+    se = row.get(f"{key}_se")
+    return _fmt(row.get(key)) + (f" ± {se:.3f}" if se is not None and not math.isnan(se) else "")
+
+
 def scenario_table(scenario: str, summary: dict) -> str:
     """Markdown: one row per (metric, source), one column per robot count, as in Tables III-V."""
     pol = summary["policies"]
@@ -52,7 +60,7 @@ def scenario_table(scenario: str, summary: dict) -> str:
             rows.append(f"| {metric} | paper | " + " | ".join(_fmt(paper_value(scenario, metric, n)) for n in counts) + " |")
         for name, s in pol.items():
             label = f"**{POLICY_NAMES.get(name, name)}**" if name == "gnn" else POLICY_NAMES.get(name, name)
-            rows.append(f"| {metric} | {label} | " + " | ".join(_fmt(s.get(str(n), {}).get(key)) for n in counts) + " |")
+            rows.append(f"| {metric} | {label} | " + " | ".join(_cell(s.get(str(n), {}), key) for n in counts) + " |")
     return "\n".join(rows)
 
 
@@ -114,7 +122,7 @@ def sweep_table(summaries: list[dict]) -> str:
     """Markdown: GNN SR / RR against the communication range d_l (Fig. 6 of the paper plots this)."""
     rows = ["| robots | d_l | SR | RR | TO |", "|---|---|---|---|---|"]
     for dl, n, r in sweep_rows(summaries):
-        rows.append(f"| {n} | {dl:g} | {_fmt(r['success_rate'])} | {_fmt(r['reach_rate'])} | {_fmt(r['trajectory_optimality'])} |")
+        rows.append(f"| {n} | {dl:g} | {_cell(r, 'success_rate')} | {_cell(r, 'reach_rate')} | {_fmt(r['trajectory_optimality'])} |")
     return "\n".join(rows)
 
 

@@ -147,7 +147,8 @@ class _Run:
             save_checkpoint(self.out_dir / "best.pt", model, self.optimizer, config, r, beta, extra | val)
         with open(self.log_path, "a") as f:
             f.write(json.dumps(line) + "\n")
-        shown = f", GNN alone SR {val['val_success_rate']:.2f} RR {val['val_reach_rate']:.2f}" if val else ""
+        shown = (f", GNN alone SR {val['val_success_rate']:.2f} ± {val['val_success_rate_se']:.2f} RR {val['val_reach_rate']:.2f}"
+                 f" ({lc.val_episodes} episodes)") if val else ""
         self.say(f"round {r}: beta {beta:.3f}, {len(self.data)} episodes, loss {losses[-1]:.4f}, rollout SR {sr:.2f}{shown}, "
                  f"{t1 - t0:.0f}s rollout + {t2 - t1:.0f}s training")
         plot_log(self.log_path, self.out_dir / "loss.png")

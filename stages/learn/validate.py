@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from stages.evaluate.metrics import standard_error
 from stages.policies.gnn import GNNPolicy
 from stages.sim import rollout as ro
 
@@ -18,7 +19,9 @@ def validate(config, maps, graphs, model, progress) -> dict:
         return {}
     eps = ro.run(config, maps, graphs, lc.robots, list(range(lc.val_episodes)), lc.seed + VAL_SEED,
                  config.scenario.horizon_eval, GNNPolicy(model), progress)
-    return {"val_success_rate": float(np.mean([e.success for e in eps])), "val_reach_rate": float(np.mean([e.reached.mean() for e in eps]))}
+    sr, rr = [e.success for e in eps], [e.reached.mean() for e in eps]
+    return {"val_success_rate": float(np.mean(sr)), "val_success_rate_se": standard_error(sr),
+            "val_reach_rate": float(np.mean(rr)), "val_reach_rate_se": standard_error(rr)}
 
 
 def better(val: dict, earlier: list[dict]) -> bool:
