@@ -31,7 +31,7 @@ learn:
   pretrain_epochs: 40    # the loss falls from ~1.0 to ~0.13 in under a minute
   batch: 8               # 2.2x the samples/s of batch 2 on one core
   ema_decay: 0.0        # a one-minute run is too short for a weight average to help (RR 0.51 with 0.999, 0.60 without)
-  val_episodes: 20       # GNN alone on unseen instances after every round (train_log.jsonl, best.pt)
+  val_episodes: 100      # GNN alone on unseen instances after every round (train_log.jsonl, best.pt; SE of SR <= 0.05)
 evaluate:
   robots: [5]
   episodes: 20

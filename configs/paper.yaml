@@ -35,7 +35,7 @@ learn:
   lr: 0.001
   batch: 2
   ema_decay: 0.999      # rollouts, validation and best.pt use the weights' moving average
-  val_episodes: 50       # GNN alone on unseen instances after every round (train_log.jsonl, best.pt)
+  val_episodes: 300      # GNN alone on 300 unseen instances after every round (SE of SR ~0.026; ~5 s): best.pt is chosen on these
 evaluate:                # Tables III-V and Fig. 6 (section VII)
   robots: [3, 5, 7, 9, 11, 13, 15]
   episodes: 100
