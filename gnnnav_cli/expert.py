@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors
-from stages.artefacts import atomic_write_text, merge_shards, read_maps, read_rollouts
+from stages.artefacts import atomic_write_text, merge_shards, read_maps, read_rollouts, read_routers
 from stages.errors import GnnnavError
 
 app = typer.Typer(no_args_is_help=True, help="The centralized expert: Graph-CAPT (Algorithm 2) + ORCA.")
@@ -51,6 +51,8 @@ def metrics(
     rollouts: Path = typer.Argument(..., help="Rollouts file (.h5)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Also write the metrics as JSON."),
     maps_path: Optional[Path] = typer.Option(None, "--maps", help="With the run's maps: also compare path lengths with exact shortest paths."),
+    routers_path: Optional[Path] = typer.Option(None, "--routers", help="With --maps and the run's routers: also sort the expert's "
+                                                "waypoints by what the GNN's pointer head can name (stages/learn/labels.py)."),
     config_path: Optional[Path] = ConfigOpt,
 ):
     """Success-Rate, Reach-Rate, path length, collisions and failures per robot count."""
@@ -74,5 +76,17 @@ def metrics(
         for n, d in detour.items():
             summary[n]["detour"] = d
             typer.echo(f"  N={n:<3} expert {d['expert_path']:7.1f}   shortest {d['shortest_path']:7.1f}   ratio {d['ratio']:.3f}")
+    labels = None
+    if routers_path is not None:
+        from stages.learn.labels import rollout_label_kinds
+
+        if maps_path is None:
+            raise GnnnavError("--routers needs --maps")
+        labels = rollout_label_kinds(eps, by_id, read_routers(routers_path), config(config_path))
+        total = sum(labels.values())
+        typer.echo(f"expert waypoints of {total} travelling-robot rounds (every H0 steps), by what the robot can name:")
+        for kind, count in labels.items():
+            typer.echo(f"  {kind:<40} {count:>7}  {count / max(total, 1):.3f}")
     if out is not None:
-        atomic_write_text(out, json.dumps({"rollouts": str(rollouts), "by_robots": {str(k): v for k, v in summary.items()}}, indent=1))
+        atomic_write_text(out, json.dumps({"rollouts": str(rollouts), "by_robots": {str(k): v for k, v in summary.items()}}
+                                          | ({"label_kinds": labels} if labels is not None else {}), indent=1))

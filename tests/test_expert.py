@@ -1,3 +1,4 @@
+import json
 import itertools
 
 import h5py
@@ -131,6 +132,10 @@ def test_cli_rollout_shards_merge_and_metrics(invoke, tmp_path, scene):
         assert g0.attrs["policy"] == "expert" and g0.attrs["robot"] == "disk" and g0["positions"].shape[1:] == (3, 2)
     r = invoke("metrics", tmp_path / "merged.h5", "--out", tmp_path / "m.json")
     assert r.exit_code == 0 and "SR" in r.output and (tmp_path / "m.json").exists()
+    r = invoke("metrics", tmp_path / "merged.h5", "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--out", tmp_path / "k.json")
+    kinds = json.loads((tmp_path / "k.json").read_text())["label_kinds"]
+    assert r.exit_code == 0 and "travelling-robot rounds" in r.output and sum(kinds.values()) > 0
+    assert invoke("metrics", tmp_path / "merged.h5", "--routers", tmp_path / "r.h5").exit_code == 2
     r = invoke("render", "--maps", tmp_path / "m.h5", "--rollouts", tmp_path / "merged.h5", "--episode", "n004-000001", "--out", tmp_path / "t.png")
     assert r.exit_code == 0 and (tmp_path / "t.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

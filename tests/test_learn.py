@@ -222,3 +222,24 @@ def test_cli_inspect_summarizes_a_checkpoint(small, tmp_path, invoke):
     assert "validation                 SR" in invoke("inspect", tmp_path / "best.pt").output  # best.pt keeps its figures
     r = invoke("inspect", tmp_path / "missing.pt")
     assert r.exit_code == 2 and "no such checkpoint" in r.output and "missing.pt\n" not in r.output
+
+
+def test_label_kinds_sort_the_expert_waypoints_by_what_the_robot_can_name():
+    """An empty room: one robot's waypoint is a far visible target, one a router, one sits on its target."""
+    from stages.artefacts import Episode
+    from stages.learn.labels import label_kinds
+    from tests.conftest import room
+
+    c = Config()
+    m = room([])
+    g = R.build(m, c)
+    plan = plan_map(m, g, c.robot.radius, c.orca.buffer)
+    targets = np.array([[250.0, 250.0], [60.0, 250.0], [150.0, 40.0]])
+    x = np.array([[50.0, 50.0], [40.0, 200.0], [150.0, 40.0]])
+    w = np.stack([targets[0], g.router_positions[0], targets[2]])
+    T = 1
+    ep = Episode("n003-000000", m.map_id, "disk", 10.0, 1.0, 10, 10.0, "expert", targets, np.stack([x, x]),
+                 np.zeros((T, 3, 2)), np.zeros((T, 3, 2)), np.zeros((T, 3), np.int64), np.zeros((T, 2), np.int64),
+                 expert_waypoints=w[None])
+    kinds = label_kinds(ep, plan, c)
+    assert kinds == {"target seen beyond the sensing range": 1, "router with an edge": 1}  # the third robot is not travelling

@@ -35,11 +35,16 @@ Two heads produce that waypoint (``learn.head``):
     pointer  (default) a soft choice among the senders a robot heard this round
              (the routers it sees, the targets it senses, itself) plus one free
              point N_u(h): displacement = sum_s a_s (x(s) - x) + a_0 L N_u(h),
-             a = softmax over s of N_p(h(x), h(s), x(s) - x, T(s)). The expert's
-             waypoint is always a router on its path or its target, i.e. one of
-             those senders once the target is sensed, so the head can name it
-             exactly; the mlp head has to regress it from a sum of messages and
-             missed targets by ~13 px against a reach tolerance of 10.
+             a = softmax over s of N_p(h(x), h(s), x(s) - x, T(s)). Only about
+             half of the expert's waypoints are such senders: measured on 300
+             expert episodes (default test maps, 5 robots; ``gnnnav metrics
+             --maps --routers``), 24% are routers with an edge and 25% sensed
+             targets, but 41% are targets seen beyond the sensing range
+             (``capt.direct_edges``) and 11% interior points of router-edge
+             polylines (pass-through nodes of ``scenes.plan``), which the head
+             can only approximate with its free point. The mlp head has to
+             regress every waypoint from a sum of messages and missed targets
+             by ~13 px against a reach tolerance of 10.
 Both only read the robot's own state and its incoming edges (decentralized).
 
 ``learn.aggregate``: "sum" is Eq. 2; "sum+max" feeds the update a linear map of
