@@ -160,3 +160,29 @@ def test_label_round_trip_and_clipping():
     assert np.linalg.norm(lab[1]) == pytest.approx(0.5)  # 15 of 60: radius sqrt(1/4)
     back = label_to_displacement(lab.astype(np.float64), 60.0)
     assert np.allclose(back[:2], w[:2], atol=1e-4) and np.allclose(back[2], [36.0, 48.0], atol=1e-4)  # clipped to 60
+
+
+def test_a_robot_pressed_into_a_convex_corner_keeps_its_router_edges():
+    """ORCA keeps a robot r + buffer from an obstacle's corner (a round corner); the mitred visibility
+    space reaches further out there, so judged from where it stands the robot would see nothing."""
+    from stages.config import Config
+    from stages.geometry.visibility import into_space, visibility_where
+    from stages.nn.graphs import comm_edges
+    from stages.scenes import routers as R
+    from stages.scenes.plan import plan_map
+    from tests.conftest import box_ring, room
+
+    c = Config()
+    m = room([box_ring(100, 100, 200, 200)])
+    g = R.build(m, c)
+    plan = plan_map(m, g, c.robot.radius, c.orca.buffer)
+    r = c.robot.radius + c.orca.buffer
+    corner = np.array([[200 + r / np.sqrt(2), 200 + r / np.sqrt(2)]])  # touching the round corner, diagonally
+    routers = plan.nodes[: plan.n_routers]
+    near = np.ones((1, len(routers)), bool)
+    assert not visibility_where(corner, routers, near, plan.edges).any()  # from the point itself: blind
+    assert comm_edges(plan, corner, c.scenario.comm_range).sum() >= 1
+    inside = np.array([[50.0, 50.0]])
+    assert np.array_equal(into_space(inside, plan.edges, plan.radius), inside)
+    moved = into_space(corner, plan.edges, plan.radius)
+    assert 0 < np.linalg.norm(moved - corner) < r

@@ -153,13 +153,14 @@ def test_dagger_resumes_after_a_stop_between_dataset_append_and_checkpoint(small
 
 
 def test_comm_edges_test_range_before_visibility(small):
-    """Same edges as visibility on every pair masked by range afterwards."""
-    from stages.geometry.visibility import visibility_matrix
+    """Same edges as visibility on every pair masked by range afterwards (points in the visibility space)."""
+    from stages.geometry.visibility import into_space, visibility_matrix
 
     c, ms, gs, plans = small
     plan = plans[ms[0].map_id]
     rng = np.random.default_rng(3)
-    pts = rng.uniform(0, 700, (40, 2))
+    pts = rng.uniform(0, 700, (80, 2))
+    pts = pts[(into_space(pts, plan.edges, plan.radius) == pts).all(axis=1)][:40]
     routers = plan.nodes[: plan.n_routers]
     full = visibility_matrix(pts, np.ascontiguousarray(routers, np.float64), plan.edges)
     for d in (0.0, 80.0, 300.0, 700.0):

@@ -189,3 +189,34 @@ class Visibility:
         return not self.blocked.intersects(shapely.LineString([a, b]))
 
 
+
+
+def into_space(points: np.ndarray, edges: np.ndarray, depth: float, margin: float = 0.05) -> np.ndarray:
+    """``points`` outside the space bounded by the closed rings ``edges``, by at most ``depth``, moved
+    just inside it: to the nearest boundary point plus ``margin`` toward the free side. Points
+    inside, and points deeper out (no robot stands there), stay.
+
+    Why: visibility spaces are grown with mitre joins, ORCA's obstacles have round corners, so
+    a robot pressed into a convex corner stands a few units inside the mitred boundary, where
+    every segment from it crosses the boundary and it would see nothing.
+    Shapes: points (n, 2); edges (K, 4) rows ax, ay, bx, by -> (n, 2).
+    """
+    a, b = edges[:, :2], edges[:, 2:]
+    px, py = points[:, :1], points[:, 1:]
+    straddle = (a[:, 1] > py) != (b[:, 1] > py)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_cross = a[:, 0] + (py - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    outside = (straddle & (px < x_cross)).sum(axis=1) % 2 == 0  # even-odd rule over all rings
+    if not outside.any():
+        return points
+    q = points[outside]
+    d = b - a
+    t = np.clip(((q[:, None] - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-300), 0.0, 1.0)
+    near = a + t[..., None] * d  # (m, K, 2) nearest point of each edge
+    k = np.linalg.norm(near - q[:, None], axis=-1).argmin(axis=1)
+    p = near[np.arange(len(q)), k]
+    v = p - q
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    out = points.copy()
+    out[outside] = np.where((n > 0) & (n <= depth), p + v / np.maximum(n, 1e-300) * margin, q)
+    return out

@@ -8,17 +8,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from stages.geometry.visibility import visibility_where
+from stages.geometry.visibility import into_space, visibility_where
 from stages.scenes.plan import MapPlan
 
 
 def comm_edges(plan: MapPlan, points: np.ndarray, comm_range: float, others: np.ndarray | None = None) -> np.ndarray:
-    """(K, M) bool: point k and router m (or ``others[m]``) see each other in the free space and are within range."""
+    """(K, M) bool: point k and router m (or ``others[m]``) see each other in the free space and are within range.
+
+    A point that stands outside the visibility space (a robot pressed into a convex corner, see
+    ``into_space``) is judged from just inside it, so it keeps the edges it physically has.
+    """
     others = plan.nodes[: plan.n_routers] if others is None else np.ascontiguousarray(others, np.float64)
     if comm_range <= 0:
         return np.zeros((len(points), len(others)), bool)
     near = np.linalg.norm(points[:, None] - others[None], axis=-1) <= comm_range
-    return visibility_where(np.ascontiguousarray(points, np.float64), others, near, plan.edges)
+    seen_from = into_space(np.ascontiguousarray(points, np.float64), plan.edges, depth=plan.radius)
+    return visibility_where(seen_from, others, near, plan.edges)
 
 
 def node_types(n_robots: int, n_routers: int, robot_reached: np.ndarray, target_reached: np.ndarray) -> np.ndarray:

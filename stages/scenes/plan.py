@@ -27,6 +27,7 @@ class MapPlan:
     graph: object
     edges: np.ndarray
     grid: "EdgeGrid"
+    radius: float  # the planning radius the obstacles were grown by (r + buffer)
 
 
 def plan_map(m: MapData, g: RouterGraph, radius: float, buffer: float, eps: float = 0.05) -> MapPlan:
@@ -54,6 +55,6 @@ def plan_map(m: MapData, g: RouterGraph, radius: float, buffer: float, eps: floa
     G = len(nodes)
     graph = coo_matrix((w, (rows, cols)), shape=(G, G)).tocsr()
     edges = np.ascontiguousarray(edges)
-    return MapPlan(nodes, M, graph, edges, EdgeGrid.build(edges, cell=50.0))
+    return MapPlan(nodes, M, graph, edges, EdgeGrid.build(edges, cell=50.0), radius + buffer)
 
 
