@@ -4,7 +4,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from stages.nn.graphs import edges_of, node_types
-from stages.nn.model import EntityConv, NavGNN, PointerHead, label_to_displacement, waypoint_label  # noqa: E402
+from stages.nn.model import EntityConv, NavGNN, PointerHead, SumMax, label_to_displacement, waypoint_label  # noqa: E402
 
 
 def graph(N, M, rng):
@@ -105,6 +105,49 @@ def test_sum_max_aggregation_by_hand():
     want = np.stack([update(np.array([x[senders[d]].sum(), x[senders[d]].max()])) for d in range(4)])
     assert np.allclose(got, want, atol=1e-6)
     assert "sum+max" in repr(conv)
+
+
+@pytest.mark.parametrize("aggregate", ["sum", "sum+max"])
+def test_reordered_round_is_eq_2_per_edge(aggregate):
+    """EntityConv's reordering (first Linear split into node and edge parts, edges sorted by sender
+    kind, with "sum" the last Linear after the sum) computes Eq. 2's per-edge N_a / N_r, gradients too."""
+    rng = np.random.default_rng(2)
+    N, M, H = 4, 6, 16
+    pos, types, router_edges, rr, tr = graph(N, M, rng)
+    torch.manual_seed(0)
+    conv = EntityConv(hidden=H, layers=3, aggregate=aggregate)
+    is_robot = torch.from_numpy(np.r_[np.ones(N, bool), np.zeros(M + N, bool)])
+    edges = torch.from_numpy(edges_of(N, M, router_edges, rr, tr))
+    h, p, t = torch.randn(2 * N + M, H), torch.from_numpy(pos), torch.from_numpy(types)
+    src, dst = edges
+    z = torch.cat([h[src], (p[src] - p[dst]) / 70.0, t[src]], dim=1)
+    msg = torch.where(is_robot[src][:, None], conv.robot_block(z), conv.router_block(z))
+    want = torch.zeros(len(h), H).index_add(0, dst, msg)
+    if aggregate == "sum+max":
+        top = torch.zeros(len(h), H).scatter_reduce(0, dst[:, None].expand(-1, H), msg, "amax", include_self=False)
+        want = conv.combine(torch.cat([want, top], dim=1))
+    want = torch.relu(conv.norm(want))
+    got = conv(h, p, t, is_robot, edges, 70.0)
+    assert torch.allclose(got, want, atol=1e-5)
+    g_want = torch.autograd.grad((want * want).sum(), list(conv.parameters()))
+    g_got = torch.autograd.grad((got * got).sum(), list(conv.parameters()))
+    assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(g_got, g_want))
+
+
+def test_sum_max_is_torch_sum_and_scatter_max_with_its_gradient():
+    """Ties share the gradient evenly and a max of exactly 0.0 counts the zero start as a tie, as in torch."""
+    torch.manual_seed(1)
+    V, H = 7, 5
+    msg = torch.randn(60, H).round()  # integers: many ties and exact zeros
+    dst = torch.cat([torch.arange(V), torch.randint(0, V, (60 - V,))])
+    a, b = msg.clone().requires_grad_(), msg.clone().requires_grad_()
+    want = torch.cat([torch.zeros(V, H).index_add(0, dst, a),
+                      torch.zeros(V, H).scatter_reduce(0, dst[:, None].expand(-1, H), a, "amax", include_self=False)], dim=1)
+    got = SumMax.apply(b, dst, V)
+    grad = torch.randn(V, 2 * H)
+    want.backward(grad)
+    got.backward(grad)
+    assert torch.equal(got, want) and torch.equal(b.grad, a.grad)
 
 
 def test_pointer_head_on_four_nodes_by_hand():

@@ -10,8 +10,8 @@ from stages.learn.dagger import betas, collect_round, dagger, round_episodes  # 
 from stages.learn.dataset import Batch, dataset_attrs, dataset_episode, rounds_of  # noqa: E402
 from stages.learn.log import read_log  # noqa: E402
 from stages.learn.train import batch_loss, new_model  # noqa: E402
-from stages.nn.graphs import comm_edges  # noqa: E402
-from stages.nn.model import model_from_checkpoint  # noqa: E402
+from stages.nn.graphs import comm_edges, edges_of, node_types  # noqa: E402
+from stages.nn.model import RoundGraphs, model_from_checkpoint  # noqa: E402
 from stages.scenes import maps as M  # noqa: E402
 from stages.sim import rollout as RO  # noqa: E402
 from stages.scenes import routers as R  # noqa: E402
@@ -183,6 +183,37 @@ def test_loss_ignores_rounds_after_an_episode_ended(small):
     assert loss(dead) == pytest.approx(base)
     dead[0]["labels"][1] += 0.5
     assert loss(dead) != pytest.approx(base)
+
+
+@pytest.mark.parametrize("aggregate", ["sum", "sum+max"])
+def test_training_unroll_is_the_rollouts_round_by_round(small, aggregate):
+    """A Batch unrolled at once (all rounds and environments, an episode's edges only while it is
+    live) gives every live output that ``step`` gives one environment and round at a time."""
+    import torch
+
+    c, ms, gs, plans = small
+    eps = RO.run(c, ms, gs, 3, [0, 1, 2], 0, c.scenario.horizon_train, ExpertPolicy())
+    data = [dataset_episode(e, plans[e.map_id], gs[e.map_id], c, 0) for e in eps]
+    c = copy.deepcopy(c)
+    c.learn.aggregate = aggregate
+    model = new_model(c)
+    b = Batch(data)
+    assert len({d["live_rounds"] for d in data}) > 1  # some episode ends before the unroll does
+    with torch.no_grad():
+        g = RoundGraphs.build(b.pos, b.types, b.is_robot, b.edges, model.position_scale)
+        _, out = model.unroll(model.initial_state(b.n_nodes), g, model.warmup_passes)
+        row = 0
+        for d in data:
+            N, M = len(d["targets"]), len(d["routers"])
+            h, is_robot = model.initial_state(2 * N + M), torch.from_numpy(np.r_[np.ones(N, bool), np.zeros(M + N, bool)])
+            for k in range(d["live_rounds"]):
+                pos = np.concatenate([d["positions"][k], d["routers"], d["targets"]]).astype(np.float32)
+                types = node_types(N, M, d["robot_reached"][k], d["target_reached"][k])
+                e = edges_of(N, M, d["router_edges"], d["robot_router"][k], d["target_router"], d["robot_target"][k])
+                h, o = model.step(h, torch.from_numpy(pos), torch.from_numpy(types), is_robot, torch.from_numpy(e),
+                                  model.position_scale, model.warmup_passes if k == 0 else None)
+                assert torch.allclose(o[:N], out[k, row:row + N], atol=1e-5)
+            row += N
 
 
 def test_policy_is_the_moving_average_and_old_checkpoints_resume(small, tmp_path):

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from stages.errors import GnnnavError
-from stages.nn.graphs import comm_edges, edges_of, node_types, reach_flags
+from stages.nn.graphs import comm_edges, node_types, reach_flags, round_edges
 from stages.nn.model import waypoint_label
 from stages.scenes.plan import MapPlan
 
@@ -50,40 +50,39 @@ def dataset_episode(ep, plan: MapPlan, graph, config, dagger_round: int) -> dict
 
 
 class Batch:
-    """Per-round tensors of several environments, nodes concatenated (robots, routers, targets each).
+    """The tensors of a training unroll over several environments, nodes concatenated (robots, routers, targets each).
 
-    Shapes per round k: pos[k] (V, 2), types[k] (V, 3), edges[k] (2, E_k),
-    labels[k] (sum N, 2), live[k] (sum N,) bool (the robot's episode still runs);
-    robot_rows (sum N,) rows of robot nodes; is_robot (V,). Rounds after every
-    episode's ``live_rounds`` are left out.
+    Shapes: pos (R, V, 2), types (R, V, 3), labels (R, sum N, 2), live (R, sum N) bool (the robot's
+    episode still runs); edges (2, E) all rounds' edges, rows r V + v (node v of round r);
+    robot_rows (sum N,) rows of robot nodes; is_robot (V,). Rounds after every episode's
+    ``live_rounds`` are left out, and so are an episode's edges after its own: the loss reads no
+    state of its later rounds and environments share no edge, so they would only cost time
+    (30% of the (episode, round) pairs of a batch of 8 expert episodes).
     """
 
     def __init__(self, episodes: list[dict]):
         R = max(ep["live_rounds"] for ep in episodes)
-        offsets, rows, robot = [0], [], []
-        for ep in episodes:
-            N, M = len(ep["targets"]), len(ep["routers"])
-            rows.append(offsets[-1] + np.arange(N))
-            robot.append(np.r_[np.ones(N, bool), np.zeros(M + N, bool)])
-            offsets.append(offsets[-1] + 2 * N + M)
-        self.n_nodes = offsets[-1]
-        self.robot_rows = torch.from_numpy(np.concatenate(rows))
-        self.is_robot = torch.from_numpy(np.concatenate(robot))
-        self.pos, self.types, self.edges, self.labels, self.live = [], [], [], [], []
-        for k in range(R):
-            self.live.append(torch.from_numpy(np.concatenate(
-                [np.full(len(ep["targets"]), k < ep["live_rounds"]) for ep in episodes])))
-            pos, types, edges, labels = [], [], [], []
-            for ep, o in zip(episodes, offsets):
-                N, M = len(ep["targets"]), len(ep["routers"])
-                pos.append(np.concatenate([ep["positions"][k], ep["routers"], ep["targets"]]).astype(np.float32))
-                types.append(node_types(N, M, ep["robot_reached"][k], ep["target_reached"][k]))
-                edges.append(edges_of(N, M, ep["router_edges"], ep["robot_router"][k], ep["target_router"], ep["robot_target"][k]) + o)
-                labels.append(ep["labels"][k])
-            self.pos.append(torch.from_numpy(np.concatenate(pos)))
-            self.types.append(torch.from_numpy(np.concatenate(types)))
-            self.edges.append(torch.from_numpy(np.concatenate(edges, axis=1)))
-            self.labels.append(torch.from_numpy(np.concatenate(labels)))
+        sizes = [(len(ep["targets"]), len(ep["routers"])) for ep in episodes]
+        offsets = np.cumsum([0] + [2 * N + M for N, M in sizes])
+        V = self.n_nodes = int(offsets[-1])
+        self.robot_rows = torch.from_numpy(np.concatenate([o + np.arange(N) for o, (N, _) in zip(offsets, sizes)]))
+        self.is_robot = torch.from_numpy(np.concatenate([np.r_[np.ones(N, bool), np.zeros(M + N, bool)] for N, M in sizes]))
+        pos, types, edges = [], [], []
+        for ep, o, (N, M) in zip(episodes, offsets, sizes):
+            x = ep["positions"][:R]
+            fixed = [np.broadcast_to(ep["routers"], (R, M, 2)), np.broadcast_to(ep["targets"], (R, N, 2))]
+            pos.append(np.concatenate([x, *fixed], axis=1))
+            types.append(node_types(N, M, ep["robot_reached"][:R], ep["target_reached"][:R]))
+            live = ep["live_rounds"]
+            e, k = round_edges(N, M, ep["router_edges"], ep["robot_router"][:live], ep["target_router"],
+                               ep["robot_target"][:live])
+            edges.append(e + o + k * V)
+        self.pos = torch.from_numpy(np.concatenate(pos, axis=1).astype(np.float32))
+        self.types = torch.from_numpy(np.concatenate(types, axis=1))
+        self.edges = torch.from_numpy(np.concatenate(edges, axis=1))
+        self.labels = torch.from_numpy(np.concatenate([ep["labels"][:R] for ep in episodes], axis=1))
+        ends = np.concatenate([np.full(N, ep["live_rounds"]) for ep, (N, _) in zip(episodes, sizes)])
+        self.live = torch.from_numpy(np.arange(R)[:, None] < ends)
 
 
 def dataset_attrs(config) -> dict:

@@ -6,20 +6,15 @@ import numpy as np
 import torch
 
 from stages.learn.dataset import Batch
-from stages.nn.model import NavGNN
+from stages.nn.model import NavGNN, RoundGraphs
 
 
 def batch_loss(model: NavGNN, batch: Batch, scale: float) -> torch.Tensor:
     """Eq. (3), averaged over the live (robot, round) pairs of a recurrent unroll."""
-    h = model.initial_state(batch.n_nodes)
-    total, count = 0.0, 0
-    for k in range(len(batch.pos)):
-        h, out = model.step(h, batch.pos[k], batch.types[k], batch.is_robot, batch.edges[k], scale,
-                            model.warmup_passes if k == 0 else None)
-        err = ((out[batch.robot_rows] - batch.labels[k]) ** 2).sum(dim=1)
-        total = total + err[batch.live[k]].sum()
-        count += int(batch.live[k].sum())
-    return total / max(count, 1)
+    g = RoundGraphs.build(batch.pos, batch.types, batch.is_robot, batch.edges, scale)
+    _, out = model.unroll(model.initial_state(batch.n_nodes), g, model.warmup_passes)
+    err = ((out - batch.labels) ** 2).sum(dim=2)
+    return err[batch.live].sum() / max(int(batch.live.sum()), 1)
 
 
 def train_epochs(model, optimizer, data: list[dict], config, epochs: int, rng: np.random.Generator, progress=None,
@@ -35,6 +30,7 @@ def train_epochs(model, optimizer, data: list[dict], config, epochs: int, rng: n
     lc = config.learn
     losses = []
     model.train()
+    params, averaged = list(model.parameters()), list(ema.parameters()) if ema is not None else []
     for _ in range(epochs):
         order = rng.permutation(len(data))
         chunks = [order[i:i + lc.batch] for i in range(0, len(order), lc.batch)]
@@ -48,11 +44,11 @@ def train_epochs(model, optimizer, data: list[dict], config, epochs: int, rng: n
             optimizer.step()
             if ema is not None:
                 # Warm-up (as TensorFlow's num_updates): a short run's average must not stay at the random start.
-                t = float(optimizer.state[next(iter(model.parameters()))]["step"])
+                t = float(optimizer.state[params[0]]["step"])
                 d = min(lc.ema_decay, (1 + t) / (10 + t))
-                with torch.no_grad():
-                    for pe, pm in zip(ema.parameters(), model.parameters()):
-                        pe.mul_(d).add_(pm, alpha=1 - d)
+                with torch.no_grad():  # the per-parameter mul_ and add_, as one multi-tensor op each
+                    torch._foreach_mul_(averaged, d)
+                    torch._foreach_add_(averaged, params, alpha=1 - d)
             total += float(loss.detach()) * len(idx)
             count += len(idx)
         losses.append(total / max(count, 1))

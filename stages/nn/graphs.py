@@ -22,11 +22,12 @@ def comm_edges(plan: MapPlan, points: np.ndarray, comm_range: float, others: np.
 
 
 def node_types(n_robots: int, n_routers: int, robot_reached: np.ndarray, target_reached: np.ndarray) -> np.ndarray:
-    """One-hot-with-sign types T (section VI). Shapes: -> (2N + M, 3), order robots, routers, targets."""
-    t = np.zeros((2 * n_robots + n_routers, 3), np.float32)
-    t[:n_robots, 0] = np.where(robot_reached, 1.0, -1.0)
-    t[n_robots:n_robots + n_routers, 1] = 1.0
-    t[n_robots + n_routers:, 2] = np.where(target_reached, 1.0, -1.0)
+    """One-hot-with-sign types T (section VI). Shapes: (..., N), (..., N) -> (..., 2N + M, 3), order robots, routers, targets
+    (leading axes: rounds of an episode, say)."""
+    t = np.zeros(robot_reached.shape[:-1] + (2 * n_robots + n_routers, 3), np.float32)
+    t[..., :n_robots, 0] = np.where(robot_reached, 1.0, -1.0)
+    t[..., n_robots:n_robots + n_routers, 1] = 1.0
+    t[..., n_robots + n_routers:, 2] = np.where(target_reached, 1.0, -1.0)
     return t
 
 
@@ -42,19 +43,33 @@ def edges_of(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_rout
 
     ``robot_target`` (N, N) adds target -> robot edges: targets the robot senses itself.
     """
-    N, M = n_robots, n_routers
+    return round_edges(n_robots, n_routers, router_edges, robot_router[None], target_router,
+                       None if robot_target is None else robot_target[None])[0]
+
+
+def round_edges(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_router: np.ndarray, target_router: np.ndarray,
+                robot_target: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``edges_of`` for R rounds of one environment at once (a training unroll builds them for every step).
+
+    Shapes: robot_router (R, N, M), target_router (N, M), robot_target (R, N, N) or None ->
+    edges (2, E) local node indices and rounds (E,), the edges of a round in the order of
+    ``edges_of`` but those of different rounds interleaved (a stable sort by round would give R ``edges_of``).
+    """
+    N, M, R = n_robots, n_routers, len(robot_router)
     rr = router_edges.T + N
-    ri, ra = np.nonzero(robot_router)
+    kr, ri, ra = np.nonzero(robot_router)
     ti, ta = np.nonzero(target_router)
     a = ra + N
     t = ti + N + M
     selves = np.arange(2 * N + M)
-    src = [rr[0], rr[1], ri, a, t, ta + N, selves]
-    dst = [rr[1], rr[0], a, ri, ta + N, t, selves]
+    fixed = len(selves) + 2 * (rr.shape[1] + len(t))  # edges every round has: router <-> router, target <-> router, selves
+    # Blocks in the order of one round's edge list, each block round by round.
+    src = [np.tile(np.concatenate([rr[0], rr[1]]), R), ri, a, np.tile(np.concatenate([t, ta + N, selves]), R)]
+    dst = [np.tile(np.concatenate([rr[1], rr[0]]), R), a, ri, np.tile(np.concatenate([ta + N, t, selves]), R)]
+    rounds = [np.repeat(np.arange(R), 2 * rr.shape[1]), kr, kr, np.repeat(np.arange(R), fixed - 2 * rr.shape[1])]
     if robot_target is not None:
-        si, sj = np.nonzero(robot_target)
+        ks, si, sj = np.nonzero(robot_target)
         src.append(sj + N + M)
         dst.append(si)
-    return np.stack([np.concatenate(src), np.concatenate(dst)]).astype(np.int64)
-
-
+        rounds.append(ks)
+    return np.stack([np.concatenate(src), np.concatenate(dst)]).astype(np.int64, copy=False), np.concatenate(rounds)

@@ -54,8 +54,11 @@ Shapes: batched graphs concatenate the nodes of many environments; edge_index
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -69,8 +72,126 @@ def mlp(sizes: list[int], out_act: nn.Module | None) -> nn.Sequential:
     return nn.Sequential(*mods)
 
 
+@dataclass
+class RoundGraphs:
+    """The weight-independent tensors of R communication rounds over the same V nodes (a training
+    batch's unroll; R = 1 at inference), built once so that the recurrent loop runs only what
+    depends on the hidden states.
+
+    A node's kind is robot (0) or router / target (1); row 2 v + kind of a (2V, H) tensor holds
+    node v's part for that kind, so one gather or scatter serves N_a and N_r. Each round's edges
+    are sorted by sender kind, robots first, so that a block after the first Linear runs on one slice.
+
+    Shapes: per round k (lists of R): gather[k] (E_k,) rows 2 s + kind(s), scatter[k] (E_k,) rows
+    2 d + kind(s), dst[k] (E_k,) for edges s -> d; n_robot_src[k] robot senders; edge_x[k] (E_k, 12)
+    the edge inputs [(x(s) - x(d)) / scale, T(s), 1] in the 6 columns of the sender's kind, zero in
+    the other 6 (one product applies either block's weights and bias). counts (R, V, 2) incoming edges per sender kind.
+    The head, all rounds at once on the states stacked to (R V, H): robot_rows (R Vr,) the robots'
+    rows; the edges into robots: head_src (P,) rows of R V, head_dst (P,) rows of R Vr (robots),
+    head_rel (P, 2) x(s) - x(d), head_x (P, 5) as edge_x.
+    """
+
+    n_nodes: int
+    n_rounds: int
+    gather: list[torch.Tensor]
+    scatter: list[torch.Tensor]
+    dst: list[torch.Tensor]
+    n_robot_src: list[int]
+    edge_x: list[torch.Tensor]
+    counts: torch.Tensor
+    robot_rows: torch.Tensor
+    head_src: torch.Tensor
+    head_dst: torch.Tensor
+    head_rel: torch.Tensor
+    head_x: torch.Tensor
+
+    @classmethod
+    def build(cls, pos, types, is_robot, edges, scale: float) -> RoundGraphs:
+        """Shapes: pos (R, V, 2), types (R, V, 3), is_robot (V,), edges (2, E) rows r V + v (node v of round r);
+        numpy arrays or CPU tensors. The index arithmetic on a batch's ~20k edges runs in numpy, on
+        feature-major (F, E) arrays: numpy (and torch's index_select) are ~10x slower on rows of 2 to 12 numbers."""
+        pos, types, is_robot, edges = (np.asarray(a) for a in (pos, types, is_robot, edges))
+        R, V = pos.shape[:2]
+        robot = np.tile(is_robot, R)
+        src, dst = np.ascontiguousarray(edges)
+        pos_t = np.ascontiguousarray(pos.reshape(R * V, 2).T)
+        rel = pos_t.take(src, axis=1) - pos_t.take(dst, axis=1)
+        x = np.concatenate([rel / scale, types.reshape(R * V, 3).T.take(src, axis=1), np.ones((1, len(src)), np.float32)])
+        kind = (~robot[src]).astype(np.int64)
+        key = dst // V * 2 + kind  # (round, sender kind)
+        order = np.argsort(key.astype(np.int16), kind="stable")  # a radix sort on 16 bits
+        s, d, kd = src[order] % V, dst[order] % V, kind[order]
+        per_kind = np.bincount(key, minlength=2 * R).reshape(R, 2)
+        sizes = per_kind.sum(axis=1).tolist()
+        by_kind = np.stack([kd == 0, kd == 1]).astype(np.float32)[:, None] * x.take(order, axis=1)[None]  # (2, 6, E)
+        into_robot = np.flatnonzero(robot[dst])
+        t = torch.from_numpy
+        return cls(
+            V, R, t(2 * s + kd).split(sizes), t(2 * d + kd).split(sizes), t(d).split(sizes), per_kind[:, 0].tolist(),
+            t(by_kind.reshape(12, -1)).T.split(sizes),
+            t(np.bincount(2 * dst + kind, minlength=2 * R * V).reshape(R, V, 2).astype(np.float32)),
+            t(np.flatnonzero(robot)), t(src[into_robot]), t((np.cumsum(robot) - 1)[dst[into_robot]]),
+            t(rel.take(into_robot, axis=1).T), t(x[:5].take(into_robot, axis=1).T))
+
+
+@dataclass
+class ConvInputs:
+    """What EntityConv's rounds share within one unroll: the graphs and the weights' state-independent parts.
+
+    Shapes: node_w (2H, H) the first Linear's h(s) columns of N_a then N_r; edge_w (12, H) its
+    (x(s) - x(d), T(s)) columns and bias, of N_a then N_r (rows of RoundGraphs.edge_x); per_edge the
+    (weight, bias) pairs of N_a and N_r of the Linears after the first that run on every edge; with
+    the "sum" aggregate after a hidden layer, last_w (H, 2H) the last Linears of N_a, N_r side by side
+    and bias[k] (V, H) their biases times the incoming edges per kind.
+    """
+
+    g: RoundGraphs
+    node_w: torch.Tensor
+    edge_w: torch.Tensor
+    per_edge: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]
+    last_w: torch.Tensor | None = None
+    bias: list[torch.Tensor] | None = None
+
+
+class SumMax(torch.autograd.Function):
+    """[sum; element-wise max] of the messages into each node, the "sum+max" aggregate.
+
+    The max is ``zeros.scatter_reduce(0, dst, msg, "amax", include_self=False)`` with torch's gradient
+    (split evenly between ties, and a max of exactly 0.0 counts the zero start as one more tie),
+    computed with row gathers instead of element-wise scatter / gather over an (E, H) index; with the
+    sum's gradient in the same backward. torch's backward of the max took a third of a sum+max
+    training step's backward.
+
+    Shapes: msg (E, H), dst (E,) -> (n_nodes, 2H).
+    """
+
+    @staticmethod
+    def forward(ctx, msg, dst, n_nodes: int):
+        total = torch.zeros(n_nodes, msg.shape[1], dtype=msg.dtype).index_add_(0, dst, msg)
+        # A node with edges has its self edge, so its row holds the max; one without (an episode past its
+        # end in a training batch) keeps the zero start, which nothing reads.
+        top = torch.zeros_like(total).scatter_reduce_(0, dst[:, None].expand_as(msg), msg, "amax", include_self=False)
+        ctx.save_for_backward(msg, dst, top)
+        return torch.cat([total, top], dim=1)
+
+    @staticmethod
+    def backward(ctx, grad):
+        msg, dst, top = ctx.saved_tensors
+        g_sum, g_max = grad.split(msg.shape[1], dim=1)
+        # 0 / 1 masks written as floats: comparisons into bool tensors take ~5x longer here.
+        is_max = torch.eq(msg, top.index_select(0, dst), out=torch.empty_like(msg))
+        ties = torch.eq(top, 0, out=torch.empty_like(top)).index_add_(0, dst, is_max)
+        return (g_max / ties).index_select(0, dst).mul_(is_max).add_(g_sum.index_select(0, dst)), None, None
+
+
 class EntityConv(nn.Module):
-    """One round of Eq. (2), laid out like PyG's MessagePassing: message / aggregate / update."""
+    """One round of Eq. (2), laid out like PyG's MessagePassing: message / aggregate / update.
+
+    The first Linear of N_a / N_r is split into its h(s) part, one matrix product per node, and its
+    (x(s) - x(d), T(s)) part and bias, a 12-column product per edge; with the "sum" aggregate the last
+    Linear runs after the sum. Both are Eq. 2 reordered: a round costs node-sized products where it
+    cost two edge-sized MLPs (7 edges per node here).
+    """
 
     def __init__(self, hidden: int, layers: int, aggregate: str = "sum"):
         super().__init__()
@@ -80,6 +201,8 @@ class EntityConv(nn.Module):
         self.router_block = mlp(sizes, None)  # N_r (routers and targets)
         self.combine = nn.Linear(2 * hidden, hidden) if aggregate == "sum+max" else None
         self.norm = nn.LayerNorm(hidden)
+        # A sum of messages is the last Linear of the sum of its inputs (plus bias times the count).
+        self.sum_first = aggregate == "sum" and layers > 1
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -87,28 +210,48 @@ class EntityConv(nn.Module):
             if isinstance(m, (nn.Linear, nn.LayerNorm)):
                 m.reset_parameters()
 
-    def message(self, h_src, rel, type_src, src_is_robot):
-        z = torch.cat([h_src, rel, type_src], dim=1)
-        out = torch.empty(len(z), self.hidden, dtype=z.dtype)
-        out[src_is_robot] = self.robot_block(z[src_is_robot])
-        out[~src_is_robot] = self.router_block(z[~src_is_robot])
-        return out
+    def prepare(self, g: RoundGraphs) -> ConvInputs:
+        """The weights laid out for ``propagate`` (plain tensors: a Module call costs as much as a small op)."""
+        H = self.hidden
+        fa, *rest_a = [m for m in self.robot_block if isinstance(m, nn.Linear)]
+        fr, *rest_r = [m for m in self.router_block if isinstance(m, nn.Linear)]
+        edge_w = torch.cat([fa.weight[:, H:].T, fa.bias[None], fr.weight[:, H:].T, fr.bias[None]])
+        per_edge = [(a.weight, a.bias, r.weight, r.bias) for a, r in zip(rest_a, rest_r)]
+        p = ConvInputs(g, torch.cat([fa.weight[:, :H], fr.weight[:, :H]]), edge_w, per_edge)
+        if self.sum_first:
+            wa, ba, wr, br = per_edge.pop()
+            p.last_w = torch.cat([wa, wr], dim=1)
+            p.bias = (g.counts @ torch.stack([ba, br])).unbind(0)
+        return p
 
-    def aggregate(self, msg, dst, n_nodes):
-        total = torch.zeros(n_nodes, self.hidden, dtype=msg.dtype).index_add_(0, dst, msg)
+    def message(self, h, p: ConvInputs, k: int):
+        """Round k's messages (E_k, H); with ``sum_first`` the activations before the last Linear."""
+        n = p.g.n_robot_src[k]
+        # In place on the gathered rows: every new (E_k, H) tensor of a 25-round unroll is written outside the cache.
+        z = F.linear(h, p.node_w).view(2 * len(h), self.hidden).index_select(0, p.g.gather[k]).addmm_(p.g.edge_x[k], p.edge_w)
+        for wa, ba, wr, br in p.per_edge:
+            za, zr = z.relu_().split([n, len(z) - n])  # one split: its backward is one cat, two slices' are two zero-fills
+            z = torch.cat([F.linear(za, wa, ba), F.linear(zr, wr, br)])
+        return z.relu_() if self.sum_first else z
+
+    def aggregate(self, msg, p: ConvInputs, k: int, n_nodes: int):
+        if self.sum_first:
+            per_kind = torch.zeros(2 * n_nodes, self.hidden, dtype=msg.dtype).index_add_(0, p.g.scatter[k], msg)
+            return torch.addmm(p.bias[k], per_kind.view(n_nodes, 2 * self.hidden), p.last_w.T)
         if self.combine is None:
-            return total
-        # Every node has its self edge, so no row of the max is left at the zero start.
-        top = torch.zeros_like(total).scatter_reduce(0, dst[:, None].expand(-1, self.hidden), msg, "amax", include_self=False)
-        return self.combine(torch.cat([total, top], dim=1))
+            return torch.zeros(n_nodes, self.hidden, dtype=msg.dtype).index_add_(0, p.g.dst[k], msg)
+        return F.linear(SumMax.apply(msg, p.g.dst[k], n_nodes), self.combine.weight, self.combine.bias)
 
     def update(self, agg):
-        return torch.relu(self.norm(agg))
+        return F.layer_norm(agg, (self.hidden,), self.norm.weight, self.norm.bias, self.norm.eps).relu_()
+
+    def propagate(self, h, p: ConvInputs, k: int):
+        """Round k of an unroll. Shapes: h (V, H) -> (V, H)."""
+        return self.update(self.aggregate(self.message(h, p, k), p, k, len(h)))
 
     def forward(self, h, pos, types, is_robot, edge_index, scale: float):
-        src, dst = edge_index
-        rel = (pos[src] - pos[dst]) / scale
-        return self.update(self.aggregate(self.message(h[src], rel, types[src], is_robot[src]), dst, len(h)))
+        """One round on one graph. Shapes: h (V, H), pos (V, 2), types (V, 3), is_robot (V,), edge_index (2, E)."""
+        return self.propagate(h, self.prepare(RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale)), 0)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(hidden={self.hidden}, layers={self.layers}, blocks=N_a, N_r, aggregate={self.aggr})"
@@ -123,21 +266,34 @@ class PointerHead(nn.Module):
         self.score = mlp([2 * hidden + 5] + [hidden] * (head_layers - 1) + [1], None)  # N_p
         self.free = mlp([hidden] + [hidden] * (head_layers - 1) + [3], None)  # N_u: free logit, free point
 
-    def forward(self, h, pos, types, is_robot, edge_index, scale: float):
-        """Shapes: h (V, H), pos (V, 2) -> (V, 2) label-space outputs (zero on non-robot rows)."""
-        src, dst = edge_index
-        keep = is_robot[dst]
-        src, dst = src[keep], dst[keep]
-        rel = pos[src] - pos[dst]
-        logit = self.score(torch.cat([h[dst], h[src], rel / scale, types[src]], dim=1))[:, 0]
-        free = self.free(h)
+    def point(self, h, g: RoundGraphs):
+        """Shapes: h (R V, H) the states of g's rounds stacked -> (R Vr, 2) the robots' label-space outputs."""
+        dst, rel, H = g.head_dst, g.head_rel, self.hidden
+        robots = h.index_select(0, g.robot_rows)
+        # N_p's first Linear on [h(x), h(s), x(s) - x, T(s)] split like EntityConv's: its h parts once per node.
+        w, b = self.score[0].weight, self.score[0].bias
+        z = torch.addmm(b, g.head_x, w[:, 2 * H:].T).add_(F.linear(robots, w[:, :H]).index_select(0, dst))
+        logit = self.score[1:](z.add_(F.linear(h, w[:, H:2 * H]).index_select(0, g.head_src)))[:, 0]
+        return self.pool(logit, self.free(robots), dst, rel)
+
+    def pool(self, logit, free, dst, rel):
+        """The soft choice: softmax over each robot's senders and free point, of their displacements.
+
+        Shapes: logit (P,) and rel (P, 2) x(s) - x of the edges into robots, dst (P,) their rows of
+        free (Vr, 3) [free logit, free point] -> (Vr, 2) label-space outputs.
+        """
         free_logit, free_point = free[:, 0], free[:, 1:] * self.reach
         m = free_logit.detach().clone().scatter_reduce(0, dst, logit.detach(), "amax", include_self=True)
         w = torch.exp(logit - m[dst])
         w0 = torch.exp(free_logit - m)
         den = w0.index_add(0, dst, w)
         disp = (w0[:, None] * free_point).index_add(0, dst, w[:, None] * rel) / den[:, None]
-        return torch.where(is_robot[:, None], displacement_to_label(disp, self.reach), torch.zeros_like(disp))
+        return displacement_to_label(disp, self.reach)
+
+    def forward(self, h, pos, types, is_robot, edge_index, scale: float):
+        """Shapes: h (V, H), pos (V, 2) -> (V, 2) label-space outputs (zero on non-robot rows)."""
+        g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale)
+        return torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, self.point(h, g))
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(hidden={self.hidden}, reach={self.reach:g})"
@@ -162,14 +318,27 @@ class NavGNN(nn.Module):
     def initial_state(self, n_nodes: int) -> torch.Tensor:
         return torch.zeros(n_nodes, self.hidden)
 
-    def step(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None):
-        """One communication round: new hidden states and every node's N_u output (use robots' rows)."""
-        for _ in range(self.passes if passes is None else passes):
-            h = self.conv(h, pos, types, is_robot, edge_index, scale)
-        if self.head_kind == "pointer":
-            return h, self.head(h, pos, types, is_robot, edge_index, scale)
-        return h, self.head(h)
+    def unroll(self, h, g: RoundGraphs, first_passes: int | None = None):
+        """g's rounds from states h (``first_passes`` exchanges in the first, if given): the last states and the robots' outputs.
 
+        Shapes: h (V, H) -> (V, H), (R, Vr, 2).
+        """
+        p = self.conv.prepare(g)
+        states = []
+        for k in range(g.n_rounds):
+            for _ in range(self.passes if k > 0 or first_passes is None else first_passes):
+                h = self.conv.propagate(h, p, k)
+            states.append(h)
+        # No round's state depends on the head: one head pass over all rounds, not one per round.
+        h_all = torch.cat(states)
+        out = self.head.point(h_all, g) if self.head_kind == "pointer" else self.head(h_all.index_select(0, g.robot_rows))
+        return h, out.view(g.n_rounds, -1, 2)
+
+    def step(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None):
+        """One communication round: new hidden states and every node's N_u output (zero on non-robot rows)."""
+        g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale)
+        h, out = self.unroll(h, g, passes)
+        return h, torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, out[0])
 
 
 def waypoint_label(waypoints: np.ndarray, x: np.ndarray, reach: float) -> np.ndarray:
