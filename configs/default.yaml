@@ -1,4 +1,4 @@
-# Small default: `make -j2 all` runs the whole pipeline (maps to report, a one-minute GNN training) in about 2.5 minutes on 2 cores.
+# Small default: `make -j2 all` runs the whole pipeline (maps to report, a one-minute GNN training) in under 2 minutes on 2 cores.
 seed: 0
 robot:
   radius: 10.0
