@@ -20,6 +20,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from stages.errors import GnnnavError
 from stages.evaluate.metrics import path_lengths, summarize
 from stages.sim import rollout as ro
 
@@ -92,8 +93,6 @@ def evaluate_at(config, comm_range: float, maps, graphs, policies: dict, robots:
 def merged_summary(shards: list, parts: list[dict]) -> dict:
     """The metrics.json header of the merge of evaluation shards (``parts``: their metrics.json), which
     must be shards of one evaluation."""
-    from stages.errors import GnnnavError
-
     keep = ("horizon", "seed", "robots", "comm_range", "inputs")
     for d, p in zip(shards[1:], parts[1:]):
         if any(p.get(k) != parts[0].get(k) for k in keep):

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from stages.errors import GnnnavError
-from stages.nn.graphs import comm_edges, node_types, reach_flags, round_edges
+from stages.nn.graphs import comm_edges, node_types, reach_flags, robot_edges, round_edges
 from stages.nn.model import waypoint_label
 from stages.scenes.plan import MapPlan
 
@@ -36,8 +36,8 @@ def dataset_episode(ep, plan: MapPlan, graph, config, dagger_round: int) -> dict
     steps = np.minimum(np.arange(R) * H0, T)
     x = ep.positions[steps]
     w = ep.expert_waypoints[np.minimum(steps, T - 1)]
-    rr = np.stack([comm_edges(plan, xk, config.scenario.comm_range) for xk in x])
-    rt = np.stack([comm_edges(plan, xk, config.learn.sense_range, ep.targets) for xk in x])
+    rr, rt = (np.stack(e) for e in zip(*(robot_edges(plan, xk, config.scenario.comm_range, config.learn.sense_range, ep.targets)
+                                          for xk in x)))
     flags = [reach_flags(xk, ep.targets, tol) for xk in x]
     return {
         "id": f"r{dagger_round:03d}-{ep.episode_id}", "map_id": ep.map_id, "dagger_round": dagger_round, "source": ep.episode_id,

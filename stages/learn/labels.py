@@ -13,8 +13,9 @@ from collections import Counter
 
 import numpy as np
 
-from stages.nn.graphs import comm_edges
-from stages.scenes.plan import MapPlan
+from stages.errors import GnnnavError
+from stages.nn.graphs import comm_edges, robot_edges
+from stages.scenes.plan import MapPlan, plan_map
 
 KINDS = ("router with an edge", "router without an edge", "target sensed", "target seen beyond the sensing range",
          "target not seen", "polyline interior point", "own position", "other")
@@ -32,8 +33,7 @@ def label_kinds(ep, plan: MapPlan, config, tol: float = 1e-6) -> Counter:
         x, w = ep.positions[k], ep.expert_waypoints[k]
         d_t = np.linalg.norm(x[:, None] - ep.targets[None], axis=-1)
         travelling = d_t.min(axis=1) >= config.reach_tolerance
-        rr = comm_edges(plan, x, config.scenario.comm_range)
-        sensed = comm_edges(plan, x, config.learn.sense_range, ep.targets)
+        rr, sensed = robot_edges(plan, x, config.scenario.comm_range, config.learn.sense_range, ep.targets)
         seen = comm_edges(plan, x, np.inf, ep.targets)
         for i in np.flatnonzero(travelling):
             node = np.flatnonzero(np.linalg.norm(plan.nodes - w[i], axis=1) <= tol)
@@ -55,9 +55,6 @@ def label_kinds(ep, plan: MapPlan, config, tol: float = 1e-6) -> Counter:
 
 def rollout_label_kinds(episodes, maps: dict, graphs: dict, config) -> dict[str, int]:
     """``label_kinds`` summed over expert rollouts (``maps``, ``graphs``: by map id), in the order of ``KINDS``."""
-    from stages.errors import GnnnavError
-    from stages.scenes.plan import plan_map
-
     plans, total = {}, Counter()
     for e in episodes:
         if e.expert_waypoints is None:

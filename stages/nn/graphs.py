@@ -18,11 +18,27 @@ def comm_edges(plan: MapPlan, points: np.ndarray, comm_range: float, others: np.
     A point that stands outside the visibility space (a robot pressed into a convex corner, see
     ``into_space``) is judged from just inside it, so it keeps the edges it physically has.
     """
-    others = plan.nodes[: plan.n_routers] if others is None else np.ascontiguousarray(others, np.float64)
+    others = plan.nodes[: plan.n_routers] if others is None else others
+    return _visible(plan, points, _seen_from(plan, points), others, comm_range)
+
+
+def robot_edges(plan: MapPlan, x: np.ndarray, comm_range: float, sense_range: float, targets: np.ndarray):
+    """One round's robot-router (N, M) and robot-target (N, N) edges (``comm_edges`` of both, sharing
+    where each robot is judged from)."""
+    seen_from = _seen_from(plan, x)
+    return (_visible(plan, x, seen_from, plan.nodes[: plan.n_routers], comm_range),
+            _visible(plan, x, seen_from, targets, sense_range))
+
+
+def _seen_from(plan: MapPlan, points: np.ndarray) -> np.ndarray:
+    return into_space(np.ascontiguousarray(points, np.float64), plan.edges, depth=plan.radius)
+
+
+def _visible(plan: MapPlan, points, seen_from, others, comm_range: float) -> np.ndarray:
+    others = np.ascontiguousarray(others, np.float64)
     if comm_range <= 0:
         return np.zeros((len(points), len(others)), bool)
     near = np.linalg.norm(points[:, None] - others[None], axis=-1) <= comm_range
-    seen_from = into_space(np.ascontiguousarray(points, np.float64), plan.edges, depth=plan.radius)
     return visibility_where(seen_from, others, near, plan.edges)
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from stages.geometry.points import clip_norm
-from stages.nn.graphs import comm_edges, edges_of, node_types, reach_flags
+from stages.nn.graphs import comm_edges, edges_of, node_types, reach_flags, robot_edges
 from stages.nn.model import NavGNN, label_to_displacement
 from stages.scenes.plan import MapPlan
 
@@ -49,8 +49,7 @@ class GNNController:
         N = x.shape[1]
         for b, (p, g) in enumerate(zip(self.plans, self.graphs)):
             M = p.n_routers
-            rr = comm_edges(p, x[b], self.config.scenario.comm_range)
-            rt = comm_edges(p, x[b], self.sense_range, self.targets[b])
+            rr, rt = robot_edges(p, x[b], self.config.scenario.comm_range, self.sense_range, self.targets[b])
             rf, tf = reach_flags(x[b], self.targets[b], self.tol)
             pos.append(np.concatenate([x[b], p.nodes[:M], self.targets[b]]).astype(np.float32))
             types.append(node_types(N, M, rf, tf))
