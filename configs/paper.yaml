@@ -26,12 +26,15 @@ learn:
   robots: 5              # trained on 5 robots (Tables III-V)
   hidden: 64
   aggregate: sum+max     # Eq. 2's sum plus the messages' element-wise max (stages/nn/model.py)
+  sense_range: 700.0     # robots hear the targets they see within d_l (README, The learner)
+  relays: true           # router edges' polyline vertices are routers too: every expert waypoint is a sender
+  loss: ce               # which sender is the waypoint, cross-entropy; the robot drives to the argmax
   pretrain_envs: 1500    # D; the paper's 500 (more expert data beat DAgger rounds here: README, The learner)
   dagger_envs: 10        # D'
-  rounds: 100            # I
+  rounds: 0              # I; DAgger rounds did not raise validation SR here (README, The learner)
   gamma: 0.94
   epochs: 5              # E
-  pretrain_epochs: 80    # round 0: the expert data alone, trained to convergence (the paper uses E)
+  pretrain_epochs: 60    # round 0: the expert data alone, trained to convergence (the paper uses E)
   lr: 0.001
   batch: 2
   ema_decay: 0.999      # rollouts, validation and best.pt use the weights' moving average

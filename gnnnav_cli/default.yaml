@@ -14,7 +14,7 @@ maps:
   height: 700.0
   max_robots: 15
   sets:
-    train: {kind: grid, count: 12, seed: 1}
+    train: {kind: grid, count: 40, seed: 1}
     test: {kind: grid, count: 6, seed: 2}
     irregular: {kind: irregular, count: 6, seed: 3}
 rollout:                 # defaults of `gnnnav expert rollout` and `gnnnav rollout`
@@ -24,13 +24,17 @@ rollout:                 # defaults of `gnnnav expert rollout` and `gnnnav rollo
 learn:
   robots: 5
   hidden: 64
-  pretrain_envs: 96      # D
+  aggregate: sum+max     # Eq. 2's sum plus the messages' element-wise max
+  sense_range: 700.0     # robots hear the targets they see within d_l
+  relays: true           # the router edges' polyline vertices are routers too
+  loss: ce               # which sender is the waypoint (cross-entropy); the robot drives to the argmax
+  pretrain_envs: 200     # D
   dagger_envs: 8         # D'
-  rounds: 3              # I
+  rounds: 1              # I
   epochs: 5              # E
-  pretrain_epochs: 40    # the loss falls from ~1.0 to ~0.13 in under a minute
+  pretrain_epochs: 30    # about 70 s on one core; SR 0.88 on 300 episodes of the test maps (README, The learner)
   batch: 8               # 2.2x the samples/s of batch 2 on one core
-  ema_decay: 0.0        # a one-minute run is too short for a weight average to help (RR 0.51 with 0.999, 0.60 without)
+  ema_decay: 0.0         # a short run: the weights themselves
   val_episodes: 100      # GNN alone on unseen instances after every round (train_log.jsonl, best.pt; SE of SR <= 0.05)
 evaluate:
   robots: [5]

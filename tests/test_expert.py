@@ -170,3 +170,33 @@ def test_grid_segment_test_matches_linear_scan(scene):
     gr = plan.grid
     for a in seg:
         assert segment_free(*a, plan.edges) == segment_free_grid(*a, plan.edges, gr.meta, gr.start, gr.items)
+
+
+def test_memoryless_label_does_not_depend_on_the_history(scene):
+    """An expert that rode along two different histories (its own rollout, and the same paths with
+    the robots swapped round) and then ``forget``s gives, at one state, the label of a fresh expert."""
+    from stages.config import Config
+
+    cfg, m, g = scene
+    cfg = Config()  # the shipped capt defaults: switch_margin, via_hold and hand-offs all on
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
+    p = CaptParams.from_config(cfg)
+    remembered = 0
+    for seed in range(6):
+        ep = RO.run(cfg, [m], {m.map_id: g}, 5, [seed], 3, 120, ExpertPolicy())[0]
+        path = ep.positions
+        at = path[len(path) // 2]
+        labels, stateful = [], []
+        for history in (path[: len(path) // 2], np.roll(path[: len(path) // 2], 1, axis=1)):
+            ex = ExpertBatch([plan], ep.targets[None], p)
+            for x in history:
+                ex.controls(x[None])
+            keep = ExpertBatch([plan], ep.targets[None], p)
+            keep.__dict__.update({k: np.copy(v) if isinstance(v, np.ndarray) else v for k, v in ex.__dict__.items()})
+            stateful.append(keep.controls(at[None])[0][0])
+            ex.forget()
+            labels.append(ex.controls(at[None])[0][0])
+        fresh = ExpertBatch([plan], ep.targets[None], p).controls(at[None])[0][0]
+        assert np.array_equal(labels[0], fresh) and np.array_equal(labels[1], fresh)
+        remembered += not np.array_equal(stateful[0], stateful[1])
+    assert remembered > 0  # without forget, the history shows in some label: the test can fail

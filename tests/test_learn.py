@@ -242,6 +242,12 @@ def test_policy_is_the_moving_average_and_old_checkpoints_resume(small, tmp_path
         dagger(c2, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
     dagger(c, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
     assert [r["round"] for r in read_log(tmp_path / "train_log.jsonl")] == [0, 1]
+    # The schedule of the rounds still to come may change: here to the learner driving alone.
+    c3 = copy.deepcopy(c)
+    c3.learn.dagger_envs, c3.learn.gamma, c3.learn.dagger_policy = 3, 0.0, "learner"
+    dagger(c3, ms, gs, plans, tmp_path, 2, quiet, lambda s: None)
+    log = read_log(tmp_path / "train_log.jsonl")
+    assert [r["round"] for r in log] == [0, 1, 2] and log[2]["beta"] == 0.0 and log[2]["new_episodes"] == 3
 
 
 def test_cli_inspect_summarizes_a_checkpoint(small, tmp_path, invoke):
@@ -275,3 +281,100 @@ def test_label_kinds_sort_the_expert_waypoints_by_what_the_robot_can_name():
                  expert_waypoints=w[None])
     kinds = label_kinds(ep, plan, c)
     assert kinds == {"target seen beyond the sensing range": 1, "router with an edge": 1}  # the third robot is not travelling
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["grid", "irregular"])
+def test_every_expert_label_is_nameable_with_relays_and_targets_heard_within_d_l(kind):
+    """With ``learn.relays`` and ``sense_range`` = d_l every waypoint of the expert on random instances is
+    a sender the robot has an edge to; without relays the polyline vertices are not."""
+    from stages.learn.labels import KINDS, rollout_label_kinds
+
+    c = Config()
+    c.learn.relays, c.learn.sense_range = True, c.scenario.comm_range
+    ms = M.generate(c, kind, 4, 11)
+    gs = {m.map_id: R.build(m, c) for m in ms}
+    eps = RO.run(c, ms, gs, 6, list(range(12)), 5, 300, ExpertPolicy())
+    kinds = rollout_label_kinds(eps, {m.map_id: m for m in ms}, gs, c)
+    assert sum(kinds.values()) > 200
+    assert {k for k, n in kinds.items() if n} <= {KINDS[0], KINDS[2]}  # routers with an edge, sensed targets
+    c.learn.relays = False
+    assert rollout_label_kinds(eps, {m.map_id: m for m in ms}, gs, c)[KINDS[5]] > 0  # polyline interior points
+
+
+def test_relays_give_the_gnn_every_polyline_vertex_as_a_router(small):
+    """Router edges that bend round obstacles: with relays each polyline is a chain of straight links."""
+    from stages.nn.graphs import gnn_routers
+
+    c, ms, gs, plans = small
+    g, plan = max(((gs[m.map_id], plans[m.map_id]) for m in ms), key=lambda gp: sum(len(p) for p in gp[0].edge_paths))
+    routers, edges = gnn_routers(plan, g, relays=False)
+    assert routers is g.router_positions and edges is g.router_edges
+    routers, edges = gnn_routers(plan, g, relays=True)
+    inner = sum(len(p) - 2 for p in g.edge_paths)
+    assert inner > 0 and len(routers) == len(g.router_positions) + inner and len(edges) == len(g.router_edges) + inner
+    assert np.array_equal(routers[: len(g.router_positions)], g.router_positions)
+    for a, b in edges:  # each chain link is a straight drivable segment of some polyline
+        assert any(np.allclose(routers[[a, b]], p[k:k + 2]) or np.allclose(routers[[b, a]], p[k:k + 2])
+                   for p in g.edge_paths for k in range(len(p) - 1))
+
+
+def test_sender_loss_is_a_classification_over_senders_and_the_free_point():
+    """Two robots; robot 0 hears senders at (+100, 0) and (0, +30), robot 1 one at (0, -100). Robot 0's
+    label is its first sender (clipped to the reach), robot 1's a point no sender names."""
+    from stages.learn.train import sender_loss
+    from stages.nn.model import PointerHead, waypoint_label
+
+    reach = 60.0
+    dst = torch.tensor([0, 0, 1])
+    rel = torch.tensor([[100.0, 0.0], [0.0, 30.0], [0.0, -100.0]])
+    labels = torch.from_numpy(waypoint_label(np.array([[100.0, 0.0], [20.0, 20.0]]), np.zeros((2, 2)), reach))
+    free = torch.tensor([[0.0, 0.3, 0.3], [0.0, 0.0, 0.0]], requires_grad=True)
+    logit = torch.tensor([0.0, 0.0, 0.0], requires_grad=True)
+    loss = sender_loss(logit, free, dst, rel, labels, reach)
+    value = loss.detach()
+    assert float(value[0]) == pytest.approx(np.log(3.0))  # three equal scores, one of them right
+    free_err = float(((torch.from_numpy(waypoint_label(np.array([[0.0, 0.0]]), np.zeros((1, 2)), reach)) - labels[1]) ** 2).sum())
+    assert float(value[1]) == pytest.approx(np.log(2.0) + free_err, rel=1e-5)  # the free point is right, and regressed
+    loss.sum().backward()
+    assert logit.grad[0] < 0 < logit.grad[1] and logit.grad[2] > 0 and free.grad[1, 0] < 0
+    assert free.grad[0, 1:].abs().sum() == 0  # a robot whose label is named does not train its free point
+    head = PointerHead(8, 2, reach, choice="hard")
+    out = head.pick(torch.tensor([2.0, 1.0, -1.0]), free.detach(), dst, rel)
+    assert torch.allclose(out, torch.stack([labels[0], torch.zeros(2)]), atol=1e-6)  # robot 1: its free point (0, 0)
+
+
+def test_ce_loss_trains_and_drives_by_the_argmax(small, tmp_path):
+    c, ms, gs, plans = small
+    c = copy.deepcopy(c)
+    c.learn.loss, c.learn.hidden, c.learn.batch = "ce", 16, 1
+    eps = RO.run(c, ms, gs, 3, [0, 1, 2, 3], 0, c.scenario.horizon_train, ExpertPolicy())
+    data = [dataset_episode(e, plans[e.map_id], gs[e.map_id], c, 0) for e in eps]
+    from stages.learn.train import train
+
+    model, opt, losses = train(c, data, 20)
+    assert losses[-1] < 0.8 * losses[0]
+    assert model.head.choice == "hard"
+    save_checkpoint(tmp_path / "ce.pt", model, opt, c, 0, 1.0)
+    assert model_from_checkpoint(load_checkpoint(tmp_path / "ce.pt")).head.choice == "hard"
+    mlp = copy.deepcopy(c)
+    mlp.learn.head = "mlp"
+    with pytest.raises(GnnnavError, match="learn.loss: ce"):
+        new_model(mlp)
+
+
+def test_learner_policy_drives_like_the_gnn_and_labels_like_a_fresh_expert(small):
+    from stages.policies.expert import CaptParams, ExpertBatch
+    from stages.policies.gnn import GNNPolicy
+    from stages.policies.learner import LearnerPolicy
+
+    c, ms, gs, plans = small
+    model = new_model(c)
+    alone = RO.run(c, ms, gs, 3, [0, 1], 4, 60, GNNPolicy(model))
+    driven = RO.run(c, ms, gs, 3, [0, 1], 4, 60, LearnerPolicy(GNNPolicy(model)))
+    for a, d in zip(alone, driven):
+        assert np.array_equal(a.positions, d.positions) and d.policy == "learner"
+        for k in (0, 17, len(d.controls) - 1):
+            fresh = ExpertBatch([plans[d.map_id]], d.targets[None], CaptParams.from_config(c))
+            fresh.controls(d.positions[k][None])
+            assert np.array_equal(d.expert_waypoints[k], fresh.expert_waypoints[0])

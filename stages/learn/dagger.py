@@ -2,7 +2,9 @@
 
 Round 0 rolls out the pure expert (beta = 1) on D environments; round r > 0 rolls out
 M((1 - beta) u_gnn + beta u_expert) on D' new environments with beta = gamma^r, the
-expert labelling every visited state; after each round the GNN trains on the aggregate.
+expert labelling every visited state (``learn.dagger_policy: blend``), or lets the GNN
+alone drive a share 1 - beta of them, a memoryless expert labelling (``learner``,
+``stages.policies.learner``); after each round the GNN trains on the aggregate.
 The run folder is the unit of resumption: a checkpoint (weights, optimizer, round,
 config) is written after every round, with the dataset, the log and the loss curve
 beside it; a stopped run resumes from it.
@@ -29,8 +31,12 @@ from stages.learn.train import new_model, train_epochs
 from stages.learn.validate import better, validate
 from stages.policies.expert import ExpertPolicy
 from stages.policies.gnn import GNNPolicy
+from stages.policies.learner import LearnerPolicy
 from stages.policies.mixed import MixedPolicy
 from stages.sim import rollout as ro
+
+
+FUTURE_ONLY = ("threads", "val_episodes", "rounds", "epochs", "dagger_envs", "gamma", "dagger_policy", "dagger_lr")  # may change on resume
 
 
 def betas(gamma: float, rounds: int) -> list[float]:
@@ -48,11 +54,20 @@ def round_episodes(config, r: int) -> list[int]:
 
 
 def collect_round(config, maps, graphs, plans: dict, model, r: int, beta: float, progress):
-    """Round r's rollouts (the expert for r = 0, else the mixed policy at ``beta``) as dataset episodes."""
+    """Round r's rollouts as dataset episodes: the expert for r = 0; after that, with ``learn.dagger_policy``
+    ``blend`` the mixed policy at ``beta``, with ``learner`` each episode driven by the expert with
+    probability ``beta`` (a seeded draw) and otherwise by the GNN alone, labelled by a memoryless expert."""
     lc = config.learn
-    policy = ExpertPolicy() if r == 0 else MixedPolicy(GNNPolicy(model), beta)
-    eps = ro.run(config, maps, graphs, lc.robots, round_episodes(config, r), lc.seed + 1000 * r,
-                 config.scenario.horizon_train, policy, progress)
+    episodes, seed, H = round_episodes(config, r), lc.seed + 1000 * r, config.scenario.horizon_train
+    if r == 0:
+        parts = [(ExpertPolicy(), episodes)]
+    elif lc.dagger_policy == "blend":
+        parts = [(MixedPolicy(GNNPolicy(model), beta), episodes)]
+    else:
+        by_expert = np.random.default_rng([lc.seed, r, 1]).random(len(episodes)) < beta
+        parts = [(ExpertPolicy(), [e for e, x in zip(episodes, by_expert) if x]),
+                 (LearnerPolicy(GNNPolicy(model)), [e for e, x in zip(episodes, by_expert) if not x])]
+    eps = [e for policy, part in parts if part for e in ro.run(config, maps, graphs, lc.robots, part, seed, H, policy, progress)]
     return [dataset_episode(e, plans[e.map_id], graphs[e.map_id], config, r) for e in eps], eps
 
 
@@ -92,13 +107,16 @@ class _Run:
         """Load the checkpoint and the dataset up to its round (rebuilt if missing); the next round."""
         lc, ckpt, data_path, say = self.config.learn, self.ckpt, self.data_path, self.say
         ck = load_checkpoint(ckpt)
-        # Threads change speed and validation only reports: neither changes the weights.
+        # Threads change speed and validation only reports; the DAgger schedule shapes the rounds still to come,
+        # so a run may go on with more rounds or another schedule (the log keeps each round's beta and data).
         # A key the checkpoint predates means what the code meant before it (load_checkpoint fills it), or,
         # for a training-only key such as ema_decay, takes the current value from here on.
         old_lc = ck["config"]["learn"]
-        same = lambda d: {k: v for k, v in d.items() if k not in ("threads", "val_episodes") and k in old_lc}
-        if same(old_lc) != same(asdict(lc)):
-            raise GnnnavError(f"{ckpt}: trained with other learn settings; use another --out or delete {self.out_dir}")
+        same = lambda d: {k: v for k, v in d.items() if k not in FUTURE_ONLY and k in old_lc}
+        changed = sorted(k for k, v in same(old_lc).items() if v != asdict(lc).get(k))
+        if changed:
+            raise GnnnavError(f"{ckpt}: trained with other learn settings (learn.{changed[0]}: {old_lc[changed[0]]!r} there, "
+                              f"{getattr(lc, changed[0])!r} here); use another --out or delete {self.out_dir}")
         if self.maps_sha and ck.get("maps_sha256") not in (None, self.maps_sha):
             raise GnnnavError(f"{ckpt}: trained on other maps than these; use another --out or delete {self.out_dir}")
         self.model.load_state_dict(ck["state_dict"])
@@ -132,6 +150,8 @@ class _Run:
         self.data += new
         t1 = time.perf_counter()
         rng = np.random.default_rng([lc.seed, r])
+        for group in self.optimizer.param_groups:  # a resumed optimizer brings the lr it was saved with
+            group["lr"] = lc.dagger_lr if r > 0 and lc.dagger_lr > 0 else lc.lr
         losses = train_epochs(model, self.optimizer, self.data, config, lc.pretrain_epochs if r == 0 else lc.epochs, rng,
                               self.progress, policy if policy is not model else None)
         t2 = time.perf_counter()

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from stages.errors import GnnnavError
-from stages.nn.graphs import comm_edges, node_types, reach_flags, robot_edges, round_edges
+from stages.nn.graphs import comm_edges, gnn_routers, node_types, reach_flags, robot_edges, round_edges
 from stages.nn.model import waypoint_label
 from stages.scenes.plan import MapPlan
 
@@ -36,15 +36,16 @@ def dataset_episode(ep, plan: MapPlan, graph, config, dagger_round: int) -> dict
     steps = np.minimum(np.arange(R) * H0, T)
     x = ep.positions[steps]
     w = ep.expert_waypoints[np.minimum(steps, T - 1)]
-    rr, rt = (np.stack(e) for e in zip(*(robot_edges(plan, xk, config.scenario.comm_range, config.learn.sense_range, ep.targets)
-                                          for xk in x)))
+    routers, router_edges = gnn_routers(plan, graph, config.learn.relays)
+    rr, rt = (np.stack(e) for e in zip(*(robot_edges(plan, xk, config.scenario.comm_range, config.learn.sense_range, ep.targets,
+                                                     routers) for xk in x)))
     flags = [reach_flags(xk, ep.targets, tol) for xk in x]
     return {
         "id": f"r{dagger_round:03d}-{ep.episode_id}", "map_id": ep.map_id, "dagger_round": dagger_round, "source": ep.episode_id,
         "live_rounds": int(min(R, -(-T // H0) + 1)),
-        "routers": graph.router_positions, "router_edges": graph.router_edges, "targets": ep.targets,
+        "routers": routers, "router_edges": router_edges, "targets": ep.targets,
         "positions": x.astype(np.float32), "labels": waypoint_label(w, x, config.label_reach),
-        "robot_router": rr, "target_router": comm_edges(plan, ep.targets, config.scenario.comm_range), "robot_target": rt,
+        "robot_router": rr, "target_router": comm_edges(plan, ep.targets, config.scenario.comm_range, routers), "robot_target": rt,
         "robot_reached": np.stack([f[0] for f in flags]), "target_reached": np.stack([f[1] for f in flags]),
     }
 

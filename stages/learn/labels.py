@@ -28,12 +28,12 @@ def label_kinds(ep, plan: MapPlan, config, tol: float = 1e-6) -> Counter:
     """
     H0, T = config.scenario.comm_interval, len(ep.controls)
     out: Counter = Counter()
-    M = plan.n_routers
+    M = len(plan.nodes) if config.learn.relays else plan.n_routers  # relays: every polyline vertex is a router
     for k in range(0, T, H0):
         x, w = ep.positions[k], ep.expert_waypoints[k]
         d_t = np.linalg.norm(x[:, None] - ep.targets[None], axis=-1)
         travelling = d_t.min(axis=1) >= config.reach_tolerance
-        rr, sensed = robot_edges(plan, x, config.scenario.comm_range, config.learn.sense_range, ep.targets)
+        rr, sensed = robot_edges(plan, x, config.scenario.comm_range, config.learn.sense_range, ep.targets, plan.nodes[:M])
         seen = comm_edges(plan, x, np.inf, ep.targets)
         for i in np.flatnonzero(travelling):
             node = np.flatnonzero(np.linalg.norm(plan.nodes - w[i], axis=1) <= tol)

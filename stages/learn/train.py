@@ -6,15 +6,55 @@ import numpy as np
 import torch
 
 from stages.learn.dataset import Batch
-from stages.nn.model import NavGNN, RoundGraphs
+from stages.errors import GnnnavError
+from stages.nn.model import CHOICE, NavGNN, RoundGraphs, displacement_to_label
 
 
-def batch_loss(model: NavGNN, batch: Batch, scale: float) -> torch.Tensor:
-    """Eq. (3), averaged over the live (robot, round) pairs of a recurrent unroll."""
+MATCH_PX = 0.5  # a sender "is" the expert's waypoint when their clipped displacements agree this closely (float32 positions)
+
+
+def batch_loss(model: NavGNN, batch: Batch, scale: float, loss: str = "mse") -> torch.Tensor:
+    """The loss averaged over the live (robot, round) pairs of a recurrent unroll: Eq. (3)'s squared
+    error (``mse``) or ``sender_loss`` (``ce``)."""
     g = RoundGraphs.build(batch.pos, batch.types, batch.is_robot, batch.edges, scale)
-    _, out = model.unroll(model.initial_state(batch.n_nodes), g, model.warmup_passes)
-    err = ((out - batch.labels) ** 2).sum(dim=2)
-    return err[batch.live].sum() / max(int(batch.live.sum()), 1)
+    live = batch.live.reshape(-1)
+    if loss == "ce":
+        _, h_all = model.states(model.initial_state(batch.n_nodes), g, model.warmup_passes)
+        logit, free = model.head.scores(h_all, g)
+        err = sender_loss(logit, free, g.head_dst, g.head_rel, batch.labels.reshape(-1, 2), model.head.reach)
+    else:
+        _, out = model.unroll(model.initial_state(batch.n_nodes), g, model.warmup_passes)
+        err = ((out - batch.labels) ** 2).sum(dim=2).reshape(-1)
+    return err[live].sum() / max(int(live.sum()), 1)
+
+
+def sender_loss(logit, free, dst, rel, labels, reach: float) -> torch.Tensor:
+    """Cross-entropy over which of a robot's senders (or its free point) is the expert's waypoint,
+    plus the free point's squared error where no sender is.
+
+    The squared error of a soft choice rewards hedging: between two plausible routers the mean
+    of their displacements scores better than a confident wrong pick, and the robot then drives
+    between them, shorter and slower (the learner issue measured steps shrinking 60 -> 47 px on
+    on-policy data). Naming the sender is a classification; at run time the head takes the argmax
+    (``PointerHead.pick``). Senders whose clipped displacements coincide with the label (two
+    routers in one direction beyond the reach) share the probability mass (their sum is maximized).
+
+    Shapes: logit (P,), dst (P,), rel (P, 2) the edges into robots; free (Vr, 3), labels (Vr, 2)
+    label space -> (Vr,) per robot and round.
+    """
+    n = labels.norm(dim=1, keepdim=True)
+    want = labels * n * reach  # label_to_displacement: the label's radius is sqrt(|d| / reach)
+    clipped = rel * (reach / rel.norm(dim=1, keepdim=True).clamp_min(reach))
+    match = ((clipped - want.index_select(0, dst)).norm(dim=1) <= MATCH_PX) & (logit > -torch.inf)  # not ``blocked``
+    free_logit = free[:, 0]
+    top = free_logit.detach().scatter_reduce(0, dst, logit.detach(), "amax", include_self=True)
+    log_all = torch.log(torch.exp(free_logit - top).index_add(0, dst, torch.exp(logit - top.index_select(0, dst)))) + top
+    named = torch.zeros_like(free_logit, dtype=torch.bool).index_fill_(0, dst[match], True)
+    m = torch.where(named, torch.full_like(top, -torch.inf).scatter_reduce(0, dst[match], logit.detach()[match], "amax"), free_logit.detach())
+    inside = torch.zeros_like(free_logit).index_add(0, dst[match], torch.exp(logit[match] - m.index_select(0, dst[match])))
+    log_named = torch.where(named, torch.log(inside.clamp_min(1e-30)) + m, free_logit)
+    free_err = ((displacement_to_label(free[:, 1:] * reach, reach) - labels) ** 2).sum(dim=1)
+    return log_all - log_named + torch.where(named, torch.zeros_like(free_err), free_err)
 
 
 def train_epochs(model, optimizer, data: list[dict], config, epochs: int, rng: np.random.Generator, progress=None,
@@ -39,7 +79,7 @@ def train_epochs(model, optimizer, data: list[dict], config, epochs: int, rng: n
         for idx in it:
             batch = Batch([data[i] for i in idx])
             optimizer.zero_grad()
-            loss = batch_loss(model, batch, model.position_scale)
+            loss = batch_loss(model, batch, model.position_scale, lc.loss)
             loss.backward()
             optimizer.step()
             if ema is not None:
@@ -56,10 +96,12 @@ def train_epochs(model, optimizer, data: list[dict], config, epochs: int, rng: n
 
 
 def new_model(config) -> NavGNN:
-    torch.manual_seed(config.learn.seed)
     lc = config.learn
+    if lc.loss == "ce" and lc.head != "pointer":
+        raise GnnnavError("learn.loss: ce names a sender and needs learn.head: pointer")
+    torch.manual_seed(lc.seed)
     return NavGNN(lc.hidden, lc.layers, lc.head_layers, lc.passes, lc.position_scale, lc.sense_range, lc.warmup_passes, lc.head,
-                  config.label_reach, lc.aggregate)
+                  config.label_reach, lc.aggregate, CHOICE[lc.loss], config.reach_tolerance, lc.relays)
 
 
 

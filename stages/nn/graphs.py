@@ -12,6 +12,24 @@ from stages.geometry.visibility import into_space, visibility_where
 from stages.scenes.plan import MapPlan
 
 
+def gnn_routers(plan: MapPlan, graph, relays: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The router nodes the GNN runs on and their edges E_r: Algorithm 1's routers and the routers
+    file's edges, or with ``relays`` (``learn.relays``) every interior vertex of a router edge's
+    polyline as one more (relay) router, each polyline a chain of edges.
+
+    Why relays: the expert's paths run through those vertices (``scenes.plan``), so 11% of its
+    waypoints are points the GNN had no node for. A deployment puts a relay where a router edge
+    bends around an obstacle; the relays are listed after the routers.
+
+    Shapes: -> positions (M, 2), edges (E, 2) node indices.
+    """
+    if not relays:
+        return graph.router_positions, graph.router_edges
+    chain = plan.graph.tocoo()
+    keep = chain.row < chain.col
+    return plan.nodes, np.stack([chain.row[keep], chain.col[keep]], axis=1).astype(np.int64)
+
+
 def comm_edges(plan: MapPlan, points: np.ndarray, comm_range: float, others: np.ndarray | None = None) -> np.ndarray:
     """(K, M) bool: point k and router m (or ``others[m]``) see each other in the free space and are within range.
 
@@ -22,11 +40,13 @@ def comm_edges(plan: MapPlan, points: np.ndarray, comm_range: float, others: np.
     return _visible(plan, points, _seen_from(plan, points), others, comm_range)
 
 
-def robot_edges(plan: MapPlan, x: np.ndarray, comm_range: float, sense_range: float, targets: np.ndarray):
+def robot_edges(plan: MapPlan, x: np.ndarray, comm_range: float, sense_range: float, targets: np.ndarray,
+                routers: np.ndarray | None = None):
     """One round's robot-router (N, M) and robot-target (N, N) edges (``comm_edges`` of both, sharing
-    where each robot is judged from)."""
+    where each robot is judged from); ``routers`` (M, 2) the GNN's router nodes (``gnn_routers``), by
+    default Algorithm 1's."""
     seen_from = _seen_from(plan, x)
-    return (_visible(plan, x, seen_from, plan.nodes[: plan.n_routers], comm_range),
+    return (_visible(plan, x, seen_from, plan.nodes[: plan.n_routers] if routers is None else routers, comm_range),
             _visible(plan, x, seen_from, targets, sense_range))
 
 

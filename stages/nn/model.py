@@ -35,17 +35,25 @@ Two heads produce that waypoint (``learn.head``):
     pointer  (default) a soft choice among the senders a robot heard this round
              (the routers it sees, the targets it senses, itself) plus one free
              point N_u(h): displacement = sum_s a_s (x(s) - x) + a_0 L N_u(h),
-             a = softmax over s of N_p(h(x), h(s), x(s) - x, T(s)). Only about
-             half of the expert's waypoints are such senders: measured on 300
-             expert episodes (default test maps, 5 robots; ``gnnnav metrics
-             --maps --routers``), 24% are routers with an edge and 25% sensed
-             targets, but 41% are targets seen beyond the sensing range
-             (``capt.direct_edges``) and 11% interior points of router-edge
-             polylines (pass-through nodes of ``scenes.plan``), which the head
-             can only approximate with its free point. The mlp head has to
-             regress every waypoint from a sum of messages and missed targets
-             by ~13 px against a reach tolerance of 10.
+             a = softmax over s of N_p(h(x), h(s), x(s) - x, T(s)). Which of the
+             expert's waypoints are such senders depends on the edges: measured
+             on 300 expert episodes (default test maps, 5 robots; ``gnnnav metrics
+             --maps --routers``), 24% are routers with an edge and 25% targets
+             sensed within d_s = 80, 41% targets seen beyond it (``capt.direct_edges``;
+             with ``learn.sense_range`` = d_l they are senders too) and 11%
+             interior points of router-edge polylines (pass-through nodes of
+             ``scenes.plan``), which the head can only approximate with its free
+             point. The mlp head has to regress every waypoint from a sum of
+             messages and missed targets by ~13 px against a reach tolerance of 10.
 Both only read the robot's own state and its incoming edges (decentralized).
+
+How the pointer is trained and read (``learn.loss``): ``mse`` is Eq. 3 on the soft
+choice's waypoint; ``ce`` is a cross-entropy over which sender (or the free point) is
+the expert's waypoint, with the free point regressed where no sender is
+(``stages.learn.train.sender_loss``), and the robot drives to the argmax
+(``PointerHead.pick``), never to a mean of two routers. A travelling robot's hard
+choice leaves out senders within the reach tolerance and occupied targets
+(``PointerHead.blocked``).
 
 ``learn.aggregate``: "sum" is Eq. 2; "sum+max" feeds the update a linear map of
 [sum; element-wise max] of the messages, so one sender's strong message (a free
@@ -93,7 +101,7 @@ class RoundGraphs:
     the other 6 (one product applies either block's weights and bias). counts (R, V, 2) incoming edges per sender kind.
     The head, all rounds at once on the states stacked to (R V, H): robot_rows (R Vr,) the robots'
     rows; the edges into robots: head_src (P,) rows of R V, head_dst (P,) rows of R Vr (robots),
-    head_rel (P, 2) x(s) - x(d), head_x (P, 5) as edge_x.
+    head_rel (P, 2) x(s) - x(d), head_x (P, 5) as edge_x; robot_reached (R Vr,) the robots' I_reach.
     """
 
     n_nodes: int
@@ -109,6 +117,7 @@ class RoundGraphs:
     head_dst: torch.Tensor
     head_rel: torch.Tensor
     head_x: torch.Tensor
+    robot_reached: torch.Tensor
 
     @classmethod
     def build(cls, pos, types, is_robot, edges, scale: float) -> RoundGraphs:
@@ -136,7 +145,8 @@ class RoundGraphs:
             t(by_kind.reshape(12, -1)).T.split(sizes),
             t(np.bincount(2 * dst + kind, minlength=2 * R * V).reshape(R, V, 2).astype(np.float32)),
             t(np.flatnonzero(robot)), t(src[into_robot]), t((np.cumsum(robot) - 1)[dst[into_robot]]),
-            t(rel.take(into_robot, axis=1).T), t(x[:5].take(into_robot, axis=1).T))
+            t(rel.take(into_robot, axis=1).T), t(x[:5].take(into_robot, axis=1).T),
+            t(types.reshape(R * V, 3)[robot, 0] > 0))
 
 
 @dataclass
@@ -265,21 +275,46 @@ class EntityConv(nn.Module):
 class PointerHead(nn.Module):
     """N_u as a soft pointer over a robot's senders plus one free point (see the module docstring)."""
 
-    def __init__(self, hidden: int, head_layers: int, reach: float):
+    def __init__(self, hidden: int, head_layers: int, reach: float, choice: str = "soft", stay_radius: float = 0.0):
         super().__init__()
-        self.hidden, self.reach = hidden, reach
+        self.hidden, self.reach, self.choice, self.stay_radius = hidden, reach, choice, stay_radius
         self.score = mlp([2 * hidden + 5] + [hidden] * (head_layers - 1) + [1], None)  # N_p
         self.free = mlp([hidden] + [hidden] * (head_layers - 1) + [3], None)  # N_u: free logit, free point
 
-    def point(self, h, g: RoundGraphs):
-        """Shapes: h (R V, H) the states of g's rounds stacked -> (R Vr, 2) the robots' label-space outputs."""
-        dst, rel, H = g.head_dst, g.head_rel, self.hidden
+    def scores(self, h, g: RoundGraphs):
+        """The choice's inputs: a logit per edge into a robot and each robot's [free logit, free point].
+
+        Shapes: h (R V, H) the states of g's rounds stacked -> logit (P,) for g.head_dst's edges, free (R Vr, 3).
+        """
+        dst, H = g.head_dst, self.hidden
         robots = h.index_select(0, g.robot_rows)
         # N_p's first Linear on [h(x), h(s), x(s) - x, T(s)] split like EntityConv's: its h parts once per node.
         w, b = self.score[0].weight, self.score[0].bias
         z = torch.addmm(b, g.head_x, w[:, 2 * H:].T).add_(F.linear(robots, w[:, :H]).index_select(0, dst))
         logit = self.score[1:](z.add_(F.linear(h, w[:, H:2 * H]).index_select(0, g.head_src)))[:, 0]
-        return self.pool(logit, self.free(robots), dst, rel)
+        if self.choice == "hard":
+            logit = logit.masked_fill(self.blocked(g), -torch.inf)
+        return logit, self.free(robots)
+
+    def blocked(self, g: RoundGraphs) -> torch.Tensor:
+        """(P,) bool: senders a hard choice may not name for a robot not on a target (a travelling
+        robot): those within ``stay_radius`` of it, and occupied targets.
+
+        Why: half of the training rows are robots parked on a target, whose label is a sender at zero
+        distance (itself, its target). A travelling robot that names such a sender stands still and,
+        its state unchanged, names it again every round: about half the robots lost at 15 robots sat on
+        a router this way. Once that was masked, most lost robots waited beside a target another robot
+        held. The expert itself almost never sends a travelling robot to either (on 300 expert episodes,
+        0.07% of its labels are closer than 3 px and 0.3% name an occupied target), so the mask removes
+        next to nothing it teaches. A robot knows both from its own position and the target's type T(s).
+        """
+        occupied = g.head_x[:, 4] > 0  # T(s) = +e3
+        return ((g.head_rel.norm(dim=1) < self.stay_radius) | occupied) & ~g.robot_reached.index_select(0, g.head_dst)
+
+    def point(self, h, g: RoundGraphs):
+        """Shapes: h (R V, H) the states of g's rounds stacked -> (R Vr, 2) the robots' label-space outputs."""
+        logit, free = self.scores(h, g)
+        return (self.pick if self.choice == "hard" else self.pool)(logit, free, g.head_dst, g.head_rel)
 
     def pool(self, logit, free, dst, rel):
         """The soft choice: softmax over each robot's senders and free point, of their displacements.
@@ -295,13 +330,26 @@ class PointerHead(nn.Module):
         disp = (w0[:, None] * free_point).index_add(0, dst, w[:, None] * rel) / den[:, None]
         return displacement_to_label(disp, self.reach)
 
+    def pick(self, logit, free, dst, rel):
+        """The hard choice of ``learn.loss: ce``: the displacement of each robot's highest-scoring sender,
+        or its free point where that scores highest. Shapes as ``pool``."""
+        free_logit, free_point = free[:, 0], free[:, 1:] * self.reach
+        best = free_logit.scatter_reduce(0, dst, logit, "amax", include_self=True)
+        top = logit >= best[dst]
+        # Of several senders at the best logit, the first edge: a deterministic tie-break.
+        first = torch.full((len(free),), len(dst), dtype=dst.dtype).scatter_reduce(0, dst[top], torch.nonzero(top)[:, 0], "amin")
+        named = first < len(dst)
+        disp = free_point.clone()
+        disp[named] = rel[first[named]]
+        return displacement_to_label(disp, self.reach)
+
     def forward(self, h, pos, types, is_robot, edge_index, scale: float):
         """Shapes: h (V, H), pos (V, 2) -> (V, 2) label-space outputs (zero on non-robot rows)."""
         g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale)
         return torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, self.point(h, g))
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(hidden={self.hidden}, reach={self.reach:g})"
+        return f"{type(self).__name__}(hidden={self.hidden}, reach={self.reach:g}, choice={self.choice})"
 
 
 class NavGNN(nn.Module):
@@ -309,24 +357,25 @@ class NavGNN(nn.Module):
 
     def __init__(self, hidden: int = 64, layers: int = 2, head_layers: int = 2, passes: int = 1, position_scale: float = 100.0,
                  sense_range: float = 0.0, warmup_passes: int = 1, head: str = "mlp", reach: float = 60.0,
-                 aggregate: str = "sum"):
+                 aggregate: str = "sum", choice: str = "soft", stay_radius: float = 0.0, relays: bool = False):
         super().__init__()
+        self.relays = relays  # which router nodes the policy's graph has (stages.nn.graphs.gnn_routers)
         self.hidden, self.passes, self.position_scale, self.sense_range = hidden, passes, position_scale, sense_range
         self.warmup_passes = warmup_passes  # exchanges before the first move (round 0)
         self.head_kind = head
         self.conv = EntityConv(hidden, layers, aggregate)
         if head == "pointer":
-            self.head = PointerHead(hidden, head_layers, reach)
+            self.head = PointerHead(hidden, head_layers, reach, choice, stay_radius)
         else:
             self.head = mlp([hidden] + [hidden] * (head_layers - 1) + [2], None)  # N_u
 
     def initial_state(self, n_nodes: int) -> torch.Tensor:
         return torch.zeros(n_nodes, self.hidden)
 
-    def unroll(self, h, g: RoundGraphs, first_passes: int | None = None):
-        """g's rounds from states h (``first_passes`` exchanges in the first, if given): the last states and the robots' outputs.
+    def states(self, h, g: RoundGraphs, first_passes: int | None = None):
+        """g's rounds from states h (``first_passes`` exchanges in the first, if given): the last states and every round's.
 
-        Shapes: h (V, H) -> (V, H), (R, Vr, 2).
+        Shapes: h (V, H) -> (V, H), (R V, H).
         """
         p = self.conv.prepare(g)
         states = []
@@ -334,8 +383,12 @@ class NavGNN(nn.Module):
             for _ in range(self.passes if k > 0 or first_passes is None else first_passes):
                 h = self.conv.propagate(h, p, k)
             states.append(h)
+        return h, torch.cat(states)
+
+    def unroll(self, h, g: RoundGraphs, first_passes: int | None = None):
+        """``states`` and the robots' outputs. Shapes: h (V, H) -> (V, H), (R, Vr, 2)."""
         # No round's state depends on the head: one head pass over all rounds, not one per round.
-        h_all = torch.cat(states)
+        h, h_all = self.states(h, g, first_passes)
         out = self.head.point(h_all, g) if self.head_kind == "pointer" else self.head(h_all.index_select(0, g.robot_rows))
         return h, out.view(g.n_rounds, -1, 2)
 
@@ -374,6 +427,9 @@ def label_to_displacement(v: np.ndarray, reach: float) -> np.ndarray:
     return v * np.minimum(n, 1.0) * reach
 
 
+CHOICE = {"mse": "soft", "ce": "hard"}  # learn.loss -> how the pointer head turns its scores into a waypoint
+
+
 def model_from_checkpoint(ck: dict) -> NavGNN:
     """The policy network of a checkpoint (``stages.artefacts.checkpoint.load_checkpoint``): averaged weights where trained so."""
     from stages.artefacts.checkpoint import checkpoint_config
@@ -382,6 +438,7 @@ def model_from_checkpoint(ck: dict) -> NavGNN:
     lc = c["learn"]
     reach = c["sim"]["speed"] * c["sim"]["dt"] * c["scenario"]["comm_interval"]  # label_reach of that config
     model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"],
-                   lc["warmup_passes"], lc["head"], reach, lc["aggregate"])
+                   lc["warmup_passes"], lc["head"], reach, lc["aggregate"], CHOICE[lc["loss"]],
+                   c["scenario"]["sensing_range"] / 8, lc["relays"])  # reach_tolerance of that config
     model.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))  # the policy: averaged weights where trained so
     return model

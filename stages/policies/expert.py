@@ -99,6 +99,15 @@ class ExpertBatch:
         to_target, next_hop = zip(*(_target_trees(pl, t) for pl, t in zip(plans, self.targets)))
         self.to_target = np.ascontiguousarray(np.concatenate(to_target))  # (sum G, N)
         self.next_hop = np.ascontiguousarray(np.concatenate(next_hop))  # (sum G, N): local node, -1 target, -2 none
+        self._last = None  # (positions, cost, via) of the previous distances() call
+        self.forget()
+
+    def forget(self) -> None:
+        """Drop everything the expert remembers of the episode so far: its assignment (``switch_margin``),
+        current routers (``via_hold``), stall counters and hand-offs (``handoff_after``). The next
+        ``controls`` is what a fresh expert would say at those positions: a memoryless label.
+        The cached e_ij stay (they depend on the positions only)."""
+        B, N = self.targets.shape[:2]
         self.assignment = np.zeros((B, N), np.int64)
         self.started = np.zeros(B, bool)
         self.first = np.full((B, N), -2, np.int64)
@@ -107,7 +116,6 @@ class ExpertBatch:
         self.stalled = np.zeros((B, N), np.int64)
         self.frozen_until = np.zeros(B, np.int64)  # a hand-off holds the assignment for a while
         self.steps = 0
-        self._last = None  # (positions, cost, via) of the previous distances() call
 
     def distances(self, x: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Graph distances e_ij (B, N, N) robot -> target, and each path's first router (-1: straight to the target).

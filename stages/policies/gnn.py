@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from stages.geometry.points import clip_norm
-from stages.nn.graphs import comm_edges, edges_of, node_types, reach_flags, robot_edges
+from stages.nn.graphs import comm_edges, edges_of, gnn_routers, node_types, reach_flags, robot_edges
 from stages.nn.model import NavGNN, label_to_displacement
 from stages.scenes.plan import MapPlan
 
@@ -35,10 +35,11 @@ class GNNController:
         self.speed = config.step_length
         self.tol = config.reach_tolerance
         B, N = targets.shape[:2]
-        self.target_router = [comm_edges(p, t, config.scenario.comm_range) for p, t in zip(plans, targets)]
-        self.offsets = np.cumsum([0] + [2 * N + p.n_routers for p in plans])
+        self.routers = [gnn_routers(p, g, model.relays) for p, g in zip(plans, graphs)]
+        self.target_router = [comm_edges(p, t, config.scenario.comm_range, r) for p, t, (r, _) in zip(plans, targets, self.routers)]
+        self.offsets = np.cumsum([0] + [2 * N + len(r) for r, _ in self.routers])
         self.robot_rows = torch.from_numpy(np.concatenate([o + np.arange(N) for o in self.offsets[:-1]]))
-        self.is_robot = torch.from_numpy(np.concatenate([np.r_[np.ones(N, bool), np.zeros(p.n_routers + N, bool)] for p in plans]))
+        self.is_robot = torch.from_numpy(np.concatenate([np.r_[np.ones(N, bool), np.zeros(len(r) + N, bool)] for r, _ in self.routers]))
         self.h = model.initial_state(int(self.offsets[-1]))
         self.hold = None
         self.steps = 0
@@ -47,13 +48,13 @@ class GNNController:
     def communicate(self, x: np.ndarray) -> None:
         pos, types, edges = [], [], []
         N = x.shape[1]
-        for b, (p, g) in enumerate(zip(self.plans, self.graphs)):
-            M = p.n_routers
-            rr, rt = robot_edges(p, x[b], self.config.scenario.comm_range, self.sense_range, self.targets[b])
+        for b, (p, (routers, router_edges)) in enumerate(zip(self.plans, self.routers)):
+            M = len(routers)
+            rr, rt = robot_edges(p, x[b], self.config.scenario.comm_range, self.sense_range, self.targets[b], routers)
             rf, tf = reach_flags(x[b], self.targets[b], self.tol)
-            pos.append(np.concatenate([x[b], p.nodes[:M], self.targets[b]]).astype(np.float32))
+            pos.append(np.concatenate([x[b], routers, self.targets[b]]).astype(np.float32))
             types.append(node_types(N, M, rf, tf))
-            edges.append(edges_of(N, M, g.router_edges, rr, self.target_router[b], rt) + self.offsets[b])
+            edges.append(edges_of(N, M, router_edges, rr, self.target_router[b], rt) + self.offsets[b])
         self.model.eval()
         self.h, out = self.model.step(self.h, torch.from_numpy(np.concatenate(pos)), torch.from_numpy(np.concatenate(types)),
                                       self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale,

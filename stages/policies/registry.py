@@ -52,7 +52,14 @@ def _dagger(spec: PolicySpec):
     return MixedPolicy(_gnn(spec), float(spec.params["beta"]))
 
 
-POLICIES: dict[str, Callable[[PolicySpec], object]] = {"expert": _expert, "greedy": _greedy, "gnn": _gnn, "dagger": _dagger}
+def _learner(spec: PolicySpec):
+    from stages.policies.learner import LearnerPolicy
+
+    return LearnerPolicy(_gnn(spec))
+
+
+POLICIES: dict[str, Callable[[PolicySpec], object]] = {"expert": _expert, "greedy": _greedy, "gnn": _gnn, "dagger": _dagger,
+                                                       "learner": _learner}
 
 
 def register_policy(name: str, builder: Callable[[PolicySpec], object]) -> None:
