@@ -160,6 +160,7 @@ def compare(path: str, epochs: int = 6, episodes: int = 48):
     """Old and new training path, epochs alternating (which goes first too), same data, weights and order;
     the old path once more with about one ulp of noise in its hidden states for the noise floor (untimed)."""
     cfg = load_config(path)
+    cfg.learn.loss = "mse"  # the old path knew only Eq. 3's squared error (and the soft pointer)
     torch.set_num_threads(int(os.environ.get("THREADS", cfg.learn.threads)))
     lc = cfg.learn
     data = expert_data(cfg, episodes)

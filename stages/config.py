@@ -146,7 +146,8 @@ class RolloutConfig:
 class LearnConfig:
     """GNN (Eq. 2-3) and DAgger (Algorithm 3). Paper defaults in configs/paper.yaml."""
 
-    robots: int = 5  # robots per training environment
+    robots: int = 5  # robots per training environment (and per validation episode)
+    robot_mix: list[int] = field(default_factory=list)  # if given, training episode e has robot_mix[e % len] robots instead
     hidden: int = 64  # |h|
     layers: int = 2  # depth of N_a and N_r
     head_layers: int = 2  # depth of N_u
@@ -168,6 +169,7 @@ class LearnConfig:
     lr: float = 1e-3
     dagger_lr: float = 0.0  # Adam's learning rate in rounds > 0 (0: lr), so on-policy data fine-tunes instead of washing out
     batch: int = 2  # environments per gradient step (small: many steps per epoch)
+    augment: bool = False  # each training episode in one of the 8 symmetries of the square, drawn per step
     threads: int = 1  # torch intra-op threads: more than the free cores stalls it (README, where the time goes)
     ema_decay: float = 0.999  # rollouts, validation and the shipped policy use this moving average of the weights; 0: the raw weights
     val_episodes: int = 50  # after every round, the GNN alone on this many unseen instances of the training maps; best.pt keeps the best

@@ -378,3 +378,31 @@ def test_learner_policy_drives_like_the_gnn_and_labels_like_a_fresh_expert(small
             fresh = ExpertBatch([plans[d.map_id]], d.targets[None], CaptParams.from_config(c))
             fresh.controls(d.positions[k][None])
             assert np.array_equal(d.expert_waypoints[k], fresh.expert_waypoints[0])
+
+
+def test_the_8_symmetries_keep_which_sender_each_label_names(small):
+    """``learn.augment`` rotates and mirrors positions and labels and keeps the edges: each label still
+    names the same senders, so with equal scores the cross-entropy of every (robot, round) is unchanged."""
+    from stages.learn.train import SYMMETRIES, sender_loss, symmetric
+
+    c, ms, gs, plans = small
+    c = copy.deepcopy(c)
+    c.learn.sense_range = c.scenario.comm_range
+    eps = RO.run(c, ms, gs, 3, [0, 1], 0, c.scenario.horizon_train, ExpertPolicy())
+    data = [dataset_episode(e, plans[e.map_id], gs[e.map_id], c, 0) for e in eps]
+
+    def uniform_loss(episodes):
+        b = Batch(episodes)
+        g = RoundGraphs.build(b.pos, b.types, b.is_robot, b.edges, 100.0)
+        free = torch.zeros(len(g.robot_rows), 3)
+        return sender_loss(torch.zeros(len(g.head_dst)), free, g.head_dst, g.head_rel, b.labels.reshape(-1, 2), c.label_reach)
+
+    base = uniform_loss(data)
+    assert len(SYMMETRIES) == 8 and len({m.tobytes() for m in SYMMETRIES}) == 8
+    for k in range(8):
+        assert np.allclose(SYMMETRIES[k] @ SYMMETRIES[k].T, np.eye(2))
+        sym = [symmetric(d, k) for d in data]
+        assert all(np.array_equal(s["robot_router"], d["robot_router"]) for s, d in zip(sym, data))
+        assert torch.allclose(uniform_loss(sym), base, atol=1e-5)
+        if k:
+            assert not np.allclose(sym[0]["positions"], data[0]["positions"])

@@ -71,14 +71,18 @@ def summarize_checkpoint(path) -> list[tuple[str, str]]:
     from stages.nn.model import model_from_checkpoint
 
     ck = load_checkpoint(path)
-    lc = ck["config"]["learn"]
+    from stages.artefacts.checkpoint import checkpoint_config
+
+    lc = checkpoint_config(ck)["learn"]
     model = model_from_checkpoint(ck)
     rows = [("kind", "GNN checkpoint (torch)"), ("gnnnav_version", str(ck.get("gnnnav_version", "(missing)"))),
             ("round", f"{ck['round']} (beta {ck.get('beta', float('nan')):.3f})"),
             ("network", f"hidden {lc['hidden']}, layers {lc['layers']}, head {lc['head']}, aggregate {lc['aggregate']}, "
                         f"passes {lc['passes']}, {sum(p.numel() for p in model.parameters())} parameters"),
+            ("graph and loss", f"sense_range {lc['sense_range']:g}, relays {'on' if lc['relays'] else 'off'}, loss {lc['loss']}"),
             ("policy weights", "moving average (ema_decay {})".format(lc.get("ema_decay")) if "ema_state_dict" in ck else "raw"),
-            ("trained on", f"{lc['robots']} robots, D = {lc['pretrain_envs']}, D' = {lc['dagger_envs']}, "
+            ("trained on", f"{', '.join(map(str, lc.get('robot_mix') or [lc['robots']]))} robots, D = {lc['pretrain_envs']}, "
+                           f"D' = {lc['dagger_envs']} ({lc.get('dagger_policy', 'blend')}), "
                            f"{lc.get('pretrain_epochs', lc['epochs'])} pre-training epochs, then {lc['epochs']} per round")]
     if "val_success_rate" in ck:
         se = f" ± {ck['val_success_rate_se']:.2f}" if "val_success_rate_se" in ck else ""

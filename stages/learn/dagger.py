@@ -67,8 +67,15 @@ def collect_round(config, maps, graphs, plans: dict, model, r: int, beta: float,
         by_expert = np.random.default_rng([lc.seed, r, 1]).random(len(episodes)) < beta
         parts = [(ExpertPolicy(), [e for e, x in zip(episodes, by_expert) if x]),
                  (LearnerPolicy(GNNPolicy(model)), [e for e, x in zip(episodes, by_expert) if not x])]
-    eps = [e for policy, part in parts if part for e in ro.run(config, maps, graphs, lc.robots, part, seed, H, policy, progress)]
+    counts = lc.robot_mix or [lc.robots]
+    eps = [e for policy, part in parts for n, ids in _by_count(part, counts) if ids
+           for e in ro.run(config, maps, graphs, n, ids, seed, H, policy, progress)]
     return [dataset_episode(e, plans[e.map_id], graphs[e.map_id], config, r) for e in eps], eps
+
+
+def _by_count(episodes: list[int], counts: list[int]) -> list[tuple[int, list[int]]]:
+    """``learn.robot_mix``: episode e has counts[e % len(counts)] robots."""
+    return [(n, [e for e in episodes if e % len(counts) == i]) for i, n in enumerate(counts)]
 
 
 def dagger(config, maps, graphs, plans: dict, out_dir: Path, rounds: int, progress, say, maps_sha: str = "") -> int:

@@ -77,7 +77,7 @@ def train_epochs(model, optimizer, data: list[dict], config, epochs: int, rng: n
         it = progress(chunks, len(chunks), "train") if progress else chunks
         total, count = 0.0, 0
         for idx in it:
-            batch = Batch([data[i] for i in idx])
+            batch = Batch([symmetric(data[i], int(rng.integers(8))) if lc.augment else data[i] for i in idx])
             optimizer.zero_grad()
             loss = batch_loss(model, batch, model.position_scale, lc.loss)
             loss.backward()
@@ -93,6 +93,25 @@ def train_epochs(model, optimizer, data: list[dict], config, epochs: int, rng: n
             count += len(idx)
         losses.append(total / max(count, 1))
     return losses
+
+
+# The 8 symmetries of the square as 2 x 2 matrices acting on row vectors: rotations by k 90 degrees, then mirrored.
+SYMMETRIES = [np.array(m, np.float64) for m in ([[1, 0], [0, 1]], [[0, 1], [-1, 0]], [[-1, 0], [0, -1]], [[0, -1], [1, 0]],
+                                                [[1, 0], [0, -1]], [[0, 1], [1, 0]], [[-1, 0], [0, 1]], [[0, -1], [-1, 0]])]
+
+
+def symmetric(ep: dict, k: int) -> dict:
+    """Dataset episode ``ep`` under symmetry k of the square (``learn.augment``).
+
+    The network sees positions only as differences x(s) - x and the labels are displacements, so
+    rotating or mirroring every position and label is the same episode in the mirrored map: the
+    edges (visibility, ranges) and types do not change. Exact for any map, since the map is not an input.
+    """
+    if k == 0:
+        return ep
+    S = SYMMETRIES[k]
+    return dict(ep, positions=(ep["positions"] @ S).astype(np.float32), routers=ep["routers"] @ S, targets=ep["targets"] @ S,
+                labels=(ep["labels"] @ S).astype(np.float32))
 
 
 def new_model(config) -> NavGNN:
