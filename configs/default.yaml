@@ -1,4 +1,4 @@
-# Small default: `make -j2 all` runs the whole pipeline (maps to report, a one-minute GNN training) in under 2 minutes on 2 cores.
+# Small default: `make -j2 all` runs the whole pipeline (maps to report, a 1.5-minute GNN training) in about 4 minutes on 2 cores.
 seed: 0
 robot:
   radius: 10.0
@@ -28,11 +28,12 @@ learn:
   sense_range: 700.0     # robots hear the targets they see within d_l
   relays: true           # the router edges' polyline vertices are routers too
   loss: ce               # which sender is the waypoint (cross-entropy); the robot drives to the argmax
+  augment: true          # every episode in one of the 8 symmetries of the square, drawn per step
   pretrain_envs: 200     # D
   dagger_envs: 8         # D'
   rounds: 1              # I
   epochs: 5              # E
-  pretrain_epochs: 30    # about 70 s on one core; SR 0.88 on 300 episodes of the test maps (README, The learner)
+  pretrain_epochs: 30    # about 80 s on one core; SR 0.95 on 300 episodes of the test maps (README, The learner)
   batch: 8               # 2.2x the samples/s of batch 2 on one core
   ema_decay: 0.0         # a short run: the weights themselves
   val_episodes: 100      # GNN alone on unseen instances after every round (train_log.jsonl, best.pt; SE of SR <= 0.05)

@@ -29,6 +29,7 @@ learn:
   sense_range: 700.0     # robots hear the targets they see within d_l (README, The learner)
   relays: true           # router edges' polyline vertices are routers too: every expert waypoint is a sender
   loss: ce               # which sender is the waypoint, cross-entropy; the robot drives to the argmax
+  augment: true          # every episode in one of the 8 symmetries of the square, drawn per step
   pretrain_envs: 1500    # D; the paper's 500 (more expert data beat DAgger rounds here: README, The learner)
   dagger_envs: 10        # D'
   rounds: 0              # I; DAgger rounds did not raise validation SR here (README, The learner)
