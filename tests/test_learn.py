@@ -168,6 +168,22 @@ def test_comm_edges_test_range_before_visibility(small):
         assert np.array_equal(comm_edges(plan, pts, d), full & near if d > 0 else np.zeros_like(full))
 
 
+def test_robots_hear_targets_within_the_sensing_range_but_never_beyond_d_l(small):
+    from stages.geometry.visibility import visibility_matrix
+    from stages.nn.graphs import robot_edges
+
+    c, ms, gs, plans = small
+    plan = plans[ms[0].map_id]
+    pts = plan.nodes[: plan.n_routers]  # routers stand in the visibility space
+    targets = plan.nodes[plan.n_routers:][:6] if len(plan.nodes) > plan.n_routers + 6 else pts[::-1]
+    seen = visibility_matrix(np.ascontiguousarray(pts, np.float64), np.ascontiguousarray(targets, np.float64), plan.edges)
+    dist = np.linalg.norm(pts[:, None] - targets[None], axis=-1)
+    for sense, comm in ((700.0, 700.0), (700.0, 200.0), (80.0, 700.0)):
+        _, rt = robot_edges(plan, pts, comm, sense, targets)
+        assert np.array_equal(rt, seen & (dist <= min(sense, comm)))
+    assert (seen & (dist > 200) & (dist <= 700)).any()  # the cut removes real edges here
+
+
 def test_loss_ignores_rounds_after_an_episode_ended(small):
     c, ms, gs, plans = small
     eps = RO.run(c, ms, gs, 3, [0, 1], 0, c.scenario.horizon_train, ExpertPolicy())

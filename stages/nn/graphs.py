@@ -44,10 +44,11 @@ def robot_edges(plan: MapPlan, x: np.ndarray, comm_range: float, sense_range: fl
                 routers: np.ndarray | None = None):
     """One round's robot-router (N, M) and robot-target (N, N) edges (``comm_edges`` of both, sharing
     where each robot is judged from); ``routers`` (M, 2) the GNN's router nodes (``gnn_routers``), by
-    default Algorithm 1's."""
+    default Algorithm 1's. A robot hears a target within ``sense_range`` but never beyond d_l: a
+    target's processor talks by radio like a router (so the d_l sweep of Fig. 6 cuts both)."""
     seen_from = _seen_from(plan, x)
     return (_visible(plan, x, seen_from, plan.nodes[: plan.n_routers] if routers is None else routers, comm_range),
-            _visible(plan, x, seen_from, targets, sense_range))
+            _visible(plan, x, seen_from, targets, min(sense_range, comm_range)))
 
 
 def _seen_from(plan: MapPlan, points: np.ndarray) -> np.ndarray:
