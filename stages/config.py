@@ -175,6 +175,19 @@ class LearnConfig:
     val_episodes: int = 50  # after every round, the GNN alone on this many unseen instances of the training maps; best.pt keeps the best
     seed: int = 0
 
+    def out_of_range(self) -> list[tuple[str, str]]:
+        """(key, what was expected) for each value out of its range (the keys added with the learner issue)."""
+        bad = []
+        if not 0.0 <= self.gamma <= 1.0:
+            bad.append(("gamma", "a number in [0, 1]"))
+        if not self.dagger_lr >= 0.0:
+            bad.append(("dagger_lr", "0 (use lr) or a positive learning rate"))
+        if any(n < 1 for n in self.robot_mix):
+            bad.append(("robot_mix", "robot counts of 1 or more"))
+        if self.loss == "ce" and self.head != "pointer":
+            bad.append(("loss", "mse with head mlp (ce names a sender: it needs head pointer)"))
+        return bad
+
 
 @dataclass
 class EvaluateConfig:
@@ -297,7 +310,10 @@ def from_dict(cls, data, file: str, prefix: str):
     if unknown:
         raise GnnnavError(f"{file}: {_join(prefix, str(unknown[0]))}: unknown key (allowed: {', '.join(sorted(names))})")
     kwargs = {k: _coerce(hints[k], v, file, _join(prefix, k)) for k, v in data.items()}
-    return cls(**kwargs)
+    out = cls(**kwargs)
+    for key, expected in getattr(out, "out_of_range", lambda: [])():
+        raise GnnnavError(f"{file}: {_join(prefix, key)}: expected {expected}, got {_show(getattr(out, key))}")
+    return out
 
 
 def _coerce(tp, value, file: str, key: str):
