@@ -373,10 +373,6 @@ def test_ce_loss_trains_and_drives_by_the_argmax(small, tmp_path):
     assert model.head.choice == "hard"
     save_checkpoint(tmp_path / "ce.pt", model, opt, c, 0, 1.0)
     assert model_from_checkpoint(load_checkpoint(tmp_path / "ce.pt")).head.choice == "hard"
-    mlp = copy.deepcopy(c)
-    mlp.learn.head = "mlp"
-    with pytest.raises(GnnnavError, match="learn.loss: ce"):
-        new_model(mlp)
 
 
 def test_learner_policy_drives_like_the_gnn_and_labels_like_a_fresh_expert(small):

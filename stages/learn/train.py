@@ -6,7 +6,6 @@ import numpy as np
 import torch
 
 from stages.learn.dataset import Batch
-from stages.errors import GnnnavError
 from stages.nn.model import CHOICE, NavGNN, RoundGraphs, displacement_to_label
 
 
@@ -116,8 +115,6 @@ def symmetric(ep: dict, k: int) -> dict:
 
 def new_model(config) -> NavGNN:
     lc = config.learn
-    if lc.loss == "ce" and lc.head != "pointer":
-        raise GnnnavError("learn.loss: ce names a sender and needs learn.head: pointer")
     torch.manual_seed(lc.seed)
     return NavGNN(lc.hidden, lc.layers, lc.head_layers, lc.passes, lc.position_scale, lc.sense_range, lc.warmup_passes, lc.head,
                   config.label_reach, lc.aggregate, CHOICE[lc.loss], config.reach_tolerance, lc.relays)

@@ -27,7 +27,7 @@ class GNNController:
     name = "gnn"
 
     def __init__(self, model: NavGNN, config, plans: list[MapPlan], targets: np.ndarray, graphs):
-        self.model, self.config, self.plans, self.graphs = model, config, plans, graphs
+        self.model, self.config, self.plans = model, config, plans
         self.sense_range = model.sense_range
         self.targets = targets
         self.H0 = config.scenario.comm_interval
