@@ -106,6 +106,29 @@ $(DATA)/metrics/%.json: $(DATA)/rollouts/%.h5 ## SR / RR / path length / collisi
 $(DATA)/render/%-rollouts.png: $(DATA)/maps/%.h5 $(DATA)/routers/%.h5 $(DATA)/rollouts/%.h5 ## Trajectories (PNG) and one animated GIF
 	$(GNNNAV) render --config $(CONFIG) --maps $< --routers $(word 2,$^) --rollouts $(word 3,$^) --out $@ --gif $(@:.png=.gif)
 
+# The generalization benchmark: every set of GEN_CONFIG's maps.sets is a family the checkpoint never saw.
+GEN_CONFIG ?= configs/generalize.yaml
+GEN_DATA ?= $(DATA)/generalize
+GEN_CHECKPOINT ?= $(SHIPPED)
+
+generalize: | $(STAMP) ## GEN_CHECKPOINT (default: the shipped model) vs the expert, same instances, on the families of GEN_CONFIG
+	$(MAKE) $(GEN_DATA)/report/report.md FAMILIES="$$($(GNNNAV) maps sets --names --config $(GEN_CONFIG))"
+	@cat $(GEN_DATA)/report/report.md | sed -n '/^## Generalization/,/^!\[/p'
+	@echo "report: $(GEN_DATA)/report/report.md"
+
+$(GEN_DATA)/maps/%.h5: $(GEN_CONFIG) | $(STAMP)
+	$(GNNNAV) maps generate --config $(GEN_CONFIG) --set $* --out $@
+
+$(GEN_DATA)/routers/%.h5: $(GEN_DATA)/maps/%.h5
+	$(GNNNAV) routers build --config $(GEN_CONFIG) --maps $< --out $@
+
+$(GEN_DATA)/eval/%/metrics.json: $(GEN_CHECKPOINT) $(GEN_DATA)/maps/%.h5 $(GEN_DATA)/routers/%.h5
+	$(GNNNAV) evaluate --config $(GEN_CONFIG) --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --out $(@D)
+
+$(GEN_DATA)/report/report.md: $(foreach f,$(FAMILIES),$(GEN_DATA)/eval/$(f)/metrics.json)
+	$(GNNNAV) report --config $(GEN_CONFIG) --generalization --title "gnnnav generalization benchmark" \
+	  $(foreach f,$(FAMILIES),--eval $(f)=$(GEN_DATA)/eval/$(f)) --out $(@D)
+
 test: $(STAMP) ## Run the whole test suite, slow tests included (what CI runs)
 	$(PY) -m pytest -q -m "slow or not slow"
 
@@ -120,4 +143,4 @@ bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs R
 clean: ## Remove pipeline artefacts under DATA (keeps .venv)
 	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics $(DATA)/model $(DATA)/eval $(DATA)/report
 
-.PHONY: help install all paper paper-resume test test-fast bench clean
+.PHONY: help install all paper paper-resume generalize test test-fast bench clean

@@ -126,6 +126,8 @@ def report(
                                                "that differ only in --comm-range (repeatable): SR vs d_l."),
     gifs: bool = typer.Option(True, "--gifs/--no-gifs", help="Animate one GNN success and one failure per scenario."),
     title: str = typer.Option("gnnnav evaluation report", "--title", help="Report title."),
+    generalization: bool = typer.Option(False, "--generalization", help="The --eval labels are families of the generalization "
+                                        "benchmark (make generalize): one summary table of GNN against expert SR first."),
     config_path: Optional[Path] = ConfigOpt,
 ):
     """Render the Markdown report: Tables III-V with the paper's numbers beside ours, plots, rollout GIFs."""
@@ -142,7 +144,7 @@ def report(
             raise GnnnavError(f"--eval: expected LABEL=DIR such as unseen=data/eval/test, got '{item}'")
         summaries[label], dirs[label] = read_evaluation(Path(folder)), Path(folder)
     swept = [read_evaluation(f) for f in sweep_folders(sweep or [])]
-    files = rp.build(summaries, dirs, swept, title, gifs)
+    files = rp.build(summaries, dirs, swept, title, gifs, generalization)
     out.mkdir(parents=True, exist_ok=True)
     for name, data in files.items():
         atomic_write_bytes(out / name, data)

@@ -65,10 +65,59 @@ class IrregularConfig:
 
 
 @dataclass
+class GridMapsConfig:
+    """MovingAI-style benchmark grids (stages/scenes/gridmaps.py), imported at imports.cell_size units per cell."""
+
+    cells: int = 32  # cells per side (32 x 30 units = 960 units)
+    blocked: float = 0.1  # random kind: chance a cell is blocked (the benchmark's random-32-32-10 / -20)
+    room: int = 7  # rooms kind: free cells per room side
+    door: int = 2  # rooms kind: door width in cells
+    extra_doors: float = 0.3  # rooms kind: chance of a door in a wall off the spanning tree of doors
+    corridor: int = 2  # maze kind: corridor width in cells (the benchmark's maze-32-32-2)
+    cave_fill: float = 0.45  # game kind: initial blocked fraction of the cave automaton
+    cave_steps: int = 4  # game kind: automaton steps
+
+    def out_of_range(self) -> list[tuple[str, str]]:
+        bad = []
+        for key in ("cells", "room", "door", "corridor"):
+            if getattr(self, key) < 1:
+                bad.append((key, "an integer >= 1"))
+        for key in ("blocked", "extra_doors", "cave_fill"):
+            if not 0.0 <= getattr(self, key) <= 1.0:
+                bad.append((key, "a number in [0, 1]"))
+        if self.cave_steps < 0:
+            bad.append(("cave_steps", "an integer >= 0"))
+        return bad
+
+
+@dataclass
 class MapSetConfig:
-    kind: Literal["grid", "irregular"] = "grid"
-    count: int = 8
+    """One named set of maps; the optional keys override maps.* for this set only."""
+
+    kind: Literal["grid", "irregular", "random", "rooms", "maze", "game", "files"] = "grid"
+    count: int = 8  # maps (kind files: every map of the files, count ignored)
     seed: int = 0
+    size: float | None = None  # grid / irregular: scene side (maps.width x maps.height otherwise)
+    block_prob: float | None = None  # grid / irregular: obstacle density (maps.grid / maps.irregular block_prob otherwise)
+    cells: int | None = None  # random / rooms / maze / game: cells per side (maps.grids.cells otherwise)
+    blocked: float | None = None  # random: blocked fraction (maps.grids.blocked otherwise)
+    files: list[str] = field(default_factory=list)  # kind files: maps to import, relative to the config file
+
+    def out_of_range(self) -> list[tuple[str, str]]:
+        bad = []
+        if self.count < 1:
+            bad.append(("count", "an integer >= 1"))
+        if self.size is not None and not self.size > 0:
+            bad.append(("size", "a positive scene side"))
+        for key in ("block_prob", "blocked"):
+            v = getattr(self, key)
+            if v is not None and not 0.0 <= v <= 1.0:
+                bad.append((key, "a number in [0, 1]"))
+        if self.cells is not None and self.cells < 1:
+            bad.append(("cells", "an integer >= 1"))
+        if (self.kind == "files") != bool(self.files):
+            bad.append(("files", "a list of map files with kind files, and only then"))
+        return bad
 
 
 @dataclass
@@ -79,6 +128,7 @@ class MapsConfig:
     max_attempts: int = 200  # regenerations allowed per scene before giving up
     grid: GridConfig = field(default_factory=GridConfig)
     irregular: IrregularConfig = field(default_factory=IrregularConfig)
+    grids: GridMapsConfig = field(default_factory=GridMapsConfig)
     sets: dict[str, MapSetConfig] = field(default_factory=dict)
 
 

@@ -176,3 +176,21 @@ def test_cli_sweep_runs_the_configured_scenarios(invoke, tmp_path):
     assert "| 3 | 0 |" in md and "| 3 | 700 |" in md
     r = invoke(*base, "--sweep", "--shard", "0/2", "--out", tmp_path / "bad")
     assert r.exit_code == 2 and "--sweep" in r.output and not (tmp_path / "bad").exists()
+
+
+def test_generalization_table_gives_the_gap_to_the_expert_per_family():
+    from stages.evaluate.report import generalization_table, markdown
+
+    def row(sr, rr=1.0, fails=(0, 0, 0)):
+        return {"success_rate": sr, "success_rate_se": 0.01, "reach_rate": rr, "trajectory_optimality": 1.2,
+                "failures": dict(zip(("timeout", "deadlock", "collision"), fails))}
+
+    fam = {"maze": {"policies": {"gnn": {"5": row(0.85, 0.97, (3, 1, 0)), "15": row(0.70)},
+                                 "expert": {"5": row(1.0), "15": row(0.95)}}},
+           "rooms": {"policies": {"gnn": {"5": row(0.95)}, "expert": {"5": row(0.99)}}}}
+    text = generalization_table(fam)
+    assert "| maze | 5 | 0.850 ± 0.010 | 1.000 ± 0.010 | 0.150 | missed (≤ 0.10) | 0.970 | 1.200 | 3 / 1 / 0 |" in text
+    assert "| maze | 15 | 0.700 ± 0.010 | 0.950 ± 0.010 | 0.250 | missed (≤ 0.20) |" in text
+    assert "| rooms | 5 | 0.950 ± 0.010 | 0.990 ± 0.010 | 0.040 | met |" in text
+    md = markdown(fam, "t", [], [], generalization=True)
+    assert md.index("## Generalization") < md.index("## maze") and "generalization.png" in md

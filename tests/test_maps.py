@@ -77,3 +77,17 @@ def test_cli_generate_bad_input(invoke, config_file, tmp_path):
     r = invoke("maps", "generate", "--config", bad, "--set", "a", "--out", tmp_path / "m.h5")
     assert r.exit_code == 2 and "maps.sets.a.colour: unknown key" in r.output
     assert not (tmp_path / "m.h5").exists()
+
+
+def test_cli_merge_joins_and_renumbers(invoke, config_file, tmp_path):
+    a, b, out = tmp_path / "a.h5", tmp_path / "b.h5", tmp_path / "ab.h5"
+    assert invoke("maps", "generate", "--config", config_file, "--set", "tiny", "--out", a).exit_code == 0
+    assert invoke("maps", "generate", "--config", config_file, "--set", "odd", "--count", "1", "--out", b).exit_code == 0
+    r = invoke("maps", "merge", a, b, "--out", out)
+    assert r.exit_code == 0, r.output
+    merged = read_maps(out)
+    assert [m.map_id for m in merged] == ["000000", "000001", "000002"] and [m.kind for m in merged] == ["grid", "grid", "irregular"]
+    assert np.array_equal(merged[2].obstacles[0], read_maps(b)[0].obstacles[0])
+    before = a.read_bytes()
+    r = invoke("maps", "merge", a, b, "--out", a)
+    assert r.exit_code == 2 and "is also an input" in r.output and a.read_bytes() == before

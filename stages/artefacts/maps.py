@@ -31,6 +31,10 @@ class MapData:
     attrs: dict = field(default_factory=dict)
 
 
+# generated (stages.scenes.maps.KINDS) or imported
+MAP_KINDS = ("grid", "irregular", "random", "rooms", "maze", "game", "imported")
+
+
 def map_id(index: int) -> str:
     return f"{index:06d}"
 
@@ -65,8 +69,8 @@ def read_maps(path) -> list[MapData]:
                 if not np.isfinite(attrs[key]) or attrs[key] <= 0:
                     raise GnnnavError(f"{where}: attribute '{key}' must be a positive number")
             kind = _attr_str(g, "kind") or "imported"
-            if kind not in ("grid", "irregular", "imported"):
-                raise GnnnavError(f"{where}: attribute 'kind' must be grid, irregular or imported, got '{kind}'")
+            if kind not in MAP_KINDS:
+                raise GnnnavError(f"{where}: attribute 'kind' must be one of {', '.join(MAP_KINDS)}, got '{kind}'")
             for ds in ("obstacle_vertices", "obstacle_offsets"):
                 if ds not in g:
                     raise GnnnavError(f"{where}: missing dataset '{ds}'")

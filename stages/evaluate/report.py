@@ -64,10 +64,56 @@ def scenario_table(scenario: str, summary: dict) -> str:
     return "\n".join(rows)
 
 
-def markdown(summaries: dict[str, dict], title: str, notes: list[str], images: list[str], sweep: list[dict] | None = None) -> str:
-    """The whole report. ``summaries``: scenario label -> metrics.json contents; ``sweep``: evaluations over d_l."""
+# The generalization benchmark's goal (issue 11): GNN SR this close to the expert's on the same instances.
+GOAL_GAP = {5: 0.10, 15: 0.20}
+
+
+def generalization_table(summaries: dict[str, dict]) -> str:
+    """Markdown: one row per (family, robot count): GNN and expert SR on the same instances, the gap, RR, TO, failures."""
+    rows = ["| family | robots | GNN SR | expert SR | gap | goal | GNN RR | TO | GNN timeout / deadlock / collision |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for family, s in summaries.items():
+        gnn, expert = s["policies"].get("gnn", {}), s["policies"].get("expert", {})
+        for n in sorted(gnn, key=int):
+            g, e = gnn[n], expert.get(n, {})
+            gap = e.get("success_rate", math.nan) - g["success_rate"]
+            goal = GOAL_GAP.get(int(n))
+            met = "–" if goal is None or math.isnan(gap) else ("met" if gap <= goal else f"missed (≤ {goal:.2f})")
+            f = g["failures"]
+            rows.append(f"| {family} | {n} | {_cell(g, 'success_rate')} | {_cell(e, 'success_rate')} | {_fmt(gap)} | {met} | "
+                        f"{_cell(g, 'reach_rate')} | {_fmt(g.get('trajectory_optimality'))} | "
+                        f"{f['timeout']} / {f['deadlock']} / {f['collision']} |")
+    return "\n".join(rows)
+
+
+def generalization_plot(summaries: dict[str, dict], dpi: int = 100) -> bytes:
+    """SR per family, GNN beside the expert, one panel per robot count."""
+    plt = _pyplot()
+    counts = sorted({int(n) for s in summaries.values() for n in s["policies"].get("gnn", {})})
+    fig, axes = plt.subplots(1, len(counts), figsize=(max(6, 1.1 * len(summaries)) * len(counts) / 1.5, 3.8), squeeze=False)
+    x = list(range(len(summaries)))
+    for ax, n in zip(axes[0], counts):
+        for k, (name, color) in enumerate((("gnn", "tab:blue"), ("expert", "tab:green"))):
+            sr = [s["policies"].get(name, {}).get(str(n), {}).get("success_rate", math.nan) for s in summaries.values()]
+            ax.bar([i + (k - 0.5) * 0.4 for i in x], sr, width=0.4, color=color, label=POLICY_NAMES[name])
+        ax.set_xticks(x, list(summaries), rotation=40, ha="right", fontsize=8)
+        ax.set_ylim(0, 1.05)
+        ax.set_title(f"SR, {n} robots")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].legend(fontsize=8, loc="lower left")
+    return _png(fig, dpi)
+
+
+def markdown(summaries: dict[str, dict], title: str, notes: list[str], images: list[str], sweep: list[dict] | None = None,
+             generalization: bool = False) -> str:
+    """The whole report. ``summaries``: scenario label -> metrics.json contents; ``sweep``: evaluations over d_l;
+    ``generalization``: the scenarios are families of the generalization benchmark, summarized first in one table."""
     out = [f"# {title}", ""]
     out += [f"* {n}" for n in notes] + [""]
+    if generalization:
+        out += ["## Generalization (families the model was not trained on)", "",
+                "Same instances for the GNN and the expert. Goal: gap (expert SR − GNN SR) ≤ 0.10 at 5 robots, "
+                "≤ 0.20 at 15.", "", generalization_table(summaries), "", "![generalization.png](generalization.png)", ""]
     out += ["Definitions (section VII): SR = episodes where every robot ended within d_s/8 of a target without any "
             "collision, ÷ episodes; RR = fraction of robots within d_s/8 of a target at the end, over collision-free "
             "episodes; TO = mean path length ÷ the expert's, over episodes both solved. Paper numbers: GNN trained on "
@@ -142,15 +188,19 @@ def sweep_plot(summaries: list[dict], dpi: int = 100) -> bytes:
     return _png(fig, dpi)
 
 
-def build(summaries: dict[str, dict], dirs: dict, swept: list[dict], title: str, gifs: bool) -> dict[str, bytes]:
-    """Every file of a report folder by name: report.md, metrics.png, sweep.png (with ``swept``) and, with
-    ``gifs``, one GNN success and one failure per scenario (``dirs``: label -> evaluation folder)."""
+def build(summaries: dict[str, dict], dirs: dict, swept: list[dict], title: str, gifs: bool,
+          generalization: bool = False) -> dict[str, bytes]:
+    """Every file of a report folder by name: report.md, metrics.png, sweep.png (with ``swept``),
+    generalization.png (with ``generalization``) and, with ``gifs``, one GNN success and one failure per
+    scenario (``dirs``: label -> evaluation folder)."""
     from pathlib import Path
 
     from stages.artefacts import read_maps, read_rollouts
     from stages.evaluate.render import render_gif
 
     files = {"metrics.png": plot(summaries)}
+    if generalization:
+        files["generalization.png"] = generalization_plot(summaries)
     if swept:
         files["sweep.png"] = sweep_plot(swept)
     images = ["metrics.png"]
@@ -168,5 +218,5 @@ def build(summaries: dict[str, dict], dirs: dict, swept: list[dict], title: str,
                 name = f"{label}-{kind}-{pick[0].episode_id}.gif"
                 files[name] = render_gif(pick[0], by_id[pick[0].map_id], every=4)
                 images.append(name)
-    files["report.md"] = markdown(summaries, title, notes, images, swept).encode()
+    files["report.md"] = markdown(summaries, title, notes, images, swept, generalization).encode()
     return files

@@ -1,4 +1,5 @@
-"""Seeded scene generation: grid-like (training) and irregular (test) maps.
+"""Seeded scene generation: grid-like (training) and irregular (test) maps, and MovingAI-style
+benchmark grids (random, rooms, maze, game: ``stages.scenes.gridmaps``) imported as polygons.
 
 A scene is kept only if its configuration free space (obstacles grown by the
 robot clearance) is one connected piece and can hold ``max_robots`` robots and
@@ -7,6 +8,7 @@ as many targets at once; otherwise the same seeded generator draws again.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Callable, Iterable
 
 import numpy as np
@@ -14,10 +16,14 @@ from shapely.geometry import Polygon, box
 from shapely.ops import unary_union
 
 from stages.artefacts import MapData, map_id
-from stages.config import Config, GridConfig, IrregularConfig
+from stages.config import Config, GridConfig, IrregularConfig, MapSetConfig
 from stages.errors import GnnnavError
 from stages.geometry.points import pack_points
 from stages.geometry.polygons import components, configuration_space, free_space, polygon_rings
+from stages.scenes import gridmaps
+from stages.scenes.imports import grid_to_rings
+
+KINDS = ("grid", "irregular") + gridmaps.KINDS
 
 Progress = Callable[[Iterable, int, str], Iterable]
 
@@ -31,31 +37,70 @@ def map_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
 
+def for_set(config: Config, spec: MapSetConfig) -> Config:
+    """``config`` with the set's overrides (scene size, obstacle density, grid cells, blocked fraction) applied to maps.*."""
+    m = config.maps
+    if spec.size is not None:
+        m = replace(m, width=spec.size, height=spec.size)
+    if spec.block_prob is not None:
+        m = replace(m, grid=replace(m.grid, block_prob=spec.block_prob), irregular=replace(m.irregular, block_prob=spec.block_prob))
+    if spec.cells is not None:
+        m = replace(m, grids=replace(m.grids, cells=spec.cells))
+    if spec.blocked is not None:
+        m = replace(m, grids=replace(m.grids, blocked=spec.blocked))
+    return replace(config, maps=m)
+
+
 def generate(config: Config, kind: str, count: int, seed: int, progress: Progress = _no_progress) -> list[MapData]:
-    """Generate ``count`` scenes of ``kind`` ('grid' or 'irregular') from ``seed``."""
-    if kind not in ("grid", "irregular"):
-        raise GnnnavError(f"maps generate: kind must be 'grid' or 'irregular', got '{kind}'")
+    """Generate ``count`` scenes of ``kind`` (one of ``KINDS``) from ``seed``.
+
+    A benchmark-grid kind is drawn as a grid (``gridmaps.draw``) and imported at
+    ``imports.cell_size`` units per cell, exactly as its ``.map`` file would be.
+    """
+    return [MapData(map_id(i), w, h, kind, s, rings, {"obstacle_count": len(rings)})
+            for i, s, w, h, rings, _grid in _draw(config, kind, count, seed, progress)]
+
+
+def grids(config: Config, kind: str, count: int, seed: int) -> list[np.ndarray]:
+    """The grids that ``generate`` imports for a benchmark-grid kind, map by map (to write as ``.map`` files)."""
+    if kind not in gridmaps.KINDS:
+        raise GnnnavError(f"maps grid: kind must be one of {', '.join(gridmaps.KINDS)}, got '{kind}'")
+    return [grid for *_, grid in _draw(config, kind, count, seed, _no_progress)]
+
+
+def _draw(config: Config, kind: str, count: int, seed: int, progress: Progress):
+    """(index, seed, width, height, rings, grid or None) per scene: redrawn from the scene's generator until it fits."""
+    if kind not in KINDS:
+        raise GnnnavError(f"maps generate: kind must be one of {', '.join(KINDS)}, got '{kind}'")
     if count < 1:
         raise GnnnavError(f"maps generate: count must be >= 1, got {count}")
     m = config.maps
-    if m.width <= 4 * config.robot.clearance or m.height <= 4 * config.robot.clearance:
+    if kind in ("grid", "irregular") and (m.width <= 4 * config.robot.clearance or m.height <= 4 * config.robot.clearance):
         raise GnnnavError("maps: width and height must exceed 4 x robot clearance")
-    out = []
     for index in progress(range(count), count, f"maps ({kind})"):
         s = map_seed(seed, index)
         rng = np.random.default_rng(s)
         for _attempt in range(m.max_attempts):
-            shapes = _grid_obstacles(rng, m.width, m.height, m.grid) if kind == "grid" else _irregular_obstacles(rng, m.width, m.height, m.irregular)
-            rings = polygon_rings(unary_union(shapes).intersection(box(0, 0, m.width, m.height)))
-            if scene_fits(m.width, m.height, rings, config, rng):
+            width, height, rings, grid = _scene(kind, rng, config)
+            if scene_fits(width, height, rings, config, rng):
                 break
         else:
             raise GnnnavError(
                 f"maps generate: no acceptable {kind} scene for map {map_id(index)} in {m.max_attempts} attempts; "
                 "lower the obstacle density or maps.max_robots"
             )
-        out.append(MapData(map_id(index), m.width, m.height, kind, s, rings, {"obstacle_count": len(rings)}))
-    return out
+        yield index, s, width, height, rings, grid
+
+
+def _scene(kind: str, rng, config: Config):
+    """(width, height, obstacle rings, grid or None) of one draw."""
+    m = config.maps
+    if kind in gridmaps.KINDS:
+        grid = gridmaps.draw(kind, rng, m.grids)
+        side = grid.shape[0] * config.imports.cell_size
+        return side, side, grid_to_rings(grid, config.imports.cell_size), grid
+    shapes = _grid_obstacles(rng, m.width, m.height, m.grid) if kind == "grid" else _irregular_obstacles(rng, m.width, m.height, m.irregular)
+    return m.width, m.height, polygon_rings(unary_union(shapes).intersection(box(0, 0, m.width, m.height))), None
 
 
 def scene_fits(width: float, height: float, rings: list[np.ndarray], config: Config, rng: np.random.Generator) -> bool:
