@@ -103,8 +103,10 @@ def render_trajectories(episodes, maps: dict[str, MapData], graphs: dict[str, Ro
     return _png(fig, dpi)
 
 
-def render_gif(ep, m: MapData, every: int = 2, dpi: int = 70) -> bytes:
-    """Animated GIF of one episode (Pillow writer), one frame every ``every`` steps."""
+def render_gif(ep, m: MapData, every: int = 2, dpi: int = 70, max_frames: int = 200) -> bytes:
+    """Animated GIF of one episode (Pillow writer), one frame every ``every`` steps, fewer where the
+    episode would need more than ``max_frames`` frames (each frame is a full redraw: a 2400-step
+    episode at every 4 took minutes)."""
     import os
     import tempfile
 
@@ -119,6 +121,7 @@ def render_gif(ep, m: MapData, every: int = 2, dpi: int = 70) -> bytes:
     cmap = plt.get_cmap("tab20")
     disks = [ax.add_patch(Circle(ep.positions[0, i], ep.radius, color=cmap(i % 20), alpha=0.8)) for i in range(len(t))]
     title = ax.set_title("", fontsize=8)
+    every = max(every, -(-len(ep.positions) // max_frames))
     frames = list(range(0, len(ep.positions), every)) + [len(ep.positions) - 1]
 
     def draw(k):
