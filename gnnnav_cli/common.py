@@ -22,8 +22,11 @@ def fail(message: str) -> None:
     raise typer.Exit(2)
 
 
+_LOCKS: list = []  # output locks of the running command (lock_output)
+
+
 def handle_errors(fn):
-    """Turn GnnnavError into a one-line message on stderr and exit code 2."""
+    """Turn GnnnavError into a one-line message on stderr and exit code 2; release the command's output locks."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -31,8 +34,18 @@ def handle_errors(fn):
             return fn(*args, **kwargs)
         except GnnnavError as e:
             fail(str(e))
+        finally:
+            while _LOCKS:
+                _LOCKS.pop().release()
 
     return wrapper
+
+
+def lock_output(path: Path) -> None:
+    """Hold an exclusive lock on output ``path`` until the command ends: a second writer is refused."""
+    from stages.artefacts.io import OutputLock
+
+    _LOCKS.append(OutputLock(path))
 
 
 def config(path: Path | None) -> Config:
@@ -58,11 +71,24 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
     return i, n
 
 
-def check_out(path: Path, suffixes: tuple[str, ...]) -> None:
+def check_out(path: Path, suffixes: tuple[str, ...], inputs=()) -> None:
+    """--out must have the artefact's suffix, not be a folder, and not be one of the command's ``inputs``
+    (writing over an input would replace what is still being read)."""
     if path.suffix.lower() not in suffixes:
         raise GnnnavError(f"--out {path}: expected a file ending in {' or '.join(suffixes)}")
     if path.exists() and path.is_dir():
         raise GnnnavError(f"--out {path}: is a directory")
+    for p in inputs:
+        if p is not None and Path(p).resolve() == path.resolve():
+            raise GnnnavError(f"--out {path}: is also an input of this command; write to another file")
+    lock_output(path)
+
+
+def check_out_dir(path: Path) -> None:
+    """--out of a folder artefact (a run folder, an evaluation): not a file, and locked for this command."""
+    if path.exists() and not path.is_dir():
+        raise GnnnavError(f"--out {path}: expected a folder")
+    lock_output(path)
 
 
 def torch_threads(cfg: Config) -> None:

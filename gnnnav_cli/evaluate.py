@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, config, handle_errors, parse_shard, progress, torch_threads
+from gnnnav_cli.common import ConfigOpt, check_out_dir, config, handle_errors, parse_shard, progress, torch_threads
 from gnnnav_cli.learn import run_options
-from stages.artefacts import merge_shards, read_maps, read_routers, sha256_file, write_rollouts
-from stages.artefacts.summaries import read_evaluation, sweep_folders, write_evaluation, write_sweep
+from stages.artefacts import merge_shards, read_maps, read_routers, sha256_file, sha256_json, write_rollouts
+from stages.artefacts.io import staged_dir
+from stages.artefacts.summaries import check_evaluation, read_evaluation, sweep_folders, write_evaluation, write_sweep
 from stages.errors import GnnnavError
 
 
@@ -40,8 +40,7 @@ def evaluate(
     from stages.sim.instances import shard_episodes
 
     cfg = config(config_path)
-    if out.exists() and not out.is_dir():
-        raise GnnnavError(f"--out {out}: expected a folder")
+    check_out_dir(out)
     ec = cfg.evaluate
     if sweep and (comm_range is not None or shard is not None):
         raise GnnnavError("--sweep runs every evaluate.comm_ranges value whole; for shards run --comm-range D --shard i/n per value")
@@ -60,28 +59,41 @@ def evaluate(
     hashes = {"maps": sha256_file(maps_path), "routers": sha256_file(routers_path), "checkpoint": sha256_file(checkpoint)}
     ids = shard_episodes(n_ep, parse_shard(shard))
     folders = []
-    for d in ranges:
-        folder = out / f"dl{d:g}" if sweep else out
+    with staged_dir(out) as staged:  # the folder appears whole, or the old one stays
+        for d in ranges:
+            folder, shown = (staged / f"dl{d:g}", out / f"dl{d:g}") if sweep else (staged, out)
+            if sweep:
+                typer.echo(f"== d_l = {d:g}")
+            at, runs, result = ev.evaluate_at(cfg, d, maps, graphs, policies, counts, ids, seed, horizon, progress)
+            summary = {"horizon": horizon, "seed": seed, "robots": counts, "comm_range": d, "episodes_per_count": len(ids),
+                       "shard": shard or "0/1", "inputs": hashes, "paths": inputs}
+            summary["run_id"] = run_id(summary, cfg)
+            out_runs(folder, at, runs, horizon, n_ep, counts, seed, shard, inputs, hashes, summary["run_id"])
+            write_evaluation(folder, summary, result, ev.table(result))
+            echo_table(shown, result)
+            folders.append(folder.name)
         if sweep:
-            typer.echo(f"== d_l = {d:g}")
-        at, runs, result = ev.evaluate_at(cfg, d, maps, graphs, policies, counts, ids, seed, horizon, progress)
-        out_runs(folder, at, runs, horizon, n_ep, counts, seed, shard, inputs, hashes)
-        summary = {"horizon": horizon, "seed": seed, "robots": counts, "comm_range": d, "episodes_per_count": len(ids),
-                   "shard": shard or "0/1", "inputs": hashes, "paths": inputs}
-        write_evaluation(folder, summary, result, ev.table(result))
-        echo_table(folder, result)
-        folders.append(folder.name)
-    if sweep:
-        write_sweep(out, ranges, folders)
-        typer.echo(f"wrote {out}/sweep.json")
+            write_sweep(staged, ranges, folders)
+            typer.echo(f"wrote {out}/sweep.json")
 
 
-def out_runs(folder: Path, cfg, runs: dict, horizon: int, n_ep: int, counts, seed, shard, inputs, hashes) -> None:
+def run_id(summary: dict, cfg=None) -> str:
+    """What makes an evaluation itself (inputs, scenarios, shard and the simulation config), hashed: every file
+    of one evaluation folder carries it, so a reader can tell a folder mixing two runs. Deterministic: the
+    same evaluation rerun has the same id."""
+    from stages.config import SIMULATION
+
+    keys = ("horizon", "seed", "robots", "comm_range", "episodes_per_count", "shard", "inputs", "merged_from")
+    sim = {"config": sha256_json(cfg.sections(*SIMULATION))} if cfg is not None else {}
+    return sha256_json({k: summary.get(k) for k in keys} | sim)[:16]
+
+
+def out_runs(folder: Path, cfg, runs: dict, horizon: int, n_ep: int, counts, seed, shard, inputs, hashes, rid: str) -> None:
     """One rollouts file per policy of an evaluation folder."""
     from gnnnav_cli.learn import rollout_hash
 
     folder.mkdir(parents=True, exist_ok=True)
-    run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1"}
+    run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1", "run_id": rid}
     for name, eps in runs.items():
         write_rollouts(folder / f"{name}.h5", eps, rollout_hash(cfg, horizon, name), inputs, run_attrs | {"policy": name}, hashes)
 
@@ -101,19 +113,16 @@ def merge(
     """Join the shards of one evaluation (gnn.h5, expert.h5, greedy.h5) and recompute its metrics."""
     from stages.evaluate import evaluate as ev
 
-    if out.exists() and not out.is_dir():
-        raise GnnnavError(f"--out {out}: expected a folder")
+    check_out_dir(out)
+    for d in shards:
+        check_evaluation(d)
     summary = ev.merged_summary(shards, [read_evaluation(d) for d in shards])
-    fresh = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        runs = {p: merge_shards([d / f"{p}.h5" for d in shards], out / f"{p}.h5") for p in ev.POLICIES}
-    except GnnnavError:
-        if fresh:
-            shutil.rmtree(out)  # no half-merged folder
-        raise
-    result = ev.compare(runs)
-    write_evaluation(out, summary, result, ev.table(result))
+    summary["run_id"] = run_id(summary)
+    with staged_dir(out) as staged:  # the folder appears whole, or the old one stays
+        runs = {p: merge_shards([d / f"{p}.h5" for d in shards], staged / f"{p}.h5", {"run_id": summary["run_id"]})
+                for p in ev.POLICIES}
+        result = ev.compare(runs)
+        write_evaluation(staged, summary, result, ev.table(result))
     echo_table(out, result)
 
 
@@ -135,15 +144,14 @@ def report(
     from stages.evaluate import report as rp
 
     config(config_path)  # a bad config is refused here too
-    if out.exists() and not out.is_dir():
-        raise GnnnavError(f"--out {out}: expected a folder")
+    check_out_dir(out)
     summaries, dirs = {}, {}
     for item in evals:
         label, sep, folder = item.partition("=")
         if not sep or not label or not folder:
             raise GnnnavError(f"--eval: expected LABEL=DIR such as unseen=data/eval/test, got '{item}'")
-        summaries[label], dirs[label] = read_evaluation(Path(folder)), Path(folder)
-    swept = [read_evaluation(f) for f in sweep_folders(sweep or [])]
+        summaries[label], dirs[label] = check_evaluation(Path(folder)), Path(folder)
+    swept = [check_evaluation(f) for f in sweep_folders(sweep or [])]
     files = rp.build(summaries, dirs, swept, title, gifs, generalization)
     out.mkdir(parents=True, exist_ok=True)
     for name, data in files.items():

@@ -42,7 +42,7 @@ def merge(
     out: Path = typer.Option(..., "--out", help="Merged rollouts file (.h5)."),
 ):
     """Join the shards of one rollout run into one file (episodes sorted by id)."""
-    check_out(out, (".h5", ".hdf5"))
+    check_out(out, (".h5", ".hdf5"), files)
     eps = merge_shards(files, out)
     typer.echo(f"merged {len(files)} shards, {len(eps)} episodes, into {out}")
 
@@ -59,7 +59,7 @@ def metrics(
     from stages.evaluate import metrics as mt
 
     if out is not None:
-        check_out(out, (".json",))
+        check_out(out, (".json",), [rollouts, maps_path, routers_path])
     eps, _ = read_rollouts(rollouts)
     if not eps:
         raise GnnnavError(f"{rollouts}: the file holds no episodes")

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors, parse_shard, progress, torch_threads
+from gnnnav_cli.common import ConfigOpt, check_out, check_out_dir, config, handle_errors, parse_shard, progress, torch_threads
 from stages.artefacts import read_maps, read_rollouts, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.errors import GnnnavError
 
@@ -50,8 +50,7 @@ def dagger(
     from stages.learn.dagger import dagger as run_dagger
 
     cfg = config(config_path)
-    if out.exists() and not out.is_dir():
-        raise GnnnavError(f"--out {out}: expected a folder")
+    check_out_dir(out)
     rounds = cfg.learn.rounds if rounds is None else rounds
     if rounds < 0:
         raise GnnnavError(f"--rounds: expected 0 or more, got {rounds}")
@@ -77,7 +76,7 @@ def train(
     from stages.learn.train import train
 
     cfg = config(config_path)
-    check_out(out, (".pt",))
+    check_out(out, (".pt",), [dataset])
     torch_threads(cfg)
     data, _ = read_dataset(dataset)
     if not data:
@@ -103,7 +102,7 @@ def build_dataset(
     from stages.learn.dataset import dataset_attrs, dataset_episode
 
     cfg = config(config_path)
-    check_out(out, (".h5", ".hdf5"))
+    check_out(out, (".h5", ".hdf5"), [rollouts, maps_path, routers_path])
     eps, _ = read_rollouts(rollouts)
     maps = read_maps(maps_path)
     graphs = read_routers(routers_path)
@@ -157,7 +156,7 @@ def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, 
     from stages.sim.instances import shard_episodes
 
     cfg = config(config_path)
-    check_out(out, (".h5", ".hdf5"))
+    check_out(out, (".h5", ".hdf5"), [maps_path, routers_path, checkpoint])
     if policy not in POLICIES or policy == "dagger":
         raise GnnnavError(f"--policy: expected gnn, expert or greedy, got '{policy}'")
     if policy == "gnn" and checkpoint is None:

@@ -93,7 +93,7 @@ def import_(
     from stages.scenes.imports import import_files
 
     cfg = config(config_path)
-    check_out(out, (".h5", ".hdf5"))
+    check_out(out, (".h5", ".hdf5"), files)
     if scale is not None and scale <= 0:
         raise GnnnavError(f"--scale: expected a positive number, got {scale}")
     maps = import_files(files, cfg.imports, scale)
@@ -130,9 +130,7 @@ def merge(
     """Join maps files into one (e.g. a training set that mixes scene sizes or kinds)."""
     from stages.artefacts import read_maps
 
-    check_out(out, (".h5", ".hdf5"))
-    if any(f.resolve() == out.resolve() for f in files):
-        raise GnnnavError(f"--out {out}: is also an input; write the merged maps to a new file")
+    check_out(out, (".h5", ".hdf5"), files)
     maps = [m for f in files for m in read_maps(f)]
     for i, m in enumerate(maps):
         m.map_id = map_id(i)

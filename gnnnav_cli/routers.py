@@ -26,7 +26,7 @@ def build(
     from stages.scenes import routers as routers_stage
 
     cfg = config(config_path)
-    check_out(out, (".h5", ".hdf5"))
+    check_out(out, (".h5", ".hdf5"), [maps_path])
     maps = read_maps(maps_path)
     graphs = routers_stage.run(cfg, maps, progress)
     write_routers(out, graphs, sha256_json(cfg.sections("robot", "routers")), {"maps": str(maps_path)})

@@ -25,6 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "fixtures" / "golden.json"
 CHECKPOINT = ROOT / "models" / "point-paper.pt"
 STAMP = {"config_sha256", "inputs", "gnnnav_version"}
+# Root attributes added since the digests were recorded (an evaluation's run id) are new information too.
+NEW_ATTRS = {"run_id"}
 # The fields of an evaluation row when the digests were recorded; fields added since (the
 # standard errors) are new information, not changed behaviour.
 METRIC_KEYS = {"both_solved", "collision_episodes", "collision_rate", "episodes", "failures", "mean_path_length", "mean_steps_success",
@@ -64,7 +66,7 @@ def h5_digest(path: Path) -> dict[str, str]:
 
     out = {}
     with h5py.File(path, "r") as f:
-        out["attrs"] = hashlib.sha256(repr(sorted((k, _value(v)) for k, v in f.attrs.items() if k not in STAMP)).encode()).hexdigest()
+        out["attrs"] = hashlib.sha256(repr(sorted((k, _value(v)) for k, v in f.attrs.items() if k not in STAMP | NEW_ATTRS)).encode()).hexdigest()
         for top in f:
             for name, g in f[top].items():
                 h = hashlib.sha256()

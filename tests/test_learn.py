@@ -418,3 +418,60 @@ def test_the_8_symmetries_keep_which_sender_each_label_names(small):
         assert torch.allclose(uniform_loss(sym), base, atol=1e-5)
         if k:
             assert not np.allclose(sym[0]["positions"], data[0]["positions"])
+
+
+TIMING = ("seconds_rollout", "seconds_train", "seconds_validation")
+
+
+def _dagger_process(tmp_path, out, kill_at=None):
+    """``gnnnav dagger`` in its own process (so SIGKILL hits it, not pytest); the return code."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "GNNNAV_KILL_AT"} | ({"GNNNAV_KILL_AT": kill_at} if kill_at else {})
+    args = ["dagger", "--config", tmp_path / "c.yaml", "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--out", out]
+    return subprocess.run([sys.executable, "-c", "from gnnnav_cli.main import app; app()", *map(str, args)], env=env,
+                          capture_output=True, text=True).returncode
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kill_at", ["stored:0", "trained:0", "best:1", "checkpoint:1", "collected:1"])
+def test_dagger_killed_anywhere_resumes_to_the_uninterrupted_result(small, tmp_path, invoke, kill_at):
+    """kill -9 at a chosen point (GNNNAV_KILL_AT), rerun: weights, dataset and log as a run never stopped."""
+    from stages.artefacts import write_maps
+
+    c, ms, gs, plans = small
+    write_maps(tmp_path / "m.h5", ms, "x")
+    assert invoke("routers", "build", "--maps", tmp_path / "m.h5", "--out", tmp_path / "r.h5").exit_code == 0
+    (tmp_path / "c.yaml").write_text("learn: {pretrain_envs: 3, dagger_envs: 2, rounds: 2, epochs: 1, pretrain_epochs: 2, hidden: 8, "
+                                     "batch: 2, val_episodes: 2}\n")
+    assert _dagger_process(tmp_path, tmp_path / "whole") == 0
+    assert _dagger_process(tmp_path, tmp_path / "cut", kill_at) == -9
+    assert _dagger_process(tmp_path, tmp_path / "cut") == 0
+    for name in ("checkpoint.pt", "best.pt"):
+        a, b = load_checkpoint(tmp_path / "whole" / name), load_checkpoint(tmp_path / "cut" / name)
+        assert a["round"] == b["round"] and all(torch.equal(a["state_dict"][k], b["state_dict"][k]) for k in a["state_dict"])
+    da, _ = read_dataset(tmp_path / "whole" / "dataset.h5")
+    db, _ = read_dataset(tmp_path / "cut" / "dataset.h5")
+    assert [e["id"] for e in da] == [e["id"] for e in db]
+    assert all(np.array_equal(x["labels"], y["labels"]) for x, y in zip(da, db))
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+    assert strip(read_log(tmp_path / "whole" / "train_log.jsonl")) == strip(read_log(tmp_path / "cut" / "train_log.jsonl"))
+    assert not list((tmp_path / "cut").glob(".*.tmp"))
+
+
+def test_a_torn_last_log_line_is_dropped_and_the_log_rewritten_from_the_checkpoint(small, tmp_path):
+    c, ms, gs, plans = small
+    quiet = lambda it, n, d: it
+    dagger(c, ms, gs, plans, tmp_path, 1, quiet, lambda s: None)
+    log = tmp_path / "train_log.jsonl"
+    whole = read_log(log)
+    log.write_text(log.read_text() + '{"round": 2, "beta": 0.88')  # killed while appending (an older gnnnav)
+    assert read_log(log) == whole
+    log.write_text('{"round": 0\n' + log.read_text())
+    with pytest.raises(GnnnavError, match="line 1: not a JSON log row"):
+        read_log(log)
+    log.write_text("")  # lost entirely: the checkpoint carries the rows
+    dagger(c, ms, gs, plans, tmp_path, 2, quiet, lambda s: None)
+    assert [r["round"] for r in read_log(log)] == [0, 1, 2] and read_log(log)[:2] == whole

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -79,12 +80,62 @@ def unpack_rings(verts: np.ndarray, offsets: np.ndarray, where: str) -> list[np.
     return [np.ascontiguousarray(verts[a:b], dtype=np.float64) for a, b in zip(offsets[:-1], offsets[1:])]
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def remove_stale_temps(path: Path) -> list[Path]:
+    """Remove the temporary files of ``path`` left by writers that no longer run (killed before their
+    rename); a temp's name carries its writer's pid, so a live writer's file is kept. Returns what went."""
+    gone = []
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        pid = tmp.name[len(path.name) + 2:].split(".", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(tmp, ignore_errors=True) if tmp.is_dir() else tmp.unlink(missing_ok=True)
+            gone.append(tmp)
+    return gone
+
+
 @contextmanager
-def staged_file(path: str | os.PathLike) -> Iterator[str]:
-    """A temporary file beside ``path``, renamed onto it when the block succeeds and removed when it fails."""
+def staged_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """A temporary folder beside ``path``, swapped in for it as a whole when the block succeeds (the old
+    folder is then removed) and removed when it fails: a reader finds the old run's files or the new
+    run's, never a mix. The temp folders follow ``staged_file``'s naming, so dead writers' are removed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    remove_stale_temps(path)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent))
+    try:
+        yield tmp
+        os.chmod(tmp, 0o777 & ~_UMASK)
+        if path.exists():
+            old = tmp.with_name(tmp.name[:-len(".tmp")] + "-old.tmp")
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+@contextmanager
+def staged_file(path: str | os.PathLike) -> Iterator[str]:
+    """A temporary file beside ``path``, renamed onto it when the block succeeds and removed when it fails.
+
+    The temp is ``.NAME.PID.XXXX.tmp``; temps of earlier writers of ``path`` that died are removed first.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temps(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
         yield tmp
@@ -93,6 +144,43 @@ def staged_file(path: str | os.PathLike) -> Iterator[str]:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+class OutputLock:
+    """An exclusive lock on an output path (``fcntl.flock`` on ``.NAME.lock`` beside it), so a second
+    process writing the same output is refused instead of racing. ``release`` removes the lock file;
+    a process that dies leaves it unlocked (the kernel drops the flock), and the next writer takes it."""
+
+    def __init__(self, path: str | os.PathLike):
+        import fcntl
+
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.lock_path = path.parent / f".{path.name}.lock"
+        while True:
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+                os.close(fd)
+                raise GnnnavError(f"{path}: another gnnnav process (pid {holder}) is writing it; wait for it to end "
+                                  "or choose another --out") from None
+            try:  # locked the file a releasing writer had just removed? then take the new one
+                if os.stat(self.lock_path).st_ino == os.fstat(fd).st_ino:
+                    break
+            except FileNotFoundError:
+                pass
+            os.close(fd)
+        self.fd = fd
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.unlink(self.lock_path)  # before the unlock: a waiting writer then finds the file gone and retries
+            os.close(self.fd)
+            self.fd = None
 
 
 @contextmanager

@@ -115,9 +115,15 @@ def read_rollouts(path):
     return out, root
 
 
-def merge_shards(files: list[Path], out: Path) -> list:
-    """Check that ``files`` are shards of one run, write them as one rollouts file; the merged episodes."""
-    eps, first, root = [], None, {}
+_STAMP = ("schema", "schema_version", "config_sha256", "inputs", "gnnnav_version")
+_PER_SHARD = ("shard", "merged_from", "run_id")  # root attributes that differ between the shards of one run
+
+
+def merge_shards(files: list[Path], out: Path, extra: dict | None = None) -> list:
+    """Check that ``files`` are shards of one run (config, inputs and every run-defining root attribute:
+    seed, robot counts, episodes, policy), write them as one rollouts file with ``extra`` root
+    attributes; the merged episodes."""
+    eps, first, defining = [], None, None
     for f in files:
         with open_artefact(f, ROLLOUTS) as h:
             prov = provenance(h)
@@ -127,14 +133,20 @@ def merge_shards(files: list[Path], out: Path) -> list:
         elif key != first:
             raise GnnnavError(f"{f}: made with another config or other inputs than {files[0]}; merge shards of one run only")
         part, root = read_rollouts(f)
+        run = {k: _attr_plain(v) for k, v in root.items() if k not in _STAMP + _PER_SHARD}
+        if defining is None:
+            defining = run
+        elif run != defining:
+            k = next(k for k in sorted(set(run) | set(defining)) if run.get(k) != defining.get(k))
+            raise GnnnavError(f"{f}: another run than {files[0]} ({k} {run.get(k)!r} there, {defining.get(k)!r} here); "
+                              "merge shards of one run only")
         eps += part
     ids = [e.episode_id for e in eps]
     if len(set(ids)) != len(ids):
         dup = next(i for i in ids if ids.count(i) > 1)
         raise GnnnavError(f"episode {dup} appears in more than one shard")
     eps.sort(key=lambda e: e.episode_id)
-    stamp = ("schema", "schema_version", "config_sha256", "inputs", "gnnnav_version")
-    run_attrs = {k: v for k, v in root.items() if k not in stamp} | {"shard": "0/1", "merged_from": json.dumps([str(f) for f in files])}
+    run_attrs = defining | {"shard": "0/1", "merged_from": json.dumps([str(f) for f in files])} | (extra or {})
     write_rollouts(out, eps, first[0], {}, run_attrs, input_sha256=first[1])
     return eps
 

@@ -32,6 +32,26 @@ def read_evaluation(folder: Path) -> dict:
     return read_summary(path, EVALUATION, "gnnnav evaluate")
 
 
+def check_evaluation(folder: Path) -> dict:
+    """metrics.json of an evaluation folder whose rollouts files belong to the same run (the same ``run_id``;
+    folders written before run ids are taken as they are)."""
+    import h5py
+
+    summary = read_evaluation(folder)
+    rid = summary.get("run_id")
+    for name in ("gnn.h5", "expert.h5", "greedy.h5"):
+        path = Path(folder) / name
+        if rid is None or not path.exists():
+            continue
+        with h5py.File(path, "r") as f:
+            theirs = f.attrs.get("run_id")
+        theirs = theirs.decode() if isinstance(theirs, bytes) else theirs
+        if theirs != rid:
+            raise GnnnavError(f"{path}: belongs to another evaluation than {folder}/metrics.json (run id {theirs} there, "
+                              f"{rid} here); rerun gnnnav evaluate --out {folder}")
+    return summary
+
+
 def sweep_folders(paths: list[Path]) -> list[Path]:
     """Evaluation folders of ``--sweep``: a folder with sweep.json stands for the folders it lists."""
     folders = []

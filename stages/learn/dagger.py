@@ -6,14 +6,18 @@ expert labelling every visited state (``learn.dagger_policy: blend``), or lets t
 alone drive a share 1 - beta of them, a memoryless expert labelling (``learner``,
 ``stages.policies.learner``); after each round the GNN trains on the aggregate.
 The run folder is the unit of resumption: a checkpoint (weights, optimizer, round,
-config) is written after every round, with the dataset, the log and the loss curve
-beside it; a stopped run resumes from it.
+config and the log's rows) is written after every round, with the dataset, the log and
+the loss curve beside it; a stopped run resumes from it. Every file is replaced
+atomically, in the order dataset, best.pt, checkpoint, log: a run killed at any point
+resumes from the last checkpoint, drops the dataset's unfinished round, and rewrites the
+log from the checkpoint's rows, so it ends as an uninterrupted run would.
 """
 
 from __future__ import annotations
 
 import copy
-import json
+import os
+import signal
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -26,7 +30,7 @@ from stages.artefacts.checkpoint import load_checkpoint, save_checkpoint
 from stages.config import LEARNING
 from stages.errors import GnnnavError
 from stages.learn.dataset import dataset_attrs, dataset_episode
-from stages.learn.log import plot_log, read_log
+from stages.learn.log import plot_log, read_log, write_log
 from stages.learn.train import new_model, train_epochs
 from stages.learn.validate import better, validate
 from stages.policies.expert import ExpertPolicy
@@ -34,6 +38,16 @@ from stages.policies.gnn import GNNPolicy
 from stages.policies.learner import LearnerPolicy
 from stages.policies.mixed import MixedPolicy
 from stages.sim import rollout as ro
+
+
+# A test hook: GNNNAV_KILL_AT=stage:round (stage: collected, stored, trained, best, checkpoint) makes the
+# process kill itself there with SIGKILL, as a user's kill -9 would (tests/test_learn.py).
+KILL_AT = "GNNNAV_KILL_AT"
+
+
+def _failpoint(stage: str, r: int) -> None:
+    if os.environ.get(KILL_AT) == f"{stage}:{r}":
+        os.kill(os.getpid(), signal.SIGKILL)
 
 
 FUTURE_ONLY = ("threads", "val_episodes", "rounds", "epochs", "dagger_envs", "gamma", "dagger_policy", "dagger_lr")  # may change on resume
@@ -104,6 +118,7 @@ class _Run:
         # The policy that rolls out, validates and ships: the weights' moving average, or the weights.
         self.policy = copy.deepcopy(self.model) if config.learn.ema_decay > 0 else self.model
         self.data: list[dict] = []
+        self.log: list[dict] = []
 
     def store(self, episodes: list[dict], append: bool) -> None:
         c = self.config
@@ -129,6 +144,10 @@ class _Run:
         self.model.load_state_dict(ck["state_dict"])
         self.optimizer.load_state_dict(ck["optimizer"])
         self.policy.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))
+        # The checkpoint's own rows; a checkpoint written before it carried them: the log file's rows up to its round.
+        self.log = ck.get("log") or [row for row in (read_log(self.log_path) if self.log_path.exists() else [])
+                                     if row["round"] <= ck["round"]]
+        write_log(self.log_path, self.log)
         if data_path.exists():
             self.data, _ = read_dataset(data_path, max_round=ck["round"])
             if max(dataset_rounds(data_path), default=0) > ck["round"]:
@@ -153,7 +172,10 @@ class _Run:
         config, lc, model, policy = self.config, self.config.learn, self.model, self.policy
         t0 = time.perf_counter()
         new, eps = collect_round(config, self.maps, self.graphs, self.plans, policy, r, beta, self.progress)
-        self.store(new, append=r > 0 or self.data_path.exists())
+        _failpoint("collected", r)
+        # Round 0 starts the dataset afresh: one left from a run stopped before its first checkpoint is that round, unfinished.
+        self.store(new, append=r > 0)
+        _failpoint("stored", r)
         self.data += new
         t1 = time.perf_counter()
         rng = np.random.default_rng([lc.seed, r])
@@ -162,18 +184,22 @@ class _Run:
         losses = train_epochs(model, self.optimizer, self.data, config, lc.pretrain_epochs if r == 0 else lc.epochs, rng,
                               self.progress, policy if policy is not model else None)
         t2 = time.perf_counter()
+        _failpoint("trained", r)
         sr = float(np.mean([e.success for e in eps]))
         val = validate(config, self.maps, self.graphs, policy, self.progress)
         t3 = time.perf_counter()
         extra = {"maps_sha256": self.maps_sha} | ({"ema_state_dict": policy.state_dict()} if policy is not model else {})
-        save_checkpoint(self.ckpt, model, self.optimizer, config, r, beta, extra)
         line = {"round": r, "beta": beta, "new_episodes": len(new), "dataset_episodes": len(self.data), "rollout_success_rate": sr,
                 "epoch_losses": losses, "loss": losses[-1], "seconds_rollout": t1 - t0, "seconds_train": t2 - t1,
                 **val, "seconds_validation": t3 - t2}
-        if val and better(val, read_log(self.log_path) if self.log_path.exists() else []):
+        # best.pt before the checkpoint: a run stopped between the two redoes this round and decides the same.
+        if val and better(val, self.log):
             save_checkpoint(self.out_dir / "best.pt", model, self.optimizer, config, r, beta, extra | val)
-        with open(self.log_path, "a") as f:
-            f.write(json.dumps(line) + "\n")
+        _failpoint("best", r)
+        save_checkpoint(self.ckpt, model, self.optimizer, config, r, beta, extra | {"log": self.log + [line]})
+        _failpoint("checkpoint", r)
+        self.log.append(line)
+        write_log(self.log_path, self.log)
         shown = (f", GNN alone SR {val['val_success_rate']:.2f} ± {val['val_success_rate_se']:.2f} RR {val['val_reach_rate']:.2f}"
                  f" ({lc.val_episodes} episodes)") if val else ""
         self.say(f"round {r}: beta {beta:.3f}, {len(self.data)} episodes, loss {losses[-1]:.4f}, rollout SR {sr:.2f}{shown}, "

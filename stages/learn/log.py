@@ -7,11 +7,29 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.artefacts import atomic_write_bytes
+from stages.artefacts import atomic_write_bytes, atomic_write_text
 
 
 def read_log(log_path: Path) -> list[dict]:
-    return [json.loads(line) for line in Path(log_path).read_text().splitlines() if line.strip()]
+    """The log's rows; a torn last line (a process killed while appending, before the log became a
+    rewritten file) is dropped, a bad line elsewhere is an error."""
+    lines = [line for line in Path(log_path).read_text().splitlines() if line.strip()]
+    rows = []
+    for n, line in enumerate(lines):
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            if n == len(lines) - 1:
+                break
+            from stages.errors import GnnnavError
+
+            raise GnnnavError(f"{log_path}:line {n + 1}: not a JSON log row") from None
+    return rows
+
+
+def write_log(log_path: Path, rows: list[dict]) -> None:
+    """The whole log, replaced atomically (so a kill leaves the old log or the new one, never half a line)."""
+    atomic_write_text(log_path, "".join(json.dumps(r) + "\n" for r in rows))
 
 
 def plot_log(log_path: Path, png: Path) -> None:

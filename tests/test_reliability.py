@@ -1,0 +1,110 @@
+"""Failure model (README): outputs never replace inputs, resumable stages survive kill -9 (tests/test_learn.py)."""
+
+import pytest
+
+from stages.artefacts import write_maps
+from stages.config import Config
+from stages.scenes import maps as M
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    from typer.testing import CliRunner
+
+    from gnnnav_cli.main import app
+
+    d = tmp_path_factory.mktemp("rel")
+    write_maps(d / "m.h5", M.generate(Config(), "grid", 1, 2), "x")
+    run = lambda *a: CliRunner().invoke(app, [str(x) for x in a])
+    assert run("routers", "build", "--maps", d / "m.h5", "--out", d / "r.h5").exit_code == 0
+    common = ["--maps", d / "m.h5", "--routers", d / "r.h5", "--robots", "2", "--episodes", "1", "--horizon", "30"]
+    assert run("expert", "rollout", *common, "--out", d / "e.h5").exit_code == 0
+    return d, common
+
+
+@pytest.mark.parametrize("case", ["routers", "rollout", "merge", "dataset", "maps-merge"])
+def test_out_equal_to_an_input_is_refused_and_the_input_kept(files, invoke, case):
+    d, common = files
+    target = {"routers": d / "m.h5", "rollout": d / "r.h5", "merge": d / "e.h5", "dataset": d / "e.h5", "maps-merge": d / "m.h5"}[case]
+    args = {"routers": ["routers", "build", "--maps", d / "m.h5"],
+            "rollout": ["expert", "rollout", *common],
+            "merge": ["rollouts", "merge", d / "e.h5", d / "e.h5"],
+            "dataset": ["dataset", "build", "--rollouts", d / "e.h5", *common[:4]],
+            "maps-merge": ["maps", "merge", d / "m.h5"]}[case]
+    before = target.read_bytes()
+    r = invoke(*args, "--out", d / "." / target.name)  # the same file under another spelling
+    assert r.exit_code == 2 and "is also an input of this command" in r.output, r.output
+    assert target.read_bytes() == before
+
+
+def test_a_second_writer_of_the_same_output_is_refused(files, invoke):
+    from stages.artefacts.io import OutputLock
+
+    d, common = files
+    held = OutputLock(d / "busy.h5")  # another process writing busy.h5 (flock conflicts per open file, as across processes)
+    r = invoke("expert", "rollout", *common, "--out", d / "busy.h5")
+    assert r.exit_code == 2 and "another gnnnav process (pid" in r.output and "is writing it" in r.output
+    assert not (d / "busy.h5").exists()
+    held.release()
+    assert not (d / ".busy.h5.lock").exists()
+    (d / ".busy.h5.lock").write_text("12345")  # left by a writer killed with -9: the file stays, its flock does not
+    assert invoke("expert", "rollout", *common, "--out", d / "busy.h5").exit_code == 0
+    assert not (d / ".busy.h5.lock").exists()
+    run = OutputLock(d / "ev")  # folder outputs too
+    r = invoke("evaluate", "--checkpoint", d / "none.pt", *common, "--out", d / "ev")
+    assert r.exit_code == 2 and "is writing it" in r.output
+    run.release()
+
+
+def test_temps_of_dead_writers_are_removed_live_ones_kept(files, invoke):
+    import os
+    import subprocess
+    import sys
+
+    d, common = files
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True).stdout.strip()
+    stale, live = d / f".r2.h5.{dead}.k3j.tmp", d / f".r2.h5.{os.getppid()}.q9z.tmp"
+    stale.write_bytes(b"half")
+    live.write_bytes(b"busy")
+    assert invoke("routers", "build", "--maps", d / "m.h5", "--out", d / "r2.h5").exit_code == 0
+    assert not stale.exists() and live.exists()
+    assert not [p for p in d.glob(".r2.h5.*.tmp") if p != live]
+
+
+def test_an_evaluation_folder_is_replaced_whole_and_a_mixed_one_refused(invoke, tmp_path, monkeypatch):
+    import shutil
+
+    from tests.test_evaluate import two_maps_and_a_checkpoint
+
+    two_maps_and_a_checkpoint(invoke, tmp_path)
+    base = ["evaluate", "--checkpoint", tmp_path / "c.pt", "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5",
+            "--robots", "2", "--episodes", "2", "--horizon", "30"]
+    assert invoke(*base, "--seed", "0", "--out", tmp_path / "ev").exit_code == 0
+    assert invoke(*base, "--seed", "1", "--out", tmp_path / "ev1").exit_code == 0
+    before = {p.name: p.read_bytes() for p in (tmp_path / "ev").iterdir()}
+
+    import stages.evaluate.evaluate as ev
+
+    def broken(*a, **k):
+        raise KeyboardInterrupt  # the user stops it half-way
+    monkeypatch.setattr(ev, "compare", broken)
+    invoke(*base, "--seed", "2", "--out", tmp_path / "ev")
+    monkeypatch.undo()
+    assert {p.name: p.read_bytes() for p in (tmp_path / "ev").iterdir()} == before  # the old run, untouched
+    assert not list(tmp_path.glob(".ev.*"))  # no temp folder, no lock file left
+    shutil.copyfile(tmp_path / "ev1" / "gnn.h5", tmp_path / "ev" / "gnn.h5")  # a folder mixing two runs
+    r = invoke("report", "--eval", f"unseen={tmp_path / 'ev'}", "--no-gifs", "--out", tmp_path / "rep")
+    assert r.exit_code == 2 and "gnn.h5: belongs to another evaluation" in r.output
+    r = invoke("evaluate-merge", tmp_path / "ev", tmp_path / "ev1", "--out", tmp_path / "mg")
+    assert r.exit_code == 2 and "belongs to another evaluation" in r.output and not (tmp_path / "mg").exists()
+
+
+def test_rollouts_merge_refuses_shards_of_different_runs(files, invoke):
+    d, common = files
+    shard = lambda seed, i, out: invoke("expert", "rollout", *common[:4], "--robots", "2", "--episodes", "2", "--horizon", "30",
+                                        "--seed", seed, "--shard", f"{i}/2", "--out", d / out)
+    assert shard(0, 0, "s0.h5").exit_code == 0 and shard(5, 1, "s1.h5").exit_code == 0
+    r = invoke("rollouts", "merge", d / "s0.h5", d / "s1.h5", "--out", d / "s.h5")
+    assert r.exit_code == 2 and "another run than" in r.output and "seed" in r.output and not (d / "s.h5").exists()
+    assert shard(0, 1, "s1.h5").exit_code == 0
+    assert invoke("rollouts", "merge", d / "s0.h5", d / "s1.h5", "--out", d / "s.h5").exit_code == 0
