@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from pathlib import Path
 
@@ -23,6 +24,7 @@ def fail(message: str) -> None:
 
 
 _LOCKS: list = []  # output locks of the running command (lock_output)
+DEBUG = "GNNNAV_DEBUG"  # set it to see the traceback of an unexpected error
 
 
 def handle_errors(fn):
@@ -34,6 +36,13 @@ def handle_errors(fn):
             return fn(*args, **kwargs)
         except GnnnavError as e:
             fail(str(e))
+        except (typer.Exit, typer.Abort):
+            raise
+        except Exception as e:  # a case no reader checks yet: one line, the traceback on request
+            if os.environ.get(DEBUG):
+                raise
+            text = str(e).splitlines()[0] if str(e) else ""
+            fail(f"unexpected {type(e).__name__}{': ' + text if text else ''} (re-run with {DEBUG}=1 for the traceback)")
         finally:
             while _LOCKS:
                 _LOCKS.pop().release()
@@ -57,6 +66,12 @@ def progress(iterable, total: int, desc: str):
     from tqdm import tqdm
 
     return tqdm(iterable, total=total, desc=desc, unit="map", file=sys.stderr, disable=None, leave=False)
+
+
+def check_seed(seed: int | None) -> None:
+    """--seed: numpy's generators take any integer >= 0; HDF5 attributes hold one below 2^63."""
+    if seed is not None and not 0 <= seed < 2**63:
+        raise GnnnavError(f"--seed: expected an integer in [0, 2^63), got {seed}")
 
 
 def parse_shard(text: str | None) -> tuple[int, int] | None:

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, check_out, check_out_dir, config, handle_errors, parse_shard, progress, torch_threads
+from gnnnav_cli.common import ConfigOpt, check_out, check_out_dir, check_seed, config, handle_errors, parse_shard, progress, torch_threads
 from stages.artefacts import read_maps, read_rollouts, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.errors import GnnnavError
 
@@ -146,6 +146,7 @@ def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shar
         raise GnnnavError(f"--episodes: expected a positive number, got {n_ep}")
     if horizon < 1:
         raise GnnnavError(f"--horizon: expected a positive number, got {horizon}")
+    check_seed(seed)
     return counts, n_ep, seed, horizon, parse_shard(shard)
 
 

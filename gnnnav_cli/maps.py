@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import DEFAULT_CONFIG, ConfigOpt, check_out, config, handle_errors, progress
+from gnnnav_cli.common import DEFAULT_CONFIG, ConfigOpt, check_out, check_seed, config, handle_errors, progress
 from stages.scenes import maps as maps_stage
 from stages.artefacts import atomic_write_text, map_id, sha256_json, write_maps
 from stages.config import MapSetConfig
@@ -78,6 +78,7 @@ def _resolve(cfg, config_path, set_name, kind, count, seed):
         spec = cfg.maps.sets[set_name]
         kind, count, seed = kind or spec.kind, count if count is not None else spec.count, seed if seed is not None else spec.seed
     kind, count, seed = kind or "grid", count if count is not None else 8, seed if seed is not None else cfg.seed
+    check_seed(seed)
     return maps_stage.for_set(cfg, spec), kind, count, seed, spec
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -52,6 +53,9 @@ class GridConfig:
     max_fill: float = 0.9
     wall_prob: float = 0.35  # chance an obstacle extends into a wall to its right or top neighbour
 
+    def out_of_range(self) -> list[tuple[str, str]]:
+        return [("max_fill", "a fraction >= min_fill")] if self.max_fill < self.min_fill else []
+
 
 @dataclass
 class IrregularConfig:
@@ -62,6 +66,9 @@ class IrregularConfig:
     min_radius: float = 0.2  # star radius as a fraction of the cell
     max_radius: float = 0.5
     vertices: int = 9  # star polygon vertex count (>= 5)
+
+    def out_of_range(self) -> list[tuple[str, str]]:
+        return [("max_radius", "a fraction >= min_radius")] if self.max_radius < self.min_radius else []
 
 
 @dataclass
@@ -326,8 +333,14 @@ def load_config(path: str | Path) -> Config:
     path = Path(path)
     if not path.exists():
         raise GnnnavError(f"{path}: config file not found")
+    if not path.is_file():
+        raise GnnnavError(f"{path}: expected a YAML config file, got a folder")
     try:
-        data = yaml.safe_load(path.read_text())
+        text = path.read_text()
+    except (UnicodeDecodeError, OSError) as e:
+        raise GnnnavError(f"{path}: not a readable YAML text file ({type(e).__name__})") from None
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark else ""
@@ -361,9 +374,59 @@ def from_dict(cls, data, file: str, prefix: str):
         raise GnnnavError(f"{file}: {_join(prefix, str(unknown[0]))}: unknown key (allowed: {', '.join(sorted(names))})")
     kwargs = {k: _coerce(hints[k], v, file, _join(prefix, k)) for k, v in data.items()}
     out = cls(**kwargs)
-    for key, expected in getattr(out, "out_of_range", lambda: [])():
+    for key, expected in _out_of_range(out) + getattr(out, "out_of_range", lambda: [])():
         raise GnnnavError(f"{file}: {_join(prefix, key)}: expected {expected}, got {_show(getattr(out, key))}")
     return out
+
+
+# Ranges of the numeric keys, checked when a config loads (every float must also be finite); a list
+# value is checked element by element. Classes' own ``out_of_range`` add cross-key and newer checks.
+_POSITIVE = (lambda v: v > 0, "a positive number")
+_NONNEG = (lambda v: v >= 0, "0 or more")
+_FRACTION = (lambda v: 0 <= v <= 1, "a number in [0, 1]")
+_COUNT = (lambda v: v >= 1, "an integer >= 1")
+_SEED = (lambda v: 0 <= v < 2**63, "an integer in [0, 2^63)")
+RANGES = {
+    "Config": {"seed": _SEED},
+    "RobotConfig": {"radius": _POSITIVE, "margin": _NONNEG},
+    "ScenarioConfig": {"comm_range": _NONNEG, "sensing_range": _POSITIVE, "horizon_train": _COUNT, "horizon_eval": _COUNT,
+                       "comm_interval": _COUNT},
+    "GridConfig": {"cell": _POSITIVE, "block_prob": _FRACTION, "min_fill": _FRACTION, "max_fill": _FRACTION, "wall_prob": _FRACTION},
+    "IrregularConfig": {"cell": _POSITIVE, "block_prob": _FRACTION, "min_radius": _FRACTION, "max_radius": _FRACTION,
+                        "vertices": (lambda v: v >= 5, "an integer >= 5")},
+    "MapSetConfig": {"seed": _SEED},
+    "MapsConfig": {"width": _POSITIVE, "height": _POSITIVE, "max_robots": _COUNT, "max_attempts": _COUNT},
+    "ImportConfig": {"cell_size": _POSITIVE, "ros_units_per_meter": _POSITIVE},
+    "RoutersConfig": {"min_width": _NONNEG, "boundary_spacing": _POSITIVE, "prune_length": _NONNEG, "chain_tolerance": _NONNEG,
+                      "check_samples": _COUNT},
+    "SimConfig": {"speed": _POSITIVE, "dt": _POSITIVE, "batch": _COUNT, "deadlock_window": _COUNT},
+    "OrcaConfig": {"buffer": _NONNEG, "time_horizon": _POSITIVE, "time_horizon_obst": _POSITIVE, "max_neighbors": _NONNEG},
+    "CaptConfig": {"lookahead": _COUNT, "reassign_every": _COUNT, "square_weight": _NONNEG, "switch_margin": _NONNEG,
+                   "via_hold": _NONNEG, "handoff_after": _NONNEG},
+    "RolloutConfig": {"robots": _COUNT, "episodes": _COUNT, "horizon": _COUNT, "seed": _SEED},
+    "LearnConfig": {"robots": _COUNT, "hidden": _COUNT, "layers": _COUNT, "head_layers": _COUNT, "passes": _COUNT,
+                    "warmup_passes": _NONNEG, "position_scale": _POSITIVE, "sense_range": _NONNEG, "pretrain_envs": _COUNT,
+                    "dagger_envs": _NONNEG, "rounds": _NONNEG, "epochs": _NONNEG, "pretrain_epochs": _NONNEG, "lr": _POSITIVE,
+                    "batch": _COUNT, "threads": _COUNT, "ema_decay": (lambda v: 0 <= v < 1, "a number in [0, 1)"),
+                    "val_episodes": _NONNEG, "seed": _SEED},
+    "EvaluateConfig": {"robots": _COUNT, "episodes": _COUNT, "seed": _SEED, "comm_ranges": _NONNEG, "sweep_robots": _COUNT},
+    "RenderConfig": {"max_maps": _COUNT, "dpi": _COUNT},
+}
+
+
+def _out_of_range(obj) -> list[tuple[str, str]]:
+    """(key, what was expected) for each numeric value of ``obj`` outside ``RANGES`` or not finite."""
+    bad = []
+    rules = RANGES.get(type(obj).__name__, {})
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        items = value if isinstance(value, list) else [value]
+        numbers = [v for v in items if isinstance(v, (int, float)) and not isinstance(v, bool)]
+        if any(isinstance(v, float) and not math.isfinite(v) for v in numbers):
+            bad.append((f.name, "a finite number"))
+        elif f.name in rules and not all(rules[f.name][0](v) for v in numbers):
+            bad.append((f.name, rules[f.name][1]))
+    return bad
 
 
 def _coerce(tp, value, file: str, key: str):

@@ -116,3 +116,28 @@ def test_dataset_provenance_covers_the_simulation_sections():
     c.orca.buffer = 1.0
     hashes = {sha256_json(x.sections(*LEARNING)) for x in (a, b, c)}
     assert len(hashes) == 3
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("robot: {radius: -10}", "robot.radius: expected a positive number, got -10.0"),
+    ("sim: {speed: .nan}", "sim.speed: expected a finite number, got nan"),
+    ("sim: {batch: 0}", "sim.batch: expected an integer >= 1, got 0"),
+    ("scenario: {comm_interval: 0}", "scenario.comm_interval: expected an integer >= 1, got 0"),
+    ("scenario: {horizon_eval: -5}", "scenario.horizon_eval: expected an integer >= 1"),
+    ("maps: {width: .inf}", "maps.width: expected a finite number"),
+    ("maps: {grid: {block_prob: 1.5}}", "maps.grid.block_prob: expected a number in [0, 1]"),
+    ("maps: {grid: {min_fill: 0.8, max_fill: 0.5}}", "maps.grid.max_fill: expected a fraction >= min_fill"),
+    ("seed: 18446744073709551616", "seed: expected an integer in [0, 2^63)"),
+    ("rollout: {robots: [5, 0]}", "rollout.robots: expected an integer >= 1, got [5, 0]"),
+    ("evaluate: {comm_ranges: [100, -1]}", "evaluate.comm_ranges: expected 0 or more"),
+    ("learn: {lr: 0}", "learn.lr: expected a positive number"),
+    ("learn: {ema_decay: 1.0}", "learn.ema_decay: expected a number in [0, 1)"),
+    ("orca: {time_horizon: 0}", "orca.time_horizon: expected a positive number"),
+    ("render: {dpi: 0}", "render.dpi: expected an integer >= 1"),
+])
+def test_every_numeric_key_is_range_checked_when_the_config_loads(tmp_path, text, fragment):
+    p = tmp_path / "c.yaml"
+    p.write_text(text + "\n")
+    with pytest.raises(GnnnavError) as e:
+        load_config(p)
+    assert str(e.value) == f"{p}: {fragment}" or str(e.value).startswith(f"{p}: {fragment}")

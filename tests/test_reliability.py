@@ -108,3 +108,26 @@ def test_rollouts_merge_refuses_shards_of_different_runs(files, invoke):
     assert r.exit_code == 2 and "another run than" in r.output and "seed" in r.output and not (d / "s.h5").exists()
     assert shard(0, 1, "s1.h5").exit_code == 0
     assert invoke("rollouts", "merge", d / "s0.h5", d / "s1.h5", "--out", d / "s.h5").exit_code == 0
+
+
+def test_bad_paths_and_seeds_and_the_unexpected_get_one_line(invoke, tmp_path, monkeypatch):
+    r = invoke("maps", "generate", "--config", tmp_path, "--out", tmp_path / "m.h5")
+    assert r.exit_code == 2 and "expected a YAML config file, got a folder" in r.output
+    (tmp_path / "bin.yaml").write_bytes(bytes(range(256)))
+    r = invoke("maps", "generate", "--config", tmp_path / "bin.yaml", "--out", tmp_path / "m.h5")
+    assert r.exit_code == 2 and "not a readable YAML text file" in r.output
+    for seed in ("-1", str(2**63)):
+        r = invoke("maps", "generate", "--count", "1", "--seed", seed, "--out", tmp_path / "m.h5")
+        assert r.exit_code == 2 and "--seed: expected an integer in [0, 2^63)" in r.output
+    import stages.scenes.maps as maps_stage
+
+    def boom(*a, **k):
+        raise ValueError("a case no reader checks\nsecond line")
+    monkeypatch.setattr(maps_stage, "generate", boom)
+    r = invoke("maps", "generate", "--count", "1", "--out", tmp_path / "m.h5")
+    assert r.exit_code == 2 and r.output.strip().splitlines() == [
+        "error: unexpected ValueError: a case no reader checks (re-run with GNNNAV_DEBUG=1 for the traceback)"]
+    monkeypatch.setenv("GNNNAV_DEBUG", "1")
+    r = invoke("maps", "generate", "--count", "1", "--out", tmp_path / "m.h5")
+    assert isinstance(r.exception, ValueError)
+    assert not (tmp_path / "m.h5").exists()
