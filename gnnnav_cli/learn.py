@@ -146,6 +146,9 @@ def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shar
         raise GnnnavError(f"--episodes: expected a positive number, got {n_ep}")
     if horizon < 1:
         raise GnnnavError(f"--horizon: expected a positive number, got {horizon}")
+    if horizon > cfg.sim.max_steps:
+        raise GnnnavError(f"--horizon: {horizon} is above sim.max_steps = {cfg.sim.max_steps} (trajectories are preallocated "
+                          "for the horizon; raise sim.max_steps in the config if you mean it)")
     check_seed(seed)
     return counts, n_ep, seed, horizon, parse_shard(shard)
 

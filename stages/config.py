@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -133,10 +134,16 @@ class MapsConfig:
     height: float = 700.0
     max_robots: int = 15  # scenes must fit this many robots and as many targets at once
     max_attempts: int = 200  # regenerations allowed per scene before giving up
+    max_side: float = 20000.0  # scenes wider or taller are refused (the generators' work grows with the area)
     grid: GridConfig = field(default_factory=GridConfig)
     irregular: IrregularConfig = field(default_factory=IrregularConfig)
     grids: GridMapsConfig = field(default_factory=GridMapsConfig)
     sets: dict[str, MapSetConfig] = field(default_factory=dict)
+
+    def out_of_range(self) -> list[tuple[str, str]]:
+        limit = f"at most maps.max_side = {self.max_side:g} (raise it if you mean it)"
+        return [(k, limit) for k in ("width", "height") if getattr(self, k) > self.max_side] + \
+            [(f"sets.{name}.size", limit) for name, s in self.sets.items() if s.size is not None and s.size > self.max_side]
 
 
 @dataclass
@@ -164,6 +171,7 @@ class SimConfig:
     modulator: Literal["orca"] = "orca"  # M of section VI (stages/sim/modulators)
     batch: int = 32  # environments simulated in lockstep
     deadlock_window: int = 50  # no unreached robot moved more than one radius in this many steps
+    max_steps: int = 100000  # horizons above this are refused: trajectories are preallocated for the horizon
 
 
 @dataclass
@@ -294,6 +302,12 @@ class Config:
         """L: how far a robot gets in one communication interval (speed x dt x H0)."""
         return self.step_length * self.scenario.comm_interval
 
+    def out_of_range(self) -> list[tuple[str, str]]:
+        """Horizons within sim.max_steps (the one limit on memory preallocated per episode)."""
+        limit = f"at most sim.max_steps = {self.sim.max_steps} (raise it if you mean it)"
+        return [(f"scenario.{k}", limit) for k in ("horizon_train", "horizon_eval") if getattr(self.scenario, k) > self.sim.max_steps] + \
+            [("rollout.horizon", limit)] * (self.rollout.horizon > self.sim.max_steps)
+
     def sections(self, *names: str) -> dict:
         """The named sections' effective settings, for provenance hashing."""
         return {n: dataclasses.asdict(getattr(self, n)) for n in names}
@@ -375,7 +389,8 @@ def from_dict(cls, data, file: str, prefix: str):
     kwargs = {k: _coerce(hints[k], v, file, _join(prefix, k)) for k, v in data.items()}
     out = cls(**kwargs)
     for key, expected in _out_of_range(out) + getattr(out, "out_of_range", lambda: [])():
-        raise GnnnavError(f"{file}: {_join(prefix, key)}: expected {expected}, got {_show(getattr(out, key))}")
+        value = functools.reduce(lambda o, k: o[k] if isinstance(o, dict) else getattr(o, k), key.split("."), out)
+        raise GnnnavError(f"{file}: {_join(prefix, key)}: expected {expected}, got {_show(value)}")
     return out
 
 
@@ -395,11 +410,11 @@ RANGES = {
     "IrregularConfig": {"cell": _POSITIVE, "block_prob": _FRACTION, "min_radius": _FRACTION, "max_radius": _FRACTION,
                         "vertices": (lambda v: v >= 5, "an integer >= 5")},
     "MapSetConfig": {"seed": _SEED},
-    "MapsConfig": {"width": _POSITIVE, "height": _POSITIVE, "max_robots": _COUNT, "max_attempts": _COUNT},
+    "MapsConfig": {"width": _POSITIVE, "height": _POSITIVE, "max_robots": _COUNT, "max_attempts": _COUNT, "max_side": _POSITIVE},
     "ImportConfig": {"cell_size": _POSITIVE, "ros_units_per_meter": _POSITIVE},
     "RoutersConfig": {"min_width": _NONNEG, "boundary_spacing": _POSITIVE, "prune_length": _NONNEG, "chain_tolerance": _NONNEG,
                       "check_samples": _COUNT},
-    "SimConfig": {"speed": _POSITIVE, "dt": _POSITIVE, "batch": _COUNT, "deadlock_window": _COUNT},
+    "SimConfig": {"speed": _POSITIVE, "dt": _POSITIVE, "batch": _COUNT, "deadlock_window": _COUNT, "max_steps": _COUNT},
     "OrcaConfig": {"buffer": _NONNEG, "time_horizon": _POSITIVE, "time_horizon_obst": _POSITIVE, "max_neighbors": _NONNEG},
     "CaptConfig": {"lookahead": _COUNT, "reassign_every": _COUNT, "square_weight": _NONNEG, "switch_margin": _NONNEG,
                    "via_hold": _NONNEG, "handoff_after": _NONNEG},

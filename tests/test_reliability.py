@@ -131,3 +131,54 @@ def test_bad_paths_and_seeds_and_the_unexpected_get_one_line(invoke, tmp_path, m
     r = invoke("maps", "generate", "--count", "1", "--out", tmp_path / "m.h5")
     assert isinstance(r.exception, ValueError)
     assert not (tmp_path / "m.h5").exists()
+
+
+def test_sizes_are_checked_before_anything_is_allocated(files, invoke, tmp_path, monkeypatch):
+    import h5py
+
+    d, common = files
+    r = invoke("expert", "rollout", *common[:4], "--horizon", "1000000000", "--out", tmp_path / "x.h5")
+    assert r.exit_code == 2 and "above sim.max_steps = 100000" in r.output
+    for text, fragment in [("maps: {width: 1000000000.0}", "maps.width: expected at most maps.max_side = 20000"),
+                           ("scenario: {horizon_eval: 200000}", "scenario.horizon_eval: expected at most sim.max_steps"),
+                           ("maps: {sets: {big: {kind: grid, size: 1.0e+9}}}", "maps.sets.big.size: expected at most maps.max_side")]:
+        (tmp_path / "c.yaml").write_text(text + "\n")
+        r = invoke("maps", "generate", "--config", tmp_path / "c.yaml", "--out", tmp_path / "m.h5")
+        assert r.exit_code == 2 and fragment in r.output, r.output
+    big = tmp_path / "big.h5"
+    with h5py.File(d / "e.h5") as src, h5py.File(big, "w") as f:  # an episode declaring a 4e9-row array
+        for k, v in src.attrs.items():
+            f.attrs[k] = v
+        src.copy("episodes", f)
+        g = next(iter(f["episodes"].values()))
+        del g["controls"]
+        g.create_dataset("controls", shape=(4_000_000_000, 2, 2), dtype="f8")  # sparse: nothing written
+    r = invoke("metrics", big)
+    assert r.exit_code == 2 and "/controls: declares shape (4000000000, 2, 2)" in r.output and "GNNNAV_MAX_ARRAY_GB" in r.output
+    with h5py.File(d / "e.h5") as src, h5py.File(tmp_path / "odd.h5", "w") as f:  # arrays that disagree in shape
+        for k, v in src.attrs.items():
+            f.attrs[k] = v
+        src.copy("episodes", f)
+        g = next(iter(f["episodes"].values()))
+        m = g["modulated"][()]
+        del g["modulated"]
+        g.create_dataset("modulated", data=m[:, :1])
+    r = invoke("metrics", tmp_path / "odd.h5")
+    assert r.exit_code == 2 and "/modulated: shape" in r.output and "expected" in r.output
+
+
+def test_a_checkpoint_with_nan_weights_is_refused(tmp_path):
+    import torch
+
+    from stages.artefacts.checkpoint import load_checkpoint, save_checkpoint
+    from stages.errors import GnnnavError
+    from stages.learn.train import new_model
+
+    c = Config()
+    c.learn.hidden = 8
+    model = new_model(c)
+    with torch.no_grad():
+        next(model.parameters()).fill_(float("nan"))
+    save_checkpoint(tmp_path / "nan.pt", model, torch.optim.Adam(model.parameters()), c, 0, 1.0)
+    with pytest.raises(GnnnavError, match="holds NaN or inf"):
+        load_checkpoint(tmp_path / "nan.pt")

@@ -43,6 +43,9 @@ def load_checkpoint(path: Path) -> dict:
     for key in ("state_dict", "config", "round"):
         if key not in ck:
             raise GnnnavError(f"{path}: checkpoint lacks '{key}'; retrain with gnnnav dagger")
+    bad = next((k for k, v in ck["state_dict"].items() if hasattr(v, "isfinite") and not bool(v.isfinite().all())), None)
+    if bad is not None:
+        raise GnnnavError(f"{path}: weight {bad} holds NaN or inf (training diverged: lower learn.lr); retrain with gnnnav dagger")
     ck["config"] = checkpoint_config(ck)
     return ck
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from stages.artefacts.io import Schema, _attr_str, atomic_h5, members, open_artefact, staged_file
+from stages.artefacts.io import Schema, _attr_str, atomic_h5, members, open_artefact, staged_file, read_array
 from stages.errors import GnnnavError
 
 DATASET = Schema("gnnnav/dataset", 1, "gnnnav dagger (or gnnnav dataset build)")
@@ -77,7 +77,7 @@ def read_dataset(path, max_round: int | None = None) -> tuple[list[dict], dict]:
             missing = [n for n in DATASET_ARRAYS if n not in g]
             if missing:
                 raise GnnnavError(f"{path}:/episodes/{eid}: missing dataset '{missing[0]}'")
-            ep = {n: g[n][()] for n in DATASET_ARRAYS}
+            ep = {n: read_array(g, n, f"{path}:/episodes/{eid}") for n in DATASET_ARRAYS}
             ep.update(id=eid, map_id=_attr_str(g, "map_id"), dagger_round=r, source=_attr_str(g, "source") or "",
                       live_rounds=int(g.attrs.get("live_rounds", len(ep["positions"]))))
             out.append(ep)

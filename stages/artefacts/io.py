@@ -80,6 +80,22 @@ def unpack_rings(verts: np.ndarray, offsets: np.ndarray, where: str) -> list[np.
     return [np.ascontiguousarray(verts[a:b], dtype=np.float64) for a, b in zip(offsets[:-1], offsets[1:])]
 
 
+def max_array_bytes() -> int:
+    """The largest array a reader loads (GNNNAV_MAX_ARRAY_GB, default 4): a file declaring more is refused
+    before anything is allocated."""
+    return int(float(os.environ.get("GNNNAV_MAX_ARRAY_GB", "4")) * 2**30)
+
+
+def read_array(group, name: str, where: str) -> np.ndarray:
+    """Dataset ``name`` of an HDF5 group, its declared size checked against ``max_array_bytes`` first."""
+    ds = group[name]
+    size = int(np.prod(ds.shape, dtype=np.float64)) * ds.dtype.itemsize
+    if size > max_array_bytes():
+        raise GnnnavError(f"{where}/{name}: declares shape {ds.shape} ({size / 2**30:.1f} GiB), above the "
+                          f"{max_array_bytes() / 2**30:g} GiB limit for one array; set GNNNAV_MAX_ARRAY_GB to read it")
+    return ds[()]
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)

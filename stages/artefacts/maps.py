@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stages.artefacts.io import Schema, _attr_plain, _attr_str, atomic_h5, members, pack_rings, unpack_rings
+from stages.artefacts.io import Schema, _attr_plain, _attr_str, atomic_h5, members, pack_rings, read_array, unpack_rings
 from stages.errors import GnnnavError
 from stages.geometry.polygons import normalize_ring, validate_ring
 
@@ -74,8 +74,8 @@ def read_maps(path) -> list[MapData]:
             for ds in ("obstacle_vertices", "obstacle_offsets"):
                 if ds not in g:
                     raise GnnnavError(f"{where}: missing dataset '{ds}'")
-            verts = np.asarray(g["obstacle_vertices"][()], dtype=np.float64)
-            offsets = np.asarray(g["obstacle_offsets"][()])
+            verts = np.asarray(read_array(g, "obstacle_vertices", where), dtype=np.float64)
+            offsets = np.asarray(read_array(g, "obstacle_offsets", where))
             if not np.issubdtype(offsets.dtype, np.integer):
                 raise GnnnavError(f"{where}/obstacle_offsets: expected integers, got {offsets.dtype}")
             rings = unpack_rings(verts, offsets.astype(np.int64), where)

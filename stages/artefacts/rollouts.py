@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.artefacts.io import Schema, _attr_plain, _attr_str, atomic_h5, members, open_artefact, provenance
+from stages.artefacts.io import Schema, _attr_plain, _attr_str, atomic_h5, members, open_artefact, provenance, read_array
 from stages.errors import GnnnavError
 from stages.geometry.points import reached
 
@@ -99,11 +99,9 @@ def read_rollouts(path):
             for key in ("map_id", "radius", "dt", "horizon", "reach_tolerance", "policy"):
                 if key not in g.attrs:
                     raise GnnnavError(f"{where}: missing attribute '{key}'")
-            arrays = {name: g[name][()] for name in EPISODE_ARRAYS}
-            arrays["expert_waypoints"] = g["expert_waypoints"][()] if "expert_waypoints" in g else None
-            T = len(arrays["controls"])
-            if arrays["positions"].shape[0] != T + 1 or arrays["assignment"].shape[0] != T:
-                raise GnnnavError(f"{where}: positions must have T+1 rows and assignment T rows (T = {T} controls)")
+            arrays = {name: read_array(g, name, where) for name in EPISODE_ARRAYS}
+            arrays["expert_waypoints"] = read_array(g, "expert_waypoints", where) if "expert_waypoints" in g else None
+            _check_shapes(where, arrays)
             known = {"map_id", "robot", "radius", "dt", "horizon", "reach_tolerance", "success", "policy", "failure", "steps"}
             out.append(Episode(
                 eid, _attr_str(g, "map_id"), _attr_str(g, "robot") or "disk", float(g.attrs["radius"]), float(g.attrs["dt"]),
@@ -117,6 +115,21 @@ def read_rollouts(path):
 
 _STAMP = ("schema", "schema_version", "config_sha256", "inputs", "gnnnav_version")
 _PER_SHARD = ("shard", "merged_from", "run_id")  # root attributes that differ between the shards of one run
+
+
+def _check_shapes(where: str, a: dict) -> None:
+    """The episode's arrays agree: targets (N, 2), positions (T+1, N, 2), controls and modulated (T, N, 2),
+    assignment (T, N), collisions (T, 2), expert_waypoints (T, N, 2) if present."""
+    n = a["targets"].shape[0] if a["targets"].ndim == 2 else -1
+    T = a["controls"].shape[0] if a["controls"].ndim >= 1 else -1
+    want = {"targets": (n, 2), "positions": (T + 1, n, 2), "controls": (T, n, 2), "modulated": (T, n, 2),
+            "assignment": (T, n), "collisions": (T, 2)}
+    if a.get("expert_waypoints") is not None:
+        want["expert_waypoints"] = (T, n, 2)
+    for name, shape in want.items():
+        if a[name].shape != shape:
+            raise GnnnavError(f"{where}/{name}: shape {a[name].shape}, expected {shape} (N = {n} robots from targets, "
+                              f"T = {T} steps from controls); regenerate the file with the command that wrote it")
 
 
 def merge_shards(files: list[Path], out: Path, extra: dict | None = None) -> list:

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stages.artefacts.io import Schema, _attr_plain, atomic_h5, members, pack_rings, unpack_rings
+from stages.artefacts.io import Schema, _attr_plain, atomic_h5, members, pack_rings, read_array, unpack_rings
 from stages.errors import GnnnavError
 
 ROUTERS = Schema("gnnnav/routers", 1, "gnnnav routers build")
@@ -86,8 +86,8 @@ def read_routers(path) -> dict[str, RouterGraph]:
                     raise GnnnavError(f"{where}: missing dataset '{ds}'")
             if "clearance" not in g.attrs:
                 raise GnnnavError(f"{where}: missing attribute 'clearance'")
-            pos = np.asarray(g["router_positions"][()], np.float64)
-            edges = np.asarray(g["router_edges"][()], np.int64).reshape(-1, 2)
+            pos = np.asarray(read_array(g, "router_positions", where), np.float64)
+            edges = np.asarray(read_array(g, "router_edges", where), np.int64).reshape(-1, 2)
             if pos.ndim != 2 or pos.shape[1] != 2 or len(pos) == 0:
                 raise GnnnavError(f"{where}/router_positions: expected shape (M, 2) with M >= 1, got {pos.shape}")
             if edges.size and (edges.min() < 0 or edges.max() >= len(pos)):
@@ -101,9 +101,9 @@ def read_routers(path) -> dict[str, RouterGraph]:
             stats = {k: _attr_plain(v) for k, v in g.attrs.items() if k != "clearance"}
             out[mid] = RouterGraph(
                 mid, float(g.attrs["clearance"]), pos, edges,
-                np.asarray(g["skeleton_vertices"][()], np.float64).reshape(-1, 2),
-                np.asarray(g["skeleton_edges"][()], np.int64).reshape(-1, 2),
-                np.asarray(g["triangles"][()], np.float64).reshape(-1, 3, 2),
+                np.asarray(read_array(g, "skeleton_vertices", where), np.float64).reshape(-1, 2),
+                np.asarray(read_array(g, "skeleton_edges", where), np.int64).reshape(-1, 2),
+                np.asarray(read_array(g, "triangles", where), np.float64).reshape(-1, 3, 2),
                 free, paths, stats,
             )
     if not out:
@@ -113,7 +113,8 @@ def read_routers(path) -> dict[str, RouterGraph]:
 
 def _rings(g, prefix: str, where: str) -> list[np.ndarray]:
     if f"{prefix}_vertices" in g and f"{prefix}_offsets" in g:
-        return unpack_rings(g[f"{prefix}_vertices"][()], np.asarray(g[f"{prefix}_offsets"][()], np.int64), where)
+        verts, offsets = read_array(g, f"{prefix}_vertices", where), read_array(g, f"{prefix}_offsets", where)
+        return unpack_rings(verts, np.asarray(offsets, np.int64), where)
     return []
 
 
