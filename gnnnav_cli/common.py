@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import os
 import sys
+import warnings
 from pathlib import Path
 
 import typer
@@ -32,20 +33,25 @@ def handle_errors(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except GnnnavError as e:
-            fail(str(e))
-        except (typer.Exit, typer.Abort):
-            raise
-        except Exception as e:  # a case no reader checks yet: one line, the traceback on request
-            if os.environ.get(DEBUG):
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("default")
+            try:
+                out = fn(*args, **kwargs)
+            except GnnnavError as e:
+                fail(str(e))  # one line: warnings raised on the way there (a NaN vertex, torch on a bad file) are dropped
+            except (typer.Exit, typer.Abort):
                 raise
-            text = str(e).splitlines()[0] if str(e) else ""
-            fail(f"unexpected {type(e).__name__}{': ' + text if text else ''} (re-run with {DEBUG}=1 for the traceback)")
-        finally:
-            while _LOCKS:
-                _LOCKS.pop().release()
+            except Exception as e:  # a case no reader checks yet: one line, the traceback on request
+                if os.environ.get(DEBUG):
+                    raise
+                text = str(e).splitlines()[0] if str(e) else ""
+                fail(f"unexpected {type(e).__name__}{': ' + text if text else ''} (re-run with {DEBUG}=1 for the traceback)")
+            finally:
+                while _LOCKS:
+                    _LOCKS.pop().release()
+        for w in seen:  # a command that succeeded shows its warnings
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        return out
 
     return wrapper
 

@@ -182,3 +182,25 @@ def test_a_checkpoint_with_nan_weights_is_refused(tmp_path):
     save_checkpoint(tmp_path / "nan.pt", model, torch.optim.Adam(model.parameters()), c, 0, 1.0)
     with pytest.raises(GnnnavError, match="holds NaN or inf"):
         load_checkpoint(tmp_path / "nan.pt")
+
+
+def test_warnings_before_an_error_are_dropped_and_sweep_folders_stay_inside(invoke, tmp_path, monkeypatch):
+    import json
+    import warnings
+
+    import stages.scenes.maps as maps_stage
+    from stages.errors import GnnnavError
+
+    def warns_then_fails(*a, **k):
+        warnings.warn("invalid value encountered in subtract", RuntimeWarning)
+        raise GnnnavError("m.yaml: obstacle 3: vertex 2 is not finite")
+    monkeypatch.setattr(maps_stage, "generate", warns_then_fails)
+    r = invoke("maps", "generate", "--count", "1", "--out", tmp_path / "m.h5")
+    assert r.exit_code == 2 and r.output.strip().splitlines() == ["error: m.yaml: obstacle 3: vertex 2 is not finite"]
+    (tmp_path / "sw").mkdir()
+    (tmp_path / "sw" / "sweep.json").write_text(json.dumps({"schema": "gnnnav/sweep", "schema_version": 1, "comm_ranges": [1],
+                                                             "folders": ["../../etc"]}))
+    from stages.artefacts.summaries import sweep_folders
+
+    with pytest.raises(GnnnavError, match=r"folder '../../etc' is not a sub-folder of"):
+        sweep_folders([tmp_path / "sw"])

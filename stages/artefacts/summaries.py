@@ -62,7 +62,10 @@ def sweep_folders(paths: list[Path]) -> list[Path]:
         s = read_summary(p / "sweep.json", SWEEP, "gnnnav evaluate --sweep")
         if not isinstance(s.get("folders"), list):
             raise GnnnavError(f"{p / 'sweep.json'}: no list 'folders'; regenerate it with gnnnav evaluate --sweep")
-        folders += [p / f for f in s["folders"]]
+        for f in s["folders"]:
+            if not isinstance(f, str) or Path(f).is_absolute() or ".." in Path(f).parts:
+                raise GnnnavError(f"{p / 'sweep.json'}: folder {f!r} is not a sub-folder of {p}; regenerate it with gnnnav evaluate --sweep")
+            folders.append(p / f)
     return folders
 
 
