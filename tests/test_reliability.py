@@ -204,3 +204,26 @@ def test_warnings_before_an_error_are_dropped_and_sweep_folders_stay_inside(invo
 
     with pytest.raises(GnnnavError, match=r"folder '../../etc' is not a sub-folder of"):
         sweep_folders([tmp_path / "sw"])
+
+
+@pytest.mark.parametrize("damage", ["weights", "config"])
+def test_a_checkpoint_of_another_network_or_a_damaged_config_is_refused(tmp_path, damage):
+    import torch
+
+    from stages.artefacts.checkpoint import save_checkpoint
+    from stages.errors import GnnnavError
+    from stages.learn.train import new_model
+    from stages.policies import PolicySpec, build_policy
+
+    c = Config()
+    c.learn.hidden = 8
+    model = new_model(c)
+    save_checkpoint(tmp_path / "c.pt", model, torch.optim.Adam(model.parameters()), c, 0, 1.0)
+    ck = torch.load(tmp_path / "c.pt", weights_only=True)
+    if damage == "weights":
+        ck["config"]["learn"]["hidden"] = 16  # another architecture than the weights
+    else:
+        del ck["config"]["learn"]["aggregate"], ck["config"]["scenario"]
+    torch.save(ck, tmp_path / "bad.pt")
+    with pytest.raises(GnnnavError, match=r"bad.pt: its weights and config do not describe one network"):
+        build_policy(PolicySpec("gnn", str(tmp_path / "bad.pt")))

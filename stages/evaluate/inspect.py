@@ -74,7 +74,7 @@ def summarize_checkpoint(path) -> list[tuple[str, str]]:
     from stages.artefacts.checkpoint import checkpoint_config
 
     lc = checkpoint_config(ck)["learn"]
-    model = model_from_checkpoint(ck)
+    model = model_from_checkpoint(ck, str(path))
     rows = [("kind", "GNN checkpoint (torch)"), ("gnnnav_version", str(ck.get("gnnnav_version", "(missing)"))),
             ("round", f"{ck['round']} (beta {ck.get('beta', float('nan')):.3f})"),
             ("network", f"hidden {lc['hidden']}, layers {lc['layers']}, head {lc['head']}, aggregate {lc['aggregate']}, "

@@ -74,6 +74,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from stages.errors import GnnnavError
+
 
 def mlp(sizes: list[int], out_act: nn.Module | None) -> nn.Sequential:
     mods: list[nn.Module] = []
@@ -430,15 +432,22 @@ def label_to_displacement(v: np.ndarray, reach: float) -> np.ndarray:
 CHOICE = {"mse": "soft", "ce": "hard"}  # learn.loss -> how the pointer head turns its scores into a waypoint
 
 
-def model_from_checkpoint(ck: dict) -> NavGNN:
-    """The policy network of a checkpoint (``stages.artefacts.checkpoint.load_checkpoint``): averaged weights where trained so."""
+def model_from_checkpoint(ck: dict, where: str = "checkpoint") -> NavGNN:
+    """The policy network of a checkpoint (``stages.artefacts.checkpoint.load_checkpoint``): averaged weights
+    where trained so. Weights that do not fit the network the config describes (another architecture, a
+    damaged config) are a GnnnavError naming ``where`` (the file)."""
     from stages.artefacts.checkpoint import checkpoint_config
 
-    c = checkpoint_config(ck)
-    lc = c["learn"]
-    reach = c["sim"]["speed"] * c["sim"]["dt"] * c["scenario"]["comm_interval"]  # label_reach of that config
-    model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"],
-                   lc["warmup_passes"], lc["head"], reach, lc["aggregate"], CHOICE[lc["loss"]],
-                   c["scenario"]["sensing_range"] / 8, lc["relays"])  # reach_tolerance of that config
-    model.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))  # the policy: averaged weights where trained so
+    try:
+        c = checkpoint_config(ck)
+        lc = c["learn"]
+        reach = c["sim"]["speed"] * c["sim"]["dt"] * c["scenario"]["comm_interval"]  # label_reach of that config
+        model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"],
+                       lc["warmup_passes"], lc["head"], reach, lc["aggregate"], CHOICE[lc["loss"]],
+                       c["scenario"]["sensing_range"] / 8, lc["relays"])  # reach_tolerance of that config
+        model.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))  # the policy: averaged weights where trained so
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        what = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise GnnnavError(f"{where}: its weights and config do not describe one network ({type(e).__name__}: {what[:120]}); "
+                          "the file is damaged or from another gnnnav; retrain with gnnnav dagger") from None
     return model

@@ -86,7 +86,7 @@ class GNNPolicy:
         from stages.artefacts.checkpoint import load_checkpoint
         from stages.nn.model import model_from_checkpoint
 
-        return GNNPolicy(model_from_checkpoint(load_checkpoint(path)))
+        return GNNPolicy(model_from_checkpoint(load_checkpoint(path), str(path)))
 
     def controller(self, config, plans, targets, graphs) -> GNNController:
         return GNNController(self.model, config, plans, targets, graphs)
