@@ -102,13 +102,26 @@ def check_out(path: Path, suffixes: tuple[str, ...], inputs=()) -> None:
     for p in inputs:
         if p is not None and Path(p).resolve() == path.resolve():
             raise GnnnavError(f"--out {path}: is also an input of this command; write to another file")
+    check_writable(path)
     lock_output(path)
+
+
+def check_writable(path: Path) -> None:
+    """--out can be created: its nearest existing ancestor is a folder this user may write in."""
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise GnnnavError(f"--out {path}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise GnnnavError(f"--out {path}: cannot write in {parent} (permission denied)")
 
 
 def check_out_dir(path: Path) -> None:
     """--out of a folder artefact (a run folder, an evaluation): not a file, and locked for this command."""
     if path.exists() and not path.is_dir():
         raise GnnnavError(f"--out {path}: expected a folder")
+    check_writable(path)
     lock_output(path)
 
 

@@ -227,3 +227,27 @@ def test_a_checkpoint_of_another_network_or_a_damaged_config_is_refused(tmp_path
     torch.save(ck, tmp_path / "bad.pt")
     with pytest.raises(GnnnavError, match=r"bad.pt: its weights and config do not describe one network"):
         build_policy(PolicySpec("gnn", str(tmp_path / "bad.pt")))
+
+
+def test_out_under_a_file_gets_one_line(files, invoke, tmp_path):
+    d, common = files
+    (tmp_path / "plain").write_text("x")
+    r = invoke("expert", "rollout", *common, "--out", tmp_path / "plain" / "e.h5")
+    assert r.exit_code == 2 and "plain is a file, not a folder" in r.output
+    r = invoke("evaluate", "--checkpoint", d / "none.pt", *common, "--out", tmp_path / "plain" / "sub" / "ev")
+    assert r.exit_code == 2 and "is a file, not a folder" in r.output
+
+
+def test_out_in_a_read_only_folder_gets_one_line(files, invoke, tmp_path):
+    import os
+
+    d, common = files
+    (tmp_path / "ro").mkdir()
+    os.chmod(tmp_path / "ro", 0o555)
+    try:
+        if os.access(tmp_path / "ro", os.W_OK):  # root writes anywhere: nothing to refuse
+            pytest.skip("running as a user who may write in read-only folders")
+        r = invoke("expert", "rollout", *common, "--out", tmp_path / "ro" / "e.h5")
+        assert r.exit_code == 2 and "permission denied" in r.output
+    finally:
+        os.chmod(tmp_path / "ro", 0o755)
