@@ -12,7 +12,7 @@ from gnnnav_cli.common import ConfigOpt, check_out_dir, config, handle_errors, p
 from gnnnav_cli.learn import run_options
 from stages.artefacts import merge_shards, read_maps, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.artefacts.io import staged_dir
-from stages.artefacts.summaries import check_evaluation, read_evaluation, sweep_folders, write_evaluation, write_sweep
+from stages.artefacts.summaries import check_evaluation, sweep_folders, write_evaluation, write_sweep
 from stages.errors import GnnnavError
 
 
@@ -114,9 +114,7 @@ def merge(
     from stages.evaluate import evaluate as ev
 
     check_out_dir(out)
-    for d in shards:
-        check_evaluation(d)
-    summary = ev.merged_summary(shards, [read_evaluation(d) for d in shards])
+    summary = ev.merged_summary(shards, [check_evaluation(d) for d in shards])
     summary["run_id"] = run_id(summary)
     with staged_dir(out) as staged:  # the folder appears whole, or the old one stays
         runs = {p: merge_shards([d / f"{p}.h5" for d in shards], staged / f"{p}.h5", {"run_id": summary["run_id"]})

@@ -32,13 +32,7 @@ def generate(
     check_out(out, (".h5", ".hdf5"))
     cfg, kind, count, seed, spec = _resolve(cfg, config_path, set_name, kind, count, seed)
     if kind == "files":
-        from stages.scenes.imports import import_files
-
-        files = [(config_path or DEFAULT_CONFIG).parent / f for f in spec.files]
-        maps = import_files(files, cfg.imports)
-        inputs = {f"file{i}:{f.name}": str(f) for i, f in enumerate(files)}
-        write_maps(out, maps, sha256_json(cfg.sections("robot", "imports")), inputs)
-        typer.echo(f"wrote {len(maps)} imported maps ({', '.join(spec.files)}) to {out}")
+        _write_imported(out, [(config_path or DEFAULT_CONFIG).parent / f for f in spec.files], cfg, None)
         return
     maps = maps_stage.generate(cfg, kind, count, seed, progress)
     effective = cfg.sections("robot", "maps", "imports") | {"generate": {"kind": kind, "count": count, "seed": seed}}
@@ -91,12 +85,17 @@ def import_(
     config_path: Optional[Path] = ConfigOpt,
 ):
     """Import maps drawn elsewhere: blocked cells become merged polygons."""
-    from stages.scenes.imports import import_files
-
     cfg = config(config_path)
     check_out(out, (".h5", ".hdf5"), files)
     if scale is not None and scale <= 0:
         raise GnnnavError(f"--scale: expected a positive number, got {scale}")
+    _write_imported(out, files, cfg, scale)
+
+
+def _write_imported(out: Path, files: list[Path], cfg, scale: float | None) -> None:
+    """Import ``files`` (``maps import``, or a set of kind files) and write them as one maps file."""
+    from stages.scenes.imports import import_files
+
     maps = import_files(files, cfg.imports, scale)
     inputs = {f"file{i}:{f.name}": str(f) for i, f in enumerate(files)}
     write_maps(out, maps, sha256_json(cfg.sections("robot", "imports") | {"scale": scale}), inputs)

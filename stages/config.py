@@ -85,18 +85,6 @@ class GridMapsConfig:
     cave_fill: float = 0.45  # game kind: initial blocked fraction of the cave automaton
     cave_steps: int = 4  # game kind: automaton steps
 
-    def out_of_range(self) -> list[tuple[str, str]]:
-        bad = []
-        for key in ("cells", "room", "door", "corridor"):
-            if getattr(self, key) < 1:
-                bad.append((key, "an integer >= 1"))
-        for key in ("blocked", "extra_doors", "cave_fill"):
-            if not 0.0 <= getattr(self, key) <= 1.0:
-                bad.append((key, "a number in [0, 1]"))
-        if self.cave_steps < 0:
-            bad.append(("cave_steps", "an integer >= 0"))
-        return bad
-
 
 @dataclass
 class MapSetConfig:
@@ -112,20 +100,7 @@ class MapSetConfig:
     files: list[str] = field(default_factory=list)  # kind files: maps to import, relative to the config file
 
     def out_of_range(self) -> list[tuple[str, str]]:
-        bad = []
-        if self.count < 1:
-            bad.append(("count", "an integer >= 1"))
-        if self.size is not None and not self.size > 0:
-            bad.append(("size", "a positive scene side"))
-        for key in ("block_prob", "blocked"):
-            v = getattr(self, key)
-            if v is not None and not 0.0 <= v <= 1.0:
-                bad.append((key, "a number in [0, 1]"))
-        if self.cells is not None and self.cells < 1:
-            bad.append(("cells", "an integer >= 1"))
-        if (self.kind == "files") != bool(self.files):
-            bad.append(("files", "a list of map files with kind files, and only then"))
-        return bad
+        return [("files", "a list of map files with kind files, and only then")] if (self.kind == "files") != bool(self.files) else []
 
 
 @dataclass
@@ -402,37 +377,40 @@ _FRACTION = (lambda v: 0 <= v <= 1, "a number in [0, 1]")
 _COUNT = (lambda v: v >= 1, "an integer >= 1")
 _SEED = (lambda v: 0 <= v < 2**63, "an integer in [0, 2^63)")
 RANGES = {
-    "Config": {"seed": _SEED},
-    "RobotConfig": {"radius": _POSITIVE, "margin": _NONNEG},
-    "ScenarioConfig": {"comm_range": _NONNEG, "sensing_range": _POSITIVE, "horizon_train": _COUNT, "horizon_eval": _COUNT,
+    Config: {"seed": _SEED},
+    RobotConfig: {"radius": _POSITIVE, "margin": _NONNEG},
+    ScenarioConfig: {"comm_range": _NONNEG, "sensing_range": _POSITIVE, "horizon_train": _COUNT, "horizon_eval": _COUNT,
                        "comm_interval": _COUNT},
-    "GridConfig": {"cell": _POSITIVE, "block_prob": _FRACTION, "min_fill": _FRACTION, "max_fill": _FRACTION, "wall_prob": _FRACTION},
-    "IrregularConfig": {"cell": _POSITIVE, "block_prob": _FRACTION, "min_radius": _FRACTION, "max_radius": _FRACTION,
+    GridConfig: {"cell": _POSITIVE, "block_prob": _FRACTION, "min_fill": _FRACTION, "max_fill": _FRACTION, "wall_prob": _FRACTION},
+    IrregularConfig: {"cell": _POSITIVE, "block_prob": _FRACTION, "min_radius": _FRACTION, "max_radius": _FRACTION,
                         "vertices": (lambda v: v >= 5, "an integer >= 5")},
-    "MapSetConfig": {"seed": _SEED},
-    "MapsConfig": {"width": _POSITIVE, "height": _POSITIVE, "max_robots": _COUNT, "max_attempts": _COUNT, "max_side": _POSITIVE},
-    "ImportConfig": {"cell_size": _POSITIVE, "ros_units_per_meter": _POSITIVE},
-    "RoutersConfig": {"min_width": _NONNEG, "boundary_spacing": _POSITIVE, "prune_length": _NONNEG, "chain_tolerance": _NONNEG,
+    GridMapsConfig: {"cells": _COUNT, "blocked": _FRACTION, "room": _COUNT, "door": _COUNT, "extra_doors": _FRACTION,
+                       "corridor": _COUNT, "cave_fill": _FRACTION, "cave_steps": _NONNEG},
+    MapSetConfig: {"count": _COUNT, "seed": _SEED, "size": _POSITIVE, "block_prob": _FRACTION, "cells": _COUNT,
+                     "blocked": _FRACTION},
+    MapsConfig: {"width": _POSITIVE, "height": _POSITIVE, "max_robots": _COUNT, "max_attempts": _COUNT, "max_side": _POSITIVE},
+    ImportConfig: {"cell_size": _POSITIVE, "ros_units_per_meter": _POSITIVE},
+    RoutersConfig: {"min_width": _NONNEG, "boundary_spacing": _POSITIVE, "prune_length": _NONNEG, "chain_tolerance": _NONNEG,
                       "check_samples": _COUNT},
-    "SimConfig": {"speed": _POSITIVE, "dt": _POSITIVE, "batch": _COUNT, "deadlock_window": _COUNT, "max_steps": _COUNT},
-    "OrcaConfig": {"buffer": _NONNEG, "time_horizon": _POSITIVE, "time_horizon_obst": _POSITIVE, "max_neighbors": _NONNEG},
-    "CaptConfig": {"lookahead": _COUNT, "reassign_every": _COUNT, "square_weight": _NONNEG, "switch_margin": _NONNEG,
+    SimConfig: {"speed": _POSITIVE, "dt": _POSITIVE, "batch": _COUNT, "deadlock_window": _COUNT, "max_steps": _COUNT},
+    OrcaConfig: {"buffer": _NONNEG, "time_horizon": _POSITIVE, "time_horizon_obst": _POSITIVE, "max_neighbors": _NONNEG},
+    CaptConfig: {"lookahead": _COUNT, "reassign_every": _COUNT, "square_weight": _NONNEG, "switch_margin": _NONNEG,
                    "via_hold": _NONNEG, "handoff_after": _NONNEG},
-    "RolloutConfig": {"robots": _COUNT, "episodes": _COUNT, "horizon": _COUNT, "seed": _SEED},
-    "LearnConfig": {"robots": _COUNT, "hidden": _COUNT, "layers": _COUNT, "head_layers": _COUNT, "passes": _COUNT,
+    RolloutConfig: {"robots": _COUNT, "episodes": _COUNT, "horizon": _COUNT, "seed": _SEED},
+    LearnConfig: {"robots": _COUNT, "hidden": _COUNT, "layers": _COUNT, "head_layers": _COUNT, "passes": _COUNT,
                     "warmup_passes": _NONNEG, "position_scale": _POSITIVE, "sense_range": _NONNEG, "pretrain_envs": _COUNT,
                     "dagger_envs": _NONNEG, "rounds": _NONNEG, "epochs": _NONNEG, "pretrain_epochs": _NONNEG, "lr": _POSITIVE,
                     "batch": _COUNT, "threads": _COUNT, "ema_decay": (lambda v: 0 <= v < 1, "a number in [0, 1)"),
                     "val_episodes": _NONNEG, "seed": _SEED},
-    "EvaluateConfig": {"robots": _COUNT, "episodes": _COUNT, "seed": _SEED, "comm_ranges": _NONNEG, "sweep_robots": _COUNT},
-    "RenderConfig": {"max_maps": _COUNT, "dpi": _COUNT},
+    EvaluateConfig: {"robots": _COUNT, "episodes": _COUNT, "seed": _SEED, "comm_ranges": _NONNEG, "sweep_robots": _COUNT},
+    RenderConfig: {"max_maps": _COUNT, "dpi": _COUNT},
 }
 
 
 def _out_of_range(obj) -> list[tuple[str, str]]:
     """(key, what was expected) for each numeric value of ``obj`` outside ``RANGES`` or not finite."""
     bad = []
-    rules = RANGES.get(type(obj).__name__, {})
+    rules = RANGES.get(type(obj), {})
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         items = value if isinstance(value, list) else [value]
