@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors
-from stages.artefacts import atomic_write_text, merge_shards, read_maps, read_rollouts, read_routers
+from stages.artefacts import atomic_write_text, check_made_from, merge_shards, read_maps, read_rollouts, read_routers
 from stages.errors import GnnnavError
 
 app = typer.Typer(no_args_is_help=True, help="The centralized expert: Graph-CAPT (Algorithm 2) + ORCA.")
@@ -60,9 +60,12 @@ def metrics(
 
     if out is not None:
         check_out(out, (".json",), [rollouts, maps_path, routers_path])
-    eps, _ = read_rollouts(rollouts)
+    eps, root = read_rollouts(rollouts)
     if not eps:
         raise GnnnavError(f"{rollouts}: the file holds no episodes")
+    for name, given in (("maps", maps_path), ("routers", routers_path)):
+        if given is not None:
+            check_made_from(rollouts, root.get("inputs"), name, given)
     summary = mt.summarize(eps)
     typer.echo(f"{rollouts}: {len(eps)} episodes, policy {', '.join(sorted({e.policy for e in eps}))}")
     typer.echo(mt.table(summary))

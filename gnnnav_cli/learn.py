@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from gnnnav_cli.common import ConfigOpt, check_out, check_out_dir, check_seed, config, handle_errors, parse_shard, progress, torch_threads
-from stages.artefacts import read_maps, read_rollouts, read_routers, sha256_file, sha256_json, write_rollouts
+from stages.artefacts import check_made_from, read_maps, read_rollouts, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.errors import GnnnavError
 
 def parse_robots(text: Optional[str], default: list[int]) -> list[int]:
@@ -103,7 +103,9 @@ def build_dataset(
 
     cfg = config(config_path)
     check_out(out, (".h5", ".hdf5"), [rollouts, maps_path, routers_path])
-    eps, _ = read_rollouts(rollouts)
+    eps, root = read_rollouts(rollouts)
+    check_made_from(rollouts, root.get("inputs"), "maps", maps_path)
+    check_made_from(rollouts, root.get("inputs"), "routers", routers_path)
     maps = read_maps(maps_path)
     graphs = read_routers(routers_path)
     plans = _plans(cfg, [m for m in maps if m.map_id in {e.map_id for e in eps}], graphs)

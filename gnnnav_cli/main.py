@@ -43,7 +43,7 @@ def render(
     config_path: Optional[Path] = ConfigOpt,
 ):
     """Draw maps and router graphs, or rollout trajectories (PNG, optional GIF)."""
-    from stages.artefacts import atomic_write_bytes, read_maps, read_rollouts, read_routers
+    from stages.artefacts import atomic_write_bytes, check_made_from, read_maps, read_rollouts, read_routers
     from stages.evaluate import render as rd
 
     cfg = config(config_path)
@@ -55,7 +55,11 @@ def render(
     all_maps = read_maps(maps_path)
     graphs = read_routers(routers_path) if routers_path else None
     if rollouts_path is not None:
-        eps, by_id = rd.pick_episodes(read_rollouts(rollouts_path)[0], all_maps, episode_ids, cfg.render.max_maps,
+        rolled, root = read_rollouts(rollouts_path)
+        check_made_from(rollouts_path, root.get("inputs"), "maps", maps_path)
+        if routers_path:
+            check_made_from(rollouts_path, root.get("inputs"), "routers", routers_path)
+        eps, by_id = rd.pick_episodes(rolled, all_maps, episode_ids, cfg.render.max_maps,
                                       str(rollouts_path), str(maps_path))
         atomic_write_bytes(out, rd.render_trajectories(eps, by_id, graphs, dpi=cfg.render.dpi))
         typer.echo(f"wrote {out} ({len(eps)} episodes)")

@@ -72,6 +72,7 @@ def test_temps_of_dead_writers_are_removed_live_ones_kept(files, invoke):
 
 
 def test_an_evaluation_folder_is_replaced_whole_and_a_mixed_one_refused(invoke, tmp_path, monkeypatch):
+    import json
     import shutil
 
     from tests.test_evaluate import two_maps_and_a_checkpoint
@@ -97,6 +98,13 @@ def test_an_evaluation_folder_is_replaced_whole_and_a_mixed_one_refused(invoke, 
     assert r.exit_code == 2 and "gnn.h5: belongs to another evaluation" in r.output
     r = invoke("evaluate-merge", tmp_path / "ev", tmp_path / "ev1", "--out", tmp_path / "mg")
     assert r.exit_code == 2 and "belongs to another evaluation" in r.output and not (tmp_path / "mg").exists()
+    s = json.loads((tmp_path / "ev1" / "metrics.json").read_text())
+    s["paths"]["maps"] = str(tmp_path / "r.h5")  # a summary naming another file as its maps: not opened
+    (tmp_path / "ev1" / "metrics.json").write_text(json.dumps(s))
+    r = invoke("report", "--eval", f"unseen={tmp_path / 'ev1'}", "--out", tmp_path / "rep1")
+    assert r.exit_code == 0, r.output
+    assert "is not the maps file that evaluation used" in (tmp_path / "rep1" / "report.md").read_text()
+    assert not list((tmp_path / "rep1").glob("*.gif"))
 
 
 def test_rollouts_merge_refuses_shards_of_different_runs(files, invoke):
@@ -251,3 +259,39 @@ def test_out_in_a_read_only_folder_gets_one_line(files, invoke, tmp_path):
         assert r.exit_code == 2 and "permission denied" in r.output
     finally:
         os.chmod(tmp_path / "ro", 0o755)
+
+
+def test_inputs_of_another_run_and_inconsistent_dataset_episodes_get_one_line(files, invoke, tmp_path):
+    import h5py
+
+    d, _ = files
+    other = tmp_path / "other.h5"  # the same map ids, other obstacles
+    write_maps(other, M.generate(Config(), "grid", 1, 3), "x")
+    assert invoke("routers", "build", "--maps", other, "--out", tmp_path / "ro.h5").exit_code == 0
+    for args in (["metrics", d / "e.h5", "--maps", other],
+                 ["metrics", d / "e.h5", "--maps", d / "m.h5", "--routers", tmp_path / "ro.h5"],
+                 ["dataset", "build", "--rollouts", d / "e.h5", "--maps", other, "--routers", tmp_path / "ro.h5", "--out", tmp_path / "x.h5"],
+                 ["render", "--rollouts", d / "e.h5", "--maps", other, "--out", tmp_path / "x.png"]):
+        r = invoke(*args)
+        assert r.exit_code == 2 and "not the " in r.output and "file " + str(d / "e.h5") + " was made from" in r.output, r.output
+        assert len(r.output.strip().splitlines()) == 1 and not (tmp_path / "x.h5").exists() and not (tmp_path / "x.png").exists()
+    ds = tmp_path / "ds.h5"
+    r = invoke("dataset", "build", "--rollouts", d / "e.h5", "--maps", d / "m.h5", "--routers", d / "r.h5", "--out", ds)
+    assert r.exit_code == 0, r.output
+    for damage, fragment in [("labels", "/labels: shape"), ("robot_router", "/robot_router: shape"),
+                             ("router_edges", "/router_edges: names a router outside"), ("live_rounds", "live_rounds 999 outside")]:
+        bad = tmp_path / f"ds-{damage}.h5"
+        with h5py.File(ds) as src, h5py.File(bad, "w") as f:
+            for k, v in src.attrs.items():
+                f.attrs[k] = v
+            src.copy("episodes", f)
+            g = next(iter(f["episodes"].values()))
+            if damage == "live_rounds":
+                g.attrs["live_rounds"] = 999
+            else:
+                a = g[damage][()]
+                del g[damage]
+                g.create_dataset(damage, data=a + 1000 if damage == "router_edges" else a[:, :, :1])
+        r = invoke("train", "--dataset", bad, "--epochs", "1", "--out", tmp_path / "c.pt")
+        assert r.exit_code == 2 and fragment in r.output and "gnnnav dataset build" in r.output, r.output
+        assert not (tmp_path / "c.pt").exists()

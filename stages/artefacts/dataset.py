@@ -16,6 +16,8 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from stages.artefacts.io import Schema, _attr_str, atomic_h5, members, open_artefact, staged_file, read_array
 from stages.errors import GnnnavError
 
@@ -78,9 +80,34 @@ def read_dataset(path, max_round: int | None = None) -> tuple[list[dict], dict]:
             if missing:
                 raise GnnnavError(f"{path}:/episodes/{eid}: missing dataset '{missing[0]}'")
             ep = {n: read_array(g, n, f"{path}:/episodes/{eid}") for n in DATASET_ARRAYS}
+            _check_shapes(f"{path}:/episodes/{eid}", ep)
             ep.update(id=eid, map_id=_attr_str(g, "map_id"), dagger_round=r, source=_attr_str(g, "source") or "",
                       live_rounds=int(g.attrs.get("live_rounds", len(ep["positions"]))))
+            if not 1 <= ep["live_rounds"] <= len(ep["positions"]):
+                raise GnnnavError(f"{path}:/episodes/{eid}: live_rounds {ep['live_rounds']} outside 1..{len(ep['positions'])} "
+                                  "(the rounds stored); rebuild the dataset with gnnnav dagger or gnnnav dataset build")
             out.append(ep)
     return out, root
 
 
+
+
+def _check_shapes(where: str, a: dict) -> None:
+    """The episode's arrays agree with the layout in the module docstring (M routers from ``routers``,
+    N robots from ``targets``, R rounds from ``positions``) and every router edge names a router."""
+    m = a["routers"].shape[0] if a["routers"].ndim == 2 else -1
+    n = a["targets"].shape[0] if a["targets"].ndim == 2 else -1
+    r = a["positions"].shape[0] if a["positions"].ndim >= 1 else -1
+    want = {"routers": (m, 2), "targets": (n, 2), "positions": (r, n, 2), "labels": (r, n, 2), "robot_router": (r, n, m),
+            "target_router": (n, m), "robot_target": (r, n, n), "robot_reached": (r, n), "target_reached": (r, n)}
+    e = a["router_edges"]
+    bad = {k: v for k, v in want.items() if a[k].shape != v}
+    if e.ndim != 2 or e.shape[1] != 2:
+        bad["router_edges"] = "(E, 2)"
+    if bad:
+        name, shape = next(iter(bad.items()))
+        raise GnnnavError(f"{where}/{name}: shape {a[name].shape}, expected {shape} (M = {m} routers, N = {n} robots, "
+                          f"R = {r} rounds); rebuild the dataset with gnnnav dagger or gnnnav dataset build")
+    if e.size and (not np.issubdtype(e.dtype, np.integer) or e.min() < 0 or e.max() >= m):
+        raise GnnnavError(f"{where}/router_edges: names a router outside 0..{m - 1}; rebuild the dataset with gnnnav dagger "
+                          "or gnnnav dataset build")

@@ -195,7 +195,7 @@ def build(summaries: dict[str, dict], dirs: dict, swept: list[dict], title: str,
     scenario (``dirs``: label -> evaluation folder)."""
     from pathlib import Path
 
-    from stages.artefacts import read_maps, read_rollouts
+    from stages.artefacts import read_maps, read_rollouts, sha256_file
     from stages.evaluate.render import render_gif
 
     files = {"metrics.png": plot(summaries)}
@@ -210,6 +210,11 @@ def build(summaries: dict[str, dict], dirs: dict, swept: list[dict], title: str,
         maps_path = Path(summaries[label].get("paths", {}).get("maps", ""))
         if not maps_path.is_file():
             notes.append(f"no GIFs for `{label}`: maps file {maps_path} not found")
+            continue
+        # metrics.json names its maps by a path outside its folder: only the file whose sha256 it
+        # recorded is opened, so a moved or edited summary cannot make the report parse another file.
+        if sha256_file(maps_path) != summaries[label].get("inputs", {}).get("maps"):
+            notes.append(f"no GIFs for `{label}`: {maps_path} is not the maps file that evaluation used (sha256 differs)")
             continue
         by_id = {m.map_id: m for m in read_maps(maps_path)}
         eps, _ = read_rollouts(Path(folder) / "gnn.h5")
