@@ -64,12 +64,58 @@ def render(
         atomic_write_bytes(out, rd.render_trajectories(eps, by_id, graphs, dpi=cfg.render.dpi))
         typer.echo(f"wrote {out} ({len(eps)} episodes)")
         if gif is not None:
-            atomic_write_bytes(gif, rd.render_gif(eps[0], by_id[eps[0].map_id]))
+            atomic_write_bytes(gif, rd.render_gif(eps[0], by_id[eps[0].map_id], graphs.get(eps[0].map_id) if graphs else None))
             typer.echo(f"wrote {gif} (episode {eps[0].episode_id})")
         return
     chosen = rd.pick_maps(all_maps, map_ids, cfg.render.max_maps, str(maps_path))
     atomic_write_bytes(out, rd.render_maps(chosen, graphs, dpi=cfg.render.dpi))
     typer.echo(f"wrote {out} ({len(chosen)} maps)")
+
+
+@app.command("view")
+@handle_errors
+def view(
+    rollouts_path: Path = typer.Argument(..., help="Rollouts file (.h5)."),
+    maps_path: Path = typer.Option(..., "--maps", help="Maps file of those rollouts (.h5)."),
+    out: Path = typer.Option(..., "--out", help="HTML page to write (.html)."),
+    routers_path: Optional[Path] = typer.Option(None, "--routers", help="Routers file: draw the router graph."),
+    episode_id: Optional[str] = typer.Option(None, "--episode", help="Episode to show; default the first failed one, else the first."),
+    compare: Optional[Path] = typer.Option(None, "--compare", help="A second rollouts file with the same instance (e.g. expert.h5): side by side."),
+):
+    """One episode as a self-contained interactive HTML page (slider, layers, hover); no network needed."""
+    import numpy as np
+
+    from stages.artefacts import atomic_write_text, check_made_from, read_maps, read_rollouts, read_routers
+    from stages.evaluate.viewer import viewer_html
+
+    check_out(out, (".html",), [rollouts_path, maps_path, routers_path, compare])
+    eps, root = read_rollouts(rollouts_path)
+    if not eps:
+        raise GnnnavError(f"{rollouts_path}: the file holds no episodes")
+    check_made_from(rollouts_path, root.get("inputs"), "maps", maps_path)
+    if routers_path is not None:
+        check_made_from(rollouts_path, root.get("inputs"), "routers", routers_path)
+    by_id = {e.episode_id: e for e in eps}
+    if episode_id is None:
+        episode_id = next((e.episode_id for e in eps if not e.success), eps[0].episode_id)
+    if episode_id not in by_id:
+        raise GnnnavError(f"{rollouts_path}: no episode {episode_id} (ids run {eps[0].episode_id}..{eps[-1].episode_id})")
+    ep = by_id[episode_id]
+    runs = [(ep.policy, ep)]
+    if compare is not None:
+        other, other_root = read_rollouts(compare)
+        check_made_from(compare, other_root.get("inputs"), "maps", maps_path)
+        twin = next((e for e in other if e.episode_id == episode_id), None)
+        if twin is None or twin.map_id != ep.map_id or not np.array_equal(twin.targets, ep.targets):
+            raise GnnnavError(f"{compare}: no episode {episode_id} on map {ep.map_id} with the same targets; "
+                              "compare rollouts of the same instances (one evaluation's gnn.h5 and expert.h5)")
+        runs.append((twin.policy, twin))
+    maps = {m.map_id: m for m in read_maps(maps_path)}
+    if ep.map_id not in maps:
+        raise GnnnavError(f"{maps_path}: no map {ep.map_id}, which episode {episode_id} uses")
+    graph = read_routers(routers_path).get(ep.map_id) if routers_path is not None else None
+    atomic_write_text(out, viewer_html(runs, maps[ep.map_id], graph))
+    typer.echo(f"wrote {out} (episode {episode_id}, {' vs '.join(label for label, _ in runs)}, {out.stat().st_size / 1e6:.2f} MB)")
 
 
 @app.command("inspect")

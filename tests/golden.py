@@ -27,6 +27,8 @@ CHECKPOINT = ROOT / "models" / "point-paper.pt"
 STAMP = {"config_sha256", "inputs", "gnnnav_version"}
 # Root attributes added since the digests were recorded (an evaluation's run id) are new information too.
 NEW_ATTRS = {"run_id"}
+# So are episode groups added since: a GNN episode's trace/ (what it heard and output, for the viewer).
+NEW_GROUPS = {"trace"}
 # The fields of an evaluation row when the digests were recorded; fields added since (the
 # standard errors) are new information, not changed behaviour.
 METRIC_KEYS = {"both_solved", "collision_episodes", "collision_rate", "episodes", "failures", "mean_path_length", "mean_steps_success",
@@ -72,6 +74,8 @@ def h5_digest(path: Path) -> dict[str, str]:
                 h = hashlib.sha256()
 
                 def visit(sub, obj):
+                    if sub.split("/")[0] in NEW_GROUPS:
+                        return None
                     h.update(sub.encode())
                     h.update(repr(sorted((k, _value(v)) for k, v in obj.attrs.items())).encode())
                     if isinstance(obj, h5py.Dataset):

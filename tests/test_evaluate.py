@@ -127,6 +127,9 @@ def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
     md = (tmp_path / "rep" / "report.md").read_text()
     assert "Table IV" in md and "| 3 | 700 |" in md and (tmp_path / "rep" / "sweep.png").stat().st_size > 0
     assert any(p.suffix == ".gif" for p in (tmp_path / "rep").iterdir())
+    assert "GNN failures by kind" in md
+    pages = list((tmp_path / "rep").glob("*.html"))  # the untrained GNN fails: its failure GIF has a viewer page, linked
+    assert pages and all(f"]({p.name})" in md and p.with_suffix(".gif").exists() for p in pages)
     r = invoke("report", "--eval", str(tmp_path / "ev"), "--out", tmp_path / "rep2")
     assert r.exit_code == 2 and "LABEL=DIR" in r.output and not (tmp_path / "rep2").exists()
 
@@ -144,8 +147,11 @@ def test_report_tables_put_the_paper_beside_ours():
     text = scenario_table("irregular", summary5)
     assert f"| SR | paper | {paper_value('irregular', 'SR', 5):.3f} |" in text and "| SR | **GNN (ours)** | 0.333 ± 0.333 |" in text
     assert "| TO | **GNN (ours)** | 2.429 |" in text
-    md = markdown({"irregular": summary5}, "t", [], ["metrics.png"])
-    assert "Table V" in md and "![metrics.png](metrics.png)" in md and "1/0/1" in md
+    kinds = {"irregular": {5: {"collision": 1, "deadlock": 0, "two on one target": 0, "lost, far from a free target": 1,
+                               "timeout near a free target": 0}}}
+    md = markdown({"irregular": summary5}, "t", [], ["metrics.png", "f.gif"], kinds=kinds, pages={"f.gif": "f.html"})
+    assert "Table V" in md and "![metrics.png](metrics.png)" in md and "| 5 | 1 | 0 | 0 | 1 | 0 |" in md
+    assert "[f.gif: open in the viewer](f.html)" in md
 
 
 def test_cli_sweep_runs_the_configured_scenarios(invoke, tmp_path):

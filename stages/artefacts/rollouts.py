@@ -12,6 +12,15 @@
       collisions  (T, 2) int64          robot-robot overlapping pairs, robots overlapping obstacles
       expert_waypoints (T, N, 2) float64  (expert and DAgger runs) the expert's next position on
                                           path at each step: the imitation labels
+      trace/      (optional; GNN runs) what the robots heard and output, for ``gnnnav view``;
+                  attr comm_interval (H0); R = ceil(T / H0) rounds, round r at step r H0:
+        nodes          (M, 2) float32     the GNN's router nodes (Algorithm 1's routers, then relays)
+        node_edges     (E, 2) int32       router-router edges between them
+        target_router  (N, M) bool        target-router edges (fixed)
+        robot_router   (R, N, M) bool     robot-router edges at each round
+        robot_target   (R, N, N) bool     targets each robot senses at each round
+        waypoints      (R, N, 2) float32  the point each robot's output names, held for H0 steps
+      Files without trace/ (older ones, expert runs) read as before.
 """
 
 from __future__ import annotations
@@ -52,6 +61,7 @@ class Episode:
     failure: str = ""  # "", "timeout", "deadlock" or "collision"
     attrs: dict = field(default_factory=dict)
     expert_waypoints: np.ndarray | None = None  # (T, N, 2) the expert's next position on path: imitation labels
+    trace: dict = field(default_factory=dict)  # optional trace/ arrays by name (module docstring)
 
     @property
     def success(self) -> bool:
@@ -85,6 +95,13 @@ def write_rollouts(path, episodes, config_sha256: str, inputs: dict[str, str], r
             for name in EPISODE_ARRAYS + ("expert_waypoints",):
                 if getattr(ep, name) is not None:
                     g.create_dataset(name, data=getattr(ep, name), compression="gzip", compression_opts=4, shuffle=True)
+            if ep.trace:
+                t = g.create_group("trace")
+                for name, a in ep.trace.items():
+                    if name == "comm_interval":
+                        t.attrs[name] = int(a)
+                    else:
+                        t.create_dataset(name, data=a, compression="gzip", compression_opts=4, shuffle=True)
 
 
 def read_rollouts(path):
@@ -102,12 +119,13 @@ def read_rollouts(path):
             arrays = {name: read_array(g, name, where) for name in EPISODE_ARRAYS}
             arrays["expert_waypoints"] = read_array(g, "expert_waypoints", where) if "expert_waypoints" in g else None
             _check_shapes(where, arrays)
+            trace = _read_trace(g, where, arrays) if "trace" in g else {}
             known = {"map_id", "robot", "radius", "dt", "horizon", "reach_tolerance", "success", "policy", "failure", "steps"}
             out.append(Episode(
                 eid, _attr_str(g, "map_id"), _attr_str(g, "robot") or "disk", float(g.attrs["radius"]), float(g.attrs["dt"]),
                 int(g.attrs["horizon"]), float(g.attrs["reach_tolerance"]), _attr_str(g, "policy"),
                 failure=_attr_str(g, "failure") or "",
-                attrs={k: _attr_plain(v) for k, v in g.attrs.items() if k not in known},
+                attrs={k: _attr_plain(v) for k, v in g.attrs.items() if k not in known}, trace=trace,
                 **arrays,
             ))
     return out, root
@@ -130,6 +148,32 @@ def _check_shapes(where: str, a: dict) -> None:
         if a[name].shape != shape:
             raise GnnnavError(f"{where}/{name}: shape {a[name].shape}, expected {shape} (N = {n} robots from targets, "
                               f"T = {T} steps from controls); regenerate the file with the command that wrote it")
+
+
+TRACE_ARRAYS = ("nodes", "node_edges", "target_router", "robot_router", "robot_target", "waypoints")
+
+
+def _read_trace(g, where: str, a: dict) -> dict:
+    """The optional trace/ group, its shapes checked against the episode's N and each other."""
+    where += "/trace"
+    t = {name: read_array(g["trace"], name, where) for name in TRACE_ARRAYS if name in g["trace"]}
+    missing = [n for n in TRACE_ARRAYS if n not in t]
+    if missing:
+        raise GnnnavError(f"{where}: missing dataset '{missing[0]}'")
+    n, m = a["targets"].shape[0], t["nodes"].shape[0] if t["nodes"].ndim == 2 else -1
+    r = t["robot_router"].shape[0] if t["robot_router"].ndim == 3 else -1
+    want = {"nodes": (m, 2), "target_router": (n, m), "robot_router": (r, n, m), "robot_target": (r, n, n), "waypoints": (r, n, 2)}
+    for name, shape in want.items():
+        if t[name].shape != shape:
+            raise GnnnavError(f"{where}/{name}: shape {t[name].shape}, expected {shape}; regenerate the file with the command that wrote it")
+    e = t["node_edges"]
+    if e.ndim != 2 or e.shape[1] != 2 or (e.size and (e.min() < 0 or e.max() >= m)):
+        raise GnnnavError(f"{where}/node_edges: expected (E, 2) indices of the {m} nodes; regenerate the file with the command that wrote it")
+    h0 = g["trace"].attrs.get("comm_interval")
+    if h0 is None or int(h0) < 1 or r != -(-max(len(a["controls"]), 1) // int(h0)):
+        raise GnnnavError(f"{where}: attribute comm_interval {h0} does not give the {r} rounds stored; "
+                          "regenerate the file with the command that wrote it")
+    return t | {"comm_interval": int(h0)}
 
 
 def merge_shards(files: list[Path], out: Path, extra: dict | None = None) -> list:

@@ -77,57 +77,112 @@ def _draw_map(ax, m: MapData):
     ax.tick_params(labelsize=7)
 
 
+def _draw_graph(ax, g: RouterGraph | None, size: float = 18) -> None:
+    """Router edges (their polylines) and routers, under everything else."""
+    from matplotlib.collections import LineCollection
+
+    if g is None:
+        return
+    ax.add_collection(LineCollection(g.edge_paths, colors="#d08c1c", lw=0.8, alpha=0.5, zorder=2))
+    p = g.router_positions
+    ax.scatter(p[:, 0], p[:, 1], s=size, c="#f0ad4e", edgecolors="black", lw=0.5, zorder=3)
+
+
+def _status(ep) -> str:
+    from stages.evaluate.failures import failure_kind
+
+    return "success" if ep.success else failure_kind(ep)
+
+
 def render_trajectories(episodes, maps: dict[str, MapData], graphs: dict[str, RouterGraph] | None = None, dpi: int = 110) -> bytes:
-    """PNG with one panel per episode: start (dot), path (line), end (ring), targets (red squares)."""
+    """PNG with one panel per episode: router graph, start (dot), path (line), end (ring), targets (red
+    squares, filled when held at the end), and how the episode ended in the title."""
     from matplotlib.patches import Circle
+
+    from stages.evaluate.failures import robot_status
 
     fig, axes = _panels(len(episodes))
     cmap = _pyplot().get_cmap("tab20")
     for ax, ep in zip(axes, episodes):
         m = maps[ep.map_id]
         _draw_map(ax, m)
-        g = graphs.get(ep.map_id) if graphs else None
-        if g is not None:
-            p = g.router_positions
-            ax.scatter(p[:, 0], p[:, 1], s=18, c="#f0ad4e", edgecolors="black", lw=0.5, zorder=3)
+        _draw_graph(ax, graphs.get(ep.map_id) if graphs else None)
         t = ep.targets
-        ax.scatter(t[:, 0], t[:, 1], marker="s", s=22, c="red", zorder=4)
+        _, held, _ = robot_status(ep.positions[-1], t, ep.reach_tolerance)
+        ax.scatter(t[:, 0], t[:, 1], marker="s", s=22, c=np.where(held, "red", "none"), edgecolors="red", zorder=4)
         for i in range(ep.positions.shape[1]):
             xy = ep.positions[:, i]
             c = cmap(i % 20)
             ax.plot(xy[:, 0], xy[:, 1], color=c, lw=1.0)
             ax.add_patch(Circle(xy[0], ep.radius, color=c, alpha=0.5))
             ax.add_patch(Circle(xy[-1], ep.radius, fill=False, ec=c, lw=1.2))
-        status = "success" if ep.success else ep.failure
-        ax.set_title(f"episode {ep.episode_id} on map {ep.map_id}: {ep.policy}, N={len(t)}, {len(ep.controls)} steps, {status}", fontsize=8)
+        ax.set_title(f"episode {ep.episode_id} on map {ep.map_id}: {ep.policy}, N={len(t)}, {len(ep.controls)} steps, {_status(ep)}", fontsize=8)
     return _png(fig, dpi)
 
 
-def render_gif(ep, m: MapData, every: int = 2, dpi: int = 70, max_frames: int = 200) -> bytes:
-    """Animated GIF of one episode (Pillow writer), one frame every ``every`` steps, fewer where the
-    episode would need more than ``max_frames`` frames (each frame is a full redraw: a 2400-step
-    episode at every 4 took minutes)."""
+def frame_waypoints(ep) -> np.ndarray | None:
+    """(T, N, 2) the point each robot drove toward at each step: the GNN's output (trace, held for H0
+    steps) or the expert's waypoint; None when the file holds neither."""
+    if ep.trace:
+        T = max(len(ep.controls), 1)
+        return np.repeat(ep.trace["waypoints"], ep.trace["comm_interval"], axis=0)[:T].astype(float)
+    return ep.expert_waypoints
+
+
+def render_gif(ep, m: MapData, graph: RouterGraph | None = None, every: int = 2, dpi: int = 100, max_frames: int = 200,
+               trail: int = 120) -> bytes:
+    """Animated GIF of one episode (Pillow writer), 700 x 700 px at the default dpi: the router graph, a
+    fading trail of the last ``trail`` steps per robot (one colour each), each robot's waypoint as an
+    arrow, targets filled while held, step counter and how the episode ended. One frame every ``every``
+    steps, fewer where the episode would need more than ``max_frames`` frames (each frame is a redraw)."""
     import os
     import tempfile
 
     from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.collections import LineCollection
     from matplotlib.patches import Circle
 
+    from stages.evaluate.failures import robot_status
+
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5, 5))
+    fig, ax = plt.subplots(figsize=(7, 7))
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.05, top=0.94)
     _draw_map(ax, m)
-    t = ep.targets
-    ax.scatter(t[:, 0], t[:, 1], marker="s", s=22, c="red", zorder=4)
+    _draw_graph(ax, graph, 24)
+    t, P, N = ep.targets, ep.positions, len(ep.targets)
+    boxes = ax.scatter(t[:, 0], t[:, 1], marker="s", s=40, c="none", edgecolors="red", lw=1.2, zorder=8)
     cmap = plt.get_cmap("tab20")
-    disks = [ax.add_patch(Circle(ep.positions[0, i], ep.radius, color=cmap(i % 20), alpha=0.8)) for i in range(len(t))]
-    title = ax.set_title("", fontsize=8)
-    every = max(every, -(-len(ep.positions) // max_frames))
-    frames = list(range(0, len(ep.positions), every)) + [len(ep.positions) - 1]
+    colours = np.array([cmap(i % 20) for i in range(N)])
+    trails = ax.add_collection(LineCollection([], lw=1.6, zorder=5))
+    arrows = ax.add_collection(LineCollection([], lw=1.0, colors=colours, zorder=6))
+    heads = ax.scatter(np.full(N, np.nan), np.full(N, np.nan), marker="x", s=22, c=colours, lw=1.2, zorder=6)
+    disks = [ax.add_patch(Circle(P[0, i], ep.radius, color=colours[i], alpha=0.9, zorder=7)) for i in range(N)]
+    goal = frame_waypoints(ep)
+    title = ax.set_title("", fontsize=10)
+    every = max(every, -(-len(P) // max_frames))
+    frames = sorted(set(range(0, len(P), every)) | {len(P) - 1})
+    end = "success" if ep.success else f"fails: {_status(ep)}"
 
     def draw(k):
+        a = max(0, k - trail)
+        seg = np.stack([P[a:k], P[a + 1: k + 1]], axis=2) if k > a else np.zeros((0, N, 2, 2))  # (S, N, 2, 2)
+        fade = np.linspace(0.1, 1.0, len(seg))[:, None].repeat(N, 1).reshape(-1)
+        rgba = np.tile(colours, (len(seg), 1))
+        rgba[:, 3] = fade
+        trails.set_segments(seg.reshape(-1, 2, 2))
+        trails.set_color(rgba)
+        if goal is not None and len(goal):
+            w = goal[min(k, len(goal) - 1)]
+            arrows.set_segments(np.stack([P[k], w], axis=1))
+            heads.set_offsets(w)
+        _, held, _ = robot_status(P[k], t, ep.reach_tolerance)
+        # over the robots: a held target as a small filled square on its robot, a free one as an outline
+        boxes.set_facecolors(np.where(held[:, None], [[1.0, 0, 0, 1.0]], [[0, 0, 0, 0.0]]))
+        boxes.set_edgecolors(np.where(held[:, None], [[1.0, 1.0, 1.0, 1.0]], [[1.0, 0, 0, 1.0]]))
+        boxes.set_sizes(np.where(held, 18.0, 40.0))
         for i, d in enumerate(disks):
-            d.center = ep.positions[k, i]
-        title.set_text(f"episode {ep.episode_id} ({ep.policy}) step {k}/{len(ep.positions) - 1}")
+            d.center = P[k, i]
+        title.set_text(f"episode {ep.episode_id} ({ep.policy}, N={N}) step {k}/{len(P) - 1}: {end}")
         return disks
 
     anim = FuncAnimation(fig, draw, frames=frames, blit=False)

@@ -104,10 +104,20 @@ def generalization_plot(summaries: dict[str, dict], dpi: int = 100) -> bytes:
     return _png(fig, dpi)
 
 
+def kinds_table(kinds: dict[int, dict[str, int]]) -> str:
+    """Markdown: the GNN's failed episodes per robot count, by kind (``stages.evaluate.failures``)."""
+    from stages.evaluate.failures import KINDS
+
+    rows = ["| N | " + " | ".join(KINDS) + " |", "|---|" + "---|" * len(KINDS)]
+    rows += [f"| {n} | " + " | ".join(str(c[k]) for k in KINDS) + " |" for n, c in sorted(kinds.items())]
+    return "\n".join(rows)
+
+
 def markdown(summaries: dict[str, dict], title: str, notes: list[str], images: list[str], sweep: list[dict] | None = None,
-             generalization: bool = False) -> str:
+             generalization: bool = False, kinds: dict[str, dict] | None = None, pages: dict[str, str] | None = None) -> str:
     """The whole report. ``summaries``: scenario label -> metrics.json contents; ``sweep``: evaluations over d_l;
-    ``generalization``: the scenarios are families of the generalization benchmark, summarized first in one table."""
+    ``generalization``: the scenarios are families of the generalization benchmark, summarized first in one table;
+    ``kinds``: label -> robot count -> GNN failures by kind; ``pages``: image -> the viewer page linked under it."""
     out = [f"# {title}", ""]
     out += [f"* {n}" for n in notes] + [""]
     if generalization:
@@ -124,15 +134,16 @@ def markdown(summaries: dict[str, dict], title: str, notes: list[str], images: l
         out += [f"## {caption} (`{scenario}`)", "",
                 f"{eps} episodes per robot count, horizon {s.get('horizon')}, seed {s.get('seed')}.", "",
                 scenario_table(scenario, s), ""]
-        fails = s["policies"].get("gnn", {})
-        if fails:
-            out += ["GNN failures per robot count (timeout / deadlock / collision): " + ", ".join(
-                f"{n}: {r['failures']['timeout']}/{r['failures']['deadlock']}/{r['failures']['collision']}" for n, r in fails.items()), ""]
+        if kinds and kinds.get(scenario):
+            out += ["GNN failures by kind (where the unreached robots stood at the end; `stages/evaluate/failures.py`):", "",
+                    kinds_table(kinds[scenario]), ""]
     if sweep:
         out += ["## Communication range (Fig. 6)", "", "The GNN with its communication graph built at range d_l; "
                 "the expert and the greedy baseline do not depend on it.", "", sweep_table(sweep), "",
                 "![sweep.png](sweep.png)", ""]
-    out += [f"![{i}]({i})" for i in images]
+    for i in images:
+        out += [f"![{i}]({i})"] + ([f"[{i}: open in the viewer]({pages[i]}) (slider, layers, hover a robot)", ""]
+                                   if pages and i in pages else [])
     return "\n".join(out) + "\n"
 
 
@@ -192,36 +203,60 @@ def build(summaries: dict[str, dict], dirs: dict, swept: list[dict], title: str,
           generalization: bool = False) -> dict[str, bytes]:
     """Every file of a report folder by name: report.md, metrics.png, sweep.png (with ``swept``),
     generalization.png (with ``generalization``) and, with ``gifs``, one GNN success and one failure per
-    scenario (``dirs``: label -> evaluation folder)."""
+    scenario (``dirs``: label -> evaluation folder), the failure with a viewer page beside it (the GNN and
+    the expert on that instance)."""
     from pathlib import Path
 
-    from stages.artefacts import read_maps, read_rollouts, sha256_file
+    from stages.artefacts import read_maps, read_rollouts, read_routers, sha256_file
+    from stages.evaluate.failures import count_kinds
     from stages.evaluate.render import render_gif
+    from stages.evaluate.viewer import viewer_html
 
     files = {"metrics.png": plot(summaries)}
     if generalization:
         files["generalization.png"] = generalization_plot(summaries)
     if swept:
         files["sweep.png"] = sweep_plot(swept)
-    images = ["metrics.png"]
+    images, pages, kinds = ["metrics.png"], {}, {}
     notes = [f"`{label}`: {dirs[label]} (maps {summaries[label].get('paths', {}).get('maps', '?')}, "
              f"checkpoint {summaries[label].get('paths', {}).get('checkpoint', '?')})" for label in summaries]
-    for label, folder in dirs.items() if gifs else ():
-        maps_path = Path(summaries[label].get("paths", {}).get("maps", ""))
-        if not maps_path.is_file():
-            notes.append(f"no GIFs for `{label}`: maps file {maps_path} not found")
-            continue
-        # metrics.json names its maps by a path outside its folder: only the file whose sha256 it
-        # recorded is opened, so a moved or edited summary cannot make the report parse another file.
-        if sha256_file(maps_path) != summaries[label].get("inputs", {}).get("maps"):
-            notes.append(f"no GIFs for `{label}`: {maps_path} is not the maps file that evaluation used (sha256 differs)")
+
+    def evaluated(label: str, name: str) -> Path | None:
+        """The evaluation's maps or routers file: metrics.json names it by a path outside its folder, so
+        only the file whose sha256 it recorded is opened (a moved or edited summary cannot make the
+        report parse another file)."""
+        path = Path(summaries[label].get("paths", {}).get(name, ""))
+        if not path.is_file():
+            notes.append(f"no {'GIFs' if name == 'maps' else 'router graph'} for `{label}`: {name} file {path} not found")
+            return None
+        if sha256_file(path) != summaries[label].get("inputs", {}).get(name):
+            notes.append(f"no {'GIFs' if name == 'maps' else 'router graph'} for `{label}`: {path} is not the {name} "
+                         "file that evaluation used (sha256 differs)")
+            return None
+        return path
+
+    for label, folder in dirs.items():
+        eps, _ = read_rollouts(Path(folder) / "gnn.h5")
+        by_n: dict[int, list] = {}
+        for e in eps:
+            by_n.setdefault(len(e.targets), []).append(e)
+        kinds[label] = {n: count_kinds(group) for n, group in by_n.items()}
+        maps_path = evaluated(label, "maps") if gifs else None
+        if maps_path is None:
             continue
         by_id = {m.map_id: m for m in read_maps(maps_path)}
-        eps, _ = read_rollouts(Path(folder) / "gnn.h5")
+        routers_path = evaluated(label, "routers")
+        graphs = read_routers(routers_path) if routers_path else {}
+        expert = {e.episode_id: e for e in read_rollouts(Path(folder) / "expert.h5")[0]} if (Path(folder) / "expert.h5").exists() else {}
         for kind, pick in (("success", [e for e in eps if e.success]), ("failure", [e for e in eps if not e.success])):
             if pick:
-                name = f"{label}-{kind}-{pick[0].episode_id}.gif"
-                files[name] = render_gif(pick[0], by_id[pick[0].map_id], every=4)
+                ep = pick[0]
+                name = f"{label}-{kind}-{ep.episode_id}.gif"
+                files[name] = render_gif(ep, by_id[ep.map_id], graphs.get(ep.map_id), every=4, max_frames=100)
                 images.append(name)
-    files["report.md"] = markdown(summaries, title, notes, images, swept, generalization).encode()
+                if kind == "failure":
+                    runs = [("gnn", ep)] + ([("expert", expert[ep.episode_id])] if ep.episode_id in expert else [])
+                    pages[name] = name[:-4] + ".html"
+                    files[pages[name]] = viewer_html(runs, by_id[ep.map_id], graphs.get(ep.map_id)).encode()
+    files["report.md"] = markdown(summaries, title, notes, images, swept, generalization, kinds, pages).encode()
     return files

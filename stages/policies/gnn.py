@@ -43,6 +43,7 @@ class GNNController:
         self.h = model.initial_state(int(self.offsets[-1]))
         self.hold = None
         self.steps = 0
+        self.rounds = [[] for _ in range(B)]  # per environment, per round: (robot_router, robot_target, waypoints)
 
     @torch.no_grad()
     def communicate(self, x: np.ndarray) -> None:
@@ -51,6 +52,7 @@ class GNNController:
         for b, (p, (routers, router_edges)) in enumerate(zip(self.plans, self.routers)):
             M = len(routers)
             rr, rt = robot_edges(p, x[b], self.config.scenario.comm_range, self.sense_range, self.targets[b], routers)
+            self.rounds[b].append((rr, rt))
             rf, tf = reach_flags(x[b], self.targets[b], self.tol)
             pos.append(np.concatenate([x[b], routers, self.targets[b]]).astype(np.float32))
             types.append(node_types(N, M, rf, tf))
@@ -61,6 +63,22 @@ class GNNController:
                                       self.model.warmup_passes if self.steps == 0 else None)
         w = out[self.robot_rows].numpy().astype(np.float64).reshape(x.shape)
         self.hold = x + label_to_displacement(w, self.L)
+        for b, log in enumerate(self.rounds):
+            log[-1] += (self.hold[b],)
+
+    def trace(self, b: int, steps: int) -> dict[str, np.ndarray]:
+        """What environment ``b`` heard and output in the rounds of its first ``steps`` steps (the viewer's
+        layers; the rollouts artefact's optional ``trace`` group). Shapes: R = ceil(steps / H0) rounds;
+        nodes (M, 2) the GNN's routers (relays included), node_edges (E, 2), target_router (N, M),
+        robot_router (R, N, M), robot_target (R, N, N), waypoints (R, N, 2) each robot's output point;
+        comm_interval H0."""
+        R = max(1, -(-steps // self.H0))
+        log = self.rounds[b][:R]
+        nodes, node_edges = self.routers[b]
+        return {"nodes": np.asarray(nodes, np.float32), "node_edges": np.asarray(node_edges, np.int32),
+                "target_router": self.target_router[b], "robot_router": np.stack([r[0] for r in log]),
+                "robot_target": np.stack([r[1] for r in log]), "waypoints": np.stack([r[2] for r in log]).astype(np.float32),
+                "comm_interval": self.H0}
 
     def controls(self, x: np.ndarray, active: np.ndarray):
         if self.steps % self.H0 == 0:

@@ -26,7 +26,8 @@ class Controller(Protocol):
     """A policy bound to one batch. ``controls`` returns the preferred displacement of one
     step u (B, N, 2) (zero for inactive environments) and each robot's target index
     (B, N). A controller with an ``expert_waypoints`` attribute (B, N, 2) has it logged
-    every step (the imitation labels)."""
+    every step (the imitation labels); one with a ``trace(b, steps)`` method has the arrays
+    it returns stored with environment b's episode (``Episode.trace``: what it heard and output)."""
 
     name: str
 
@@ -104,6 +105,7 @@ def simulate(envs: list[Instance], robot: RobotModel, modulator: Modulator, cont
             episode_name(N, env.episode), env.map.map_id, robot.name, robot.footprint_radius, dt, H, tol, controller.name, t, pos,
             u_log[:T, b], v_log[:T, b], a_log[:T, b], col, failure=failure,
             expert_waypoints=None if w_log is None else w_log[:T, b],
+            trace=controller.trace(b, T) if hasattr(controller, "trace") else {},
         ))
     return episodes
 
