@@ -6,7 +6,8 @@ All in one process, one thread, on the paper's 700 x 700 grid scenes:
   environments batched `sim.batch` at a time;
 * ORCA alone: `orca.compute_velocities` on a batch of environments;
 * RVO2 2.0.3 through pyrvo: one environment, the same obstacles, `do_step` with
-  and without the Python calls that set preferred velocities and read positions.
+  and without the Python calls that set preferred velocities and read positions;
+* the car expert (configs/car.yaml) beside the disk expert on the same maps.
 Usage: python benchmarks/bench_expert.py
 """
 
@@ -113,6 +114,23 @@ def main():
         except ImportError:
             line += "   (pyrvo not installed)"
         print(line)
+    car_vs_disk(cfg, maps, graphs)
+
+
+def car_vs_disk(disk_cfg, maps, disk_graphs):
+    """The car expert (configs/car.yaml: kinematic bicycle, car-orca, routers at the car's clearance)
+    beside the disk expert, the same maps and instance seeds, in one run."""
+    cfg = load_config("configs/car.yaml")
+    graphs = {m.map_id: build(m, cfg) for m in maps}
+    RO.run(cfg, maps[:1], graphs, 5, [0], 0, 20, ExpertPolicy())
+    print("car expert beside the disk expert (robot-steps per second, one thread)")
+    for n in (5, 15):
+        rate = {}
+        for name, c, g in (("disk", disk_cfg, disk_graphs), ("car", cfg, graphs)):
+            t = time.perf_counter()
+            eps = RO.run(c, maps, g, n, list(range(64)), 1, 200, ExpertPolicy())
+            rate[name] = sum(len(e.controls) for e in eps) * n / (time.perf_counter() - t)
+        print(f"  N={n:<3}  disk {rate['disk'] / 1e3:8.1f} k   car {rate['car'] / 1e3:8.1f} k   car/disk {rate['car'] / rate['disk']:.2f}")
 
 
 if __name__ == "__main__":

@@ -23,14 +23,33 @@ from stages.errors import GnnnavError
 
 @dataclass
 class RobotConfig:
-    model: Literal["disk"] = "disk"  # the robot model (stages/sim/robots.py)
-    radius: float = 10.0  # r: disk robots
+    model: Literal["disk", "car"] = "disk"  # the robot model (stages/sim/robots.py, stages/sim/car.py)
+    radius: float = 10.0  # r: a disk's radius; a car is planned (routers, ORCA) as a disk of this radius
     margin: float = 2.0  # extra clearance so straight segments between waypoints stay drivable
 
     @property
     def clearance(self) -> float:
         """Inflation of obstacles for the configuration free space."""
         return self.radius + self.margin
+
+
+@dataclass
+class CarConfig:
+    """Car-like robots (robot.model: car): the kinematic bicycle and its footprint (stages/sim/car.py),
+    and the tracking of the car modulator (stages/sim/modulators/car.py)."""
+
+    length: float = 20.0  # footprint along the heading
+    width: float = 12.0
+    wheelbase: float = 14.0
+    max_steer: float = 0.6  # rad, |delta| limit; minimum turning radius of the centre ~ wheelbase / (2 sin atan(tan(0.6) / 2))
+    reverse_speed: float = 0.5  # top speed in reverse, as a fraction of sim.speed
+    track_error: float = 2.0  # E: the holonomic velocity ORCA picks must be trackable within E
+    lookahead: float = 4.0  # steps ahead on the holonomic reference the tracking controller aims at
+    turn_angle: float = 0.8  # rad: a preferred velocity further than this off the axis (ahead or behind) starts a turn
+
+    @property
+    def circumscribed(self) -> float:
+        return math.hypot(self.length / 2, self.width / 2)
 
 
 @dataclass
@@ -143,7 +162,7 @@ class SimConfig:
 
     speed: float = 3.0  # max speed per step; a 700 x 700 detour fits well inside H = 500
     dt: float = 1.0
-    modulator: Literal["orca"] = "orca"  # M of section VI (stages/sim/modulators)
+    modulator: Literal["orca", "car-orca"] = "orca"  # M of section VI (stages/sim/modulators); car-orca for cars
     batch: int = 32  # environments simulated in lockstep
     deadlock_window: int = 50  # no unreached robot moved more than one radius in this many steps
     max_steps: int = 100000  # horizons above this are refused: trajectories are preallocated for the horizon
@@ -250,6 +269,7 @@ class RenderConfig:
 class Config:
     seed: int = 0
     robot: RobotConfig = field(default_factory=RobotConfig)
+    car: CarConfig = field(default_factory=CarConfig)
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     maps: MapsConfig = field(default_factory=MapsConfig)
     imports: ImportConfig = field(default_factory=ImportConfig)
@@ -280,8 +300,18 @@ class Config:
     def out_of_range(self) -> list[tuple[str, str]]:
         """Horizons within sim.max_steps (the one limit on memory preallocated per episode)."""
         limit = f"at most sim.max_steps = {self.sim.max_steps} (raise it if you mean it)"
-        return [(f"scenario.{k}", limit) for k in ("horizon_train", "horizon_eval") if getattr(self.scenario, k) > self.sim.max_steps] + \
+        bad = [(f"scenario.{k}", limit) for k in ("horizon_train", "horizon_eval") if getattr(self.scenario, k) > self.sim.max_steps] + \
             [("rollout.horizon", limit)] * (self.rollout.horizon > self.sim.max_steps)
+        car = self.robot.model == "car"
+        if car != (self.sim.modulator == "car-orca"):
+            bad.append(("sim.modulator", "car-orca with robot.model: car, and only then (ORCA alone drives disks)"))
+        c = self.car
+        if car and self.robot.radius < c.circumscribed + c.track_error:
+            bad.append(("robot.radius", f"at least {c.circumscribed + c.track_error:.2f} for this car (its circumscribed radius "
+                                        f"{c.circumscribed:.2f} + car.track_error): routes and ORCA plan with a disk of that radius"))
+        if c.wheelbase > c.length:
+            bad.append(("car.wheelbase", "at most car.length"))
+        return bad
 
     def sections(self, *names: str) -> dict:
         """The named sections' effective settings, for provenance hashing."""
@@ -289,7 +319,7 @@ class Config:
 
 
 # What an artefact depends on, for its config_sha256.
-SIMULATION = ("robot", "scenario", "sim", "orca", "capt")  # any rollout
+SIMULATION = ("robot", "car", "scenario", "sim", "orca", "capt")  # any rollout
 LEARNING = SIMULATION + ("learn",)  # datasets and checkpoints
 
 # Keys of configs written before the sections were split (gnnnav 0.1), where they went (gnnnav 0.2).
@@ -379,6 +409,10 @@ _SEED = (lambda v: 0 <= v < 2**63, "an integer in [0, 2^63)")
 RANGES = {
     Config: {"seed": _SEED},
     RobotConfig: {"radius": _POSITIVE, "margin": _NONNEG},
+    CarConfig: {"length": _POSITIVE, "width": _POSITIVE, "wheelbase": _POSITIVE,
+                "max_steer": (lambda v: 0 < v < 1.5, "a steering limit in (0, 1.5) rad"), "reverse_speed": _FRACTION,
+                "track_error": _POSITIVE, "lookahead": (lambda v: v >= 1, "1 or more (steps)"),
+                "turn_angle": (lambda v: 0 < v < 1.5, "an angle in (0, 1.5) rad")},
     ScenarioConfig: {"comm_range": _NONNEG, "sensing_range": _POSITIVE, "horizon_train": _COUNT, "horizon_eval": _COUNT,
                        "comm_interval": _COUNT},
     GridConfig: {"cell": _POSITIVE, "block_prob": _FRACTION, "min_fill": _FRACTION, "max_fill": _FRACTION, "wall_prob": _FRACTION},

@@ -27,8 +27,9 @@ CHECKPOINT = ROOT / "models" / "point-paper.pt"
 STAMP = {"config_sha256", "inputs", "gnnnav_version"}
 # Root attributes added since the digests were recorded (an evaluation's run id) are new information too.
 NEW_ATTRS = {"run_id"}
-# So are episode groups added since: a GNN episode's trace/ (what it heard and output, for the viewer).
-NEW_GROUPS = {"trace"}
+# So are episode members added since: a GNN episode's trace/ (what it heard and output, for the
+# viewer) and every episode's headings (all 0 for the disks of these digests).
+NEW_GROUPS = {"trace", "headings"}
 # The fields of an evaluation row when the digests were recorded; fields added since (the
 # standard errors) are new information, not changed behaviour.
 METRIC_KEYS = {"both_solved", "collision_episodes", "collision_rate", "episodes", "failures", "mean_path_length", "mean_steps_success",

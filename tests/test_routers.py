@@ -7,6 +7,7 @@ from stages.scenes import maps as M
 from stages.scenes import routers as R
 from stages.artefacts import RouterGraph, read_routers, write_maps
 from stages.scenes.checks import check_map
+from stages.config import Config
 from stages.errors import GnnnavError
 from stages.geometry.visibility import Visibility
 from tests.conftest import FIXTURES, box_ring, room
@@ -176,3 +177,19 @@ def test_cli_build_bad_inputs_leave_no_output(invoke, tmp_path):
     r = invoke("routers", "build", "--maps", tmp_path / "full.h5", "--config", tmp_path / "missing.yaml", "--out", out)
     assert r.exit_code == 2 and "config file not found" in r.output
     assert not out.exists() and not list(tmp_path.glob(".r.h5*"))
+
+
+def test_the_configuration_space_never_covers_an_obstacle():
+    """A map where GEOS's mitred opening of the free space (routers.min_width) re-grew a hole shut,
+    obstacle and all, at clearance 16: cars were then placed inside that obstacle."""
+    import json
+
+    from shapely.geometry import Polygon
+
+    from stages.geometry.polygons import configuration_space
+
+    fx = json.loads((FIXTURES / "irregular-hole.json").read_text())
+    c = Config()
+    c.robot.radius = 14.0
+    space, _ = configuration_space(fx["width"], fx["height"], [np.asarray(o) for o in fx["obstacles"]], c)
+    assert max(space.intersection(Polygon(o)).area for o in fx["obstacles"]) < 1e-6

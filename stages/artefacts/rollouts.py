@@ -10,6 +10,10 @@
       modulated   (T, N, 2) float64     control actually applied (the modulator's output)
       assignment  (T, N) int64          target index of each robot
       collisions  (T, 2) int64          robot-robot overlapping pairs, robots overlapping obstacles
+      headings    (T+1, N) float64      heading of each robot in radians (0 for disks; files older than
+                                        this field read as all 0); a car's episode also has attrs
+                                        length, width, wheelbase, max_steer, max_speed, reverse_speed,
+                                        reference ("centre")
       expert_waypoints (T, N, 2) float64  (expert and DAgger runs) the expert's next position on
                                           path at each step: the imitation labels
       trace/      (optional; GNN runs) what the robots heard and output, for ``gnnnav view``;
@@ -62,6 +66,7 @@ class Episode:
     attrs: dict = field(default_factory=dict)
     expert_waypoints: np.ndarray | None = None  # (T, N, 2) the expert's next position on path: imitation labels
     trace: dict = field(default_factory=dict)  # optional trace/ arrays by name (module docstring)
+    headings: np.ndarray | None = None  # (T+1, N) radians; None reads as 0 (disks)
 
     @property
     def success(self) -> bool:
@@ -92,7 +97,7 @@ def write_rollouts(path, episodes, config_sha256: str, inputs: dict[str, str], r
             })
             for k, v in ep.attrs.items():
                 g.attrs[k] = v
-            for name in EPISODE_ARRAYS + ("expert_waypoints",):
+            for name in EPISODE_ARRAYS + ("expert_waypoints", "headings"):
                 if getattr(ep, name) is not None:
                     g.create_dataset(name, data=getattr(ep, name), compression="gzip", compression_opts=4, shuffle=True)
             if ep.trace:
@@ -118,6 +123,7 @@ def read_rollouts(path):
                     raise GnnnavError(f"{where}: missing attribute '{key}'")
             arrays = {name: read_array(g, name, where) for name in EPISODE_ARRAYS}
             arrays["expert_waypoints"] = read_array(g, "expert_waypoints", where) if "expert_waypoints" in g else None
+            arrays["headings"] = read_array(g, "headings", where) if "headings" in g else None
             _check_shapes(where, arrays)
             trace = _read_trace(g, where, arrays) if "trace" in g else {}
             known = {"map_id", "robot", "radius", "dt", "horizon", "reach_tolerance", "success", "policy", "failure", "steps"}
@@ -144,6 +150,8 @@ def _check_shapes(where: str, a: dict) -> None:
             "assignment": (T, n), "collisions": (T, 2)}
     if a.get("expert_waypoints") is not None:
         want["expert_waypoints"] = (T, n, 2)
+    if a.get("headings") is not None:
+        want["headings"] = (T + 1, n)
     for name, shape in want.items():
         if a[name].shape != shape:
             raise GnnnavError(f"{where}/{name}: shape {a[name].shape}, expected {shape} (N = {n} robots from targets, "

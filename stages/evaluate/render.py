@@ -156,7 +156,17 @@ def render_gif(ep, m: MapData, graph: RouterGraph | None = None, every: int = 2,
     trails = ax.add_collection(LineCollection([], lw=1.6, zorder=5))
     arrows = ax.add_collection(LineCollection([], lw=1.0, colors=colours, zorder=6))
     heads = ax.scatter(np.full(N, np.nan), np.full(N, np.nan), marker="x", s=22, c=colours, lw=1.2, zorder=6)
-    disks = [ax.add_patch(Circle(P[0, i], ep.radius, color=colours[i], alpha=0.9, zorder=7)) for i in range(N)]
+    car = ep.robot == "car" and ep.headings is not None
+    if car:  # rectangles with their heading: a dark front edge
+        from matplotlib.patches import Polygon as Patch
+
+        from stages.geometry.rects import corners
+
+        box = lambda k: corners(P[k], ep.headings[k], ep.attrs["length"], ep.attrs["width"])  # (N, 4, 2)
+        disks = [ax.add_patch(Patch(box(0)[i], closed=True, color=colours[i], alpha=0.9, zorder=7)) for i in range(N)]
+        fronts = ax.add_collection(LineCollection(box(0)[:, :2], colors="black", lw=2.0, zorder=7))
+    else:
+        disks = [ax.add_patch(Circle(P[0, i], ep.radius, color=colours[i], alpha=0.9, zorder=7)) for i in range(N)]
     goal = frame_waypoints(ep)
     title = ax.set_title("", fontsize=10)
     every = max(every, -(-len(P) // max_frames))
@@ -180,8 +190,14 @@ def render_gif(ep, m: MapData, graph: RouterGraph | None = None, every: int = 2,
         boxes.set_facecolors(np.where(held[:, None], [[1.0, 0, 0, 1.0]], [[0, 0, 0, 0.0]]))
         boxes.set_edgecolors(np.where(held[:, None], [[1.0, 1.0, 1.0, 1.0]], [[1.0, 0, 0, 1.0]]))
         boxes.set_sizes(np.where(held, 18.0, 40.0))
-        for i, d in enumerate(disks):
-            d.center = P[k, i]
+        if car:
+            b = box(k)
+            for i, d in enumerate(disks):
+                d.set_xy(b[i])
+            fronts.set_segments(b[:, :2])
+        else:
+            for i, d in enumerate(disks):
+                d.center = P[k, i]
         title.set_text(f"episode {ep.episode_id} ({ep.policy}, N={N}) step {k}/{len(P) - 1}: {end}")
         return disks
 

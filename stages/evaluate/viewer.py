@@ -29,7 +29,9 @@ def run_data(label: str, ep) -> dict:
     run = {"label": label, "policy": ep.policy, "episode": ep.episode_id, "map": ep.map_id, "radius": ep.radius,
            "tol": ep.reach_tolerance, "steps": int(len(ep.controls)), "failure": ep.failure or "success",
            "kind": failure_kind(ep), "targets": ep.targets.tolist(), "positions": ep.positions.tolist(),
-           "waypoints": None, "comm": None}
+           "waypoints": None, "comm": None, "car": None}
+    if ep.robot == "car" and ep.headings is not None:
+        run["car"] = {"length": float(ep.attrs["length"]), "width": float(ep.attrs["width"]), "headings": ep.headings.round(4).tolist()}
     if ep.trace:
         t = ep.trace
         run["waypoints"] = {"every": t["comm_interval"], "points": t["waypoints"].astype(float).round(2).tolist()}
@@ -165,7 +167,18 @@ function draw(view, k) {
   for (let i = 0; i < n; i++) {
     const x = X(p[i][0]), y = Y(p[i][1]);
     if (w) { ctx.strokeStyle = colour(i, n); ctx.lineWidth = 1.5; arrow(ctx, x, y, X(w[i][0]), Y(w[i][1])); }
-    ctx.beginPath(); ctx.arc(x, y, Math.max(run.radius * scale, 3), 0, 7); ctx.fillStyle = colour(i, n); ctx.fill();
+    ctx.beginPath();
+    if (run.car) {  // the car's rectangle, its front edge thicker
+      const h = run.car.headings[Math.min(k, run.car.headings.length - 1)][i], c = Math.cos(h), s = Math.sin(h);
+      const a = run.car.length / 2 * scale, b = run.car.width / 2 * scale;
+      // screen y points down: a heading h turns clockwise on screen
+      [[a, b], [a, -b], [-a, -b], [-a, b]].forEach(([u, v], j) => { const px = x + u * c - v * s, py = y - (u * s + v * c); j ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
+      ctx.closePath(); ctx.fillStyle = colour(i, n); ctx.fill();
+      ctx.save(); ctx.beginPath(); ctx.moveTo(x + a * c - b * s, y - (a * s + b * c)); ctx.lineTo(x + a * c + b * s, y - (a * s - b * c));
+      ctx.lineWidth = 3; ctx.strokeStyle = "#000"; ctx.stroke(); ctx.restore(); ctx.beginPath();
+      [[a, b], [a, -b], [-a, -b], [-a, b]].forEach(([u, v], j) => { const px = x + u * c - v * s, py = y - (u * s + v * c); j ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
+      ctx.closePath();
+    } else { ctx.arc(x, y, Math.max(run.radius * scale, 3), 0, 7); ctx.fillStyle = colour(i, n); ctx.fill(); }
     ctx.lineWidth = pinned === i ? 3 : 1; ctx.strokeStyle = st.reached[i] ? "#fff" : "#000"; ctx.stroke();
     ctx.fillStyle = "#000"; ctx.font = "10px sans-serif"; ctx.fillText(String(i), x + 7, y - 7);
   }

@@ -103,7 +103,11 @@ def configuration_space(width: float, height: float, rings: list[np.ndarray], co
     space = free_space(width, height, rings, config.robot.clearance)
     half = config.routers.min_width / 2
     if half > 0:
-        space = space.buffer(-half, join_style="mitre").buffer(half, join_style="mitre")
+        # an opening never adds area; GEOS's mitred re-growth can (a hole that erosion merged into another
+        # came back filled, obstacle and all, on an irregular map at clearance 16): then clip to the original
+        # (only then: clipping re-nodes every ring, and the other maps' spaces would move by rounding)
+        opened = space.buffer(-half, join_style="mitre").buffer(half, join_style="mitre")
+        space = opened.intersection(space) if opened.difference(space).area > 1e-6 else opened
     parts = components(space)
     if not parts:
         raise GnnnavError(f"map {map_id}: no free space at clearance {config.robot.clearance:g} (robot radius + margin)")

@@ -71,7 +71,8 @@ def simulate(envs: list[Instance], robot: RobotModel, modulator: Modulator, cont
     a_log = np.zeros((H, B, N), np.int64)
     c_log = np.zeros((H, B, 2), np.int64)
     w_log = np.zeros((H, B, N, 2)) if hasattr(controller, "expert_waypoints") else None
-    pos_log[0] = robot.position(state)
+    h_log = np.zeros((H + 1, B, N))
+    pos_log[0], h_log[0] = robot.position(state), robot.heading(state)
     for k in range(H):
         x = robot.position(state)
         u, a_log[k] = controller.controls(x, running)
@@ -80,11 +81,11 @@ def simulate(envs: list[Instance], robot: RobotModel, modulator: Modulator, cont
         snap = Snapshot(x, vel, robot.heading(state), radius, np.repeat(running[:, None], N, axis=1))
         v = modulator.modulate(snap, u / dt)
         state = np.where(running[:, None, None], robot.step(state, v, dt), state)
-        vel = v
+        vel = robot.velocity(state, v)
         u_log[k], v_log[k] = u / dt, v
         x = robot.position(state)
-        pos_log[k + 1] = x
-        c_log[k] = judge.step(x, running)
+        pos_log[k + 1], h_log[k + 1] = x, robot.heading(state)
+        c_log[k] = judge.step(x, running, h_log[k + 1])
         done = running & (np.linalg.norm(x[:, :, None] - targets[:, None], axis=-1).min(axis=2) < tol).all(axis=1)
         end[done] = k + 1
         running &= ~done
@@ -103,8 +104,8 @@ def simulate(envs: list[Instance], robot: RobotModel, modulator: Modulator, cont
             failure = "deadlock" if _stalled(pos, t, tol, robot.footprint_radius, limits.deadlock_window) else "timeout"
         episodes.append(Episode(
             episode_name(N, env.episode), env.map.map_id, robot.name, robot.footprint_radius, dt, H, tol, controller.name, t, pos,
-            u_log[:T, b], v_log[:T, b], a_log[:T, b], col, failure=failure,
-            expert_waypoints=None if w_log is None else w_log[:T, b],
+            u_log[:T, b], v_log[:T, b], a_log[:T, b], col, failure=failure, attrs=robot.attrs(),
+            expert_waypoints=None if w_log is None else w_log[:T, b], headings=h_log[: T + 1, b],
             trace=controller.trace(b, T) if hasattr(controller, "trace") else {},
         ))
     return episodes

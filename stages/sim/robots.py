@@ -2,8 +2,8 @@
 judged on (VMAS's ``Dynamics`` is the model).
 
 Every model is batch-first and stateless; the simulator holds the state. A new kind
-of robot (a car: state x, y, heading; control speed, steering) is a new subclass
-registered in ``ROBOT_MODELS``, chosen by ``robot.model`` in the config.
+of robot (the car of ``stages/sim/car.py``: state x, y, heading; control speed, steering)
+is a new subclass registered in ``stages/sim/models.py``, chosen by ``robot.model``.
 
 Shapes: B environments, N robots each; state (B, N, state_size); positions (B, N, 2);
 headings (B, N); controls (B, N, control_size).
@@ -43,21 +43,31 @@ class RobotModel(ABC):
     def step(self, state: np.ndarray, control: np.ndarray, dt: float) -> np.ndarray:
         """State after ``dt`` under ``control`` (B, N, control_size), clipped to the model's own limits."""
 
+    @abstractmethod
+    def velocity(self, state: np.ndarray, control: np.ndarray) -> np.ndarray:
+        """Velocity (B, N, 2) of the reference point in ``state`` under ``control``: what the other
+        robots' modulators see as this robot's velocity."""
+
     @property
     @abstractmethod
     def footprint_radius(self) -> float:
         """Radius of the smallest disk around the reference point that covers the footprint."""
 
     @abstractmethod
-    def collision_judge(self, maps) -> CollisionJudge:
-        """The judge of this footprint for the environments' ``maps`` (one per environment)."""
+    def collision_judge(self, maps):
+        """The judge of this footprint for the environments' ``maps`` (one per environment): an
+        object whose ``step(x, active, heading)`` returns (B, 2) overlap counts."""
+
+    def attrs(self) -> dict:
+        """Footprint and limits the rollouts artefact stores with each episode (beside attr ``robot``)."""
+        return {}
 
 
 @dataclass
 class DiskRobot(RobotModel):
     """Holonomic disk: state = position, control = velocity (clipped to max_speed).
 
-    A disk has no heading of its own; ``heading`` reports 0.
+    A disk has no heading of its own; ``heading`` reports 0 (the rollouts' ``headings`` of disks are 0).
     """
 
     radius: float
@@ -82,16 +92,12 @@ class DiskRobot(RobotModel):
     def step(self, state: np.ndarray, control: np.ndarray, dt: float) -> np.ndarray:
         return state + clip_norm(control, self.max_speed) * dt
 
+    def velocity(self, state: np.ndarray, control: np.ndarray) -> np.ndarray:
+        return control
+
     @property
     def footprint_radius(self) -> float:
         return self.radius
 
     def collision_judge(self, maps) -> CollisionJudge:
         return CollisionJudge(maps, self.radius)
-
-
-ROBOT_MODELS = {"disk": DiskRobot.from_config}  # robot.model -> factory(config)
-
-
-def robot_model(config) -> RobotModel:
-    return ROBOT_MODELS[config.robot.model](config)

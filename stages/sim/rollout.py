@@ -17,7 +17,7 @@ from stages.scenes.plan import MapPlan, plan_map
 from stages.sim.instances import instance_rng, sample_instance
 from stages.sim.loop import Controller, Instance, Limits, simulate
 from stages.sim.modulators import modulator_for
-from stages.sim.robots import robot_model
+from stages.sim.models import robot_model
 
 
 class Policy(Protocol):

@@ -5,7 +5,13 @@ from stages.sim.modulators.orca import OrcaModulator
 
 __all__ = ["MODULATORS", "Modulator", "OrcaModulator", "Snapshot", "modulator_for"]
 
-MODULATORS = {"orca": OrcaModulator.for_maps}  # sim.modulator -> factory(config, maps)
+def _car_orca(config, maps) -> Modulator:
+    from stages.sim.modulators.car import CarOrcaModulator
+
+    return CarOrcaModulator.for_maps(config, maps)
+
+
+MODULATORS = {"orca": OrcaModulator.for_maps, "car-orca": _car_orca}  # sim.modulator -> factory(config, maps)
 
 
 def modulator_for(config, maps) -> Modulator:

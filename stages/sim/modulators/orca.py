@@ -84,21 +84,24 @@ class OrcaParams:
     max_neighbors: int = 10
 
 
-def compute_velocities(pos, vel, pref, obstacles: ObstacleSet, p: OrcaParams, active=None, radius=None) -> np.ndarray:
+def compute_velocities(pos, vel, pref, obstacles: ObstacleSet, p: OrcaParams, active=None, radius=None, speed_limit=None) -> np.ndarray:
     """New velocities of all agents of all environments (one snapshot).
 
     ``active`` (B, N) bool: inactive agents are ignored as neighbours and keep
     velocity zero (used for padded batches). ``radius`` (B, N): each agent's
     planning radius (default ``p.radius`` for all); a pair of agents keeps
     the sum of their radii apart, an agent and an obstacle the agent's own.
+    ``speed_limit`` (B, N): each agent's own speed bound in its linear program
+    (default ``p.max_speed``; at most it: neighbour ranges assume ``p.max_speed``).
     """
     pos = np.ascontiguousarray(pos, np.float64)
     if active is None:
         active = np.ones(pos.shape[:2], np.bool_)
     radius = np.full(pos.shape[:2], p.radius) if radius is None else np.ascontiguousarray(radius, np.float64)
+    limit = np.full(pos.shape[:2], p.max_speed) if speed_limit is None else np.ascontiguousarray(speed_limit, np.float64)
     out = np.zeros_like(pos)
     _batch(
-        pos, np.ascontiguousarray(vel, np.float64), np.ascontiguousarray(pref, np.float64), active, radius, out,
+        pos, np.ascontiguousarray(vel, np.float64), np.ascontiguousarray(pref, np.float64), active, radius, limit, out,
         obstacles.point, obstacles.unit_dir, obstacles.convex, obstacles.next, obstacles.prev, obstacles.env_offsets,
         p.max_speed, p.time_step, p.time_horizon, p.time_horizon_obst, p.neighbor_dist, p.max_neighbors,
     )
@@ -505,7 +508,7 @@ def _agent_line(px, py, vx, vy, ox, oy, ovx, ovy, combined, inv_tau, inv_dt):
 
 
 @nb.njit(cache=True)
-def _batch(pos, vel, pref, active, radius, out, vp, vdir, vconv, vnext, vprev, voff,
+def _batch(pos, vel, pref, active, radius, limit, out, vp, vdir, vconv, vnext, vprev, voff,
            max_speed, dt, tau, tau_o, neighbor_dist, max_neighbors):
     """Agent::computeNeighbors + Agent::computeNewVelocity for every active agent of every
     environment, into ``out``."""
@@ -540,9 +543,9 @@ def _batch(pos, vel, pref, active, radius, out, vp, vdir, vconv, vnext, vprev, v
                 _set_line(lines, n, lpx, lpy, ldx, ldy)
                 n += 1
             opt[0], opt[1] = pref[b, i, 0], pref[b, i, 1]
-            fail = linear_program2(lines, n, max_speed, opt, False, result)
+            fail = linear_program2(lines, n, limit[b, i], opt, False, result)
             if fail < n:
-                linear_program3(lines, n, n_obst, fail, max_speed, result, proj)
+                linear_program3(lines, n, n_obst, fail, limit[b, i], result, proj)
             out[b, i, 0], out[b, i, 1] = result[0], result[1]
 
 

@@ -1,0 +1,59 @@
+# Car-like robots (section VII-D, Fig. 7) at the paper's scale: configs/paper.yaml with robot.model car.
+# A car is a kinematic bicycle with a 20 x 12 rectangle (stages/sim/car.py), planned as a disk of
+# radius 14 >= its circumscribed radius 11.66 + the tracking error E = 2 (stages/sim/modulators/car.py).
+seed: 0
+robot:
+  model: car
+  radius: 14.0           # the disk routes and ORCA plan a car with (config check: >= circumscribed + car.track_error)
+  margin: 2.0
+car:
+  length: 20.0
+  width: 12.0
+  wheelbase: 14.0
+  max_steer: 0.6
+  reverse_speed: 0.5
+  track_error: 2.0
+sim:
+  modulator: car-orca
+scenario:
+  comm_range: 700.0
+  sensing_range: 80.0
+  horizon_train: 500
+  horizon_eval: 600
+  comm_interval: 20
+maps:
+  width: 700.0
+  height: 700.0
+  max_robots: 15
+  sets:
+    train: {kind: grid, count: 500, seed: 1}
+    test: {kind: grid, count: 500, seed: 2}
+    irregular: {kind: irregular, count: 500, seed: 3}
+rollout:                 # defaults of `gnnnav expert rollout` and `gnnnav rollout`
+  robots: [3, 5, 7, 9, 11, 13, 15]
+  episodes: 100
+  horizon: 500
+learn:
+  robots: 5              # trained on 5 robots (Tables III-V)
+  hidden: 64
+  aggregate: sum+max     # Eq. 2's sum plus the messages' element-wise max (stages/nn/model.py)
+  sense_range: 700.0     # robots hear the targets they see within d_l (README, The learner)
+  relays: true           # router edges' polyline vertices are routers too: every expert waypoint is a sender
+  loss: ce               # which sender is the waypoint, cross-entropy; the robot drives to the argmax
+  augment: true          # every episode in one of the 8 symmetries of the square, drawn per step
+  pretrain_envs: 1500    # D; the paper's 500 (more expert data beat DAgger rounds here: README, The learner)
+  dagger_envs: 10        # D'
+  rounds: 0              # I; DAgger rounds did not raise validation SR here (README, The learner)
+  gamma: 0.94
+  epochs: 5              # E
+  pretrain_epochs: 60    # round 0: the expert data alone, trained to convergence (the paper uses E)
+  lr: 0.001
+  batch: 2
+  ema_decay: 0.999      # rollouts, validation and best.pt use the weights' moving average
+  val_episodes: 300      # GNN alone on 300 unseen instances after every round (SE of SR ~0.026; ~5 s): best.pt is chosen on these
+evaluate:                # Tables III-V and Fig. 6 (section VII)
+  robots: [3, 5, 7, 9, 11, 13, 15]
+  episodes: 100
+  seed: 7
+  comm_ranges: [100, 200, 400, 700]
+  sweep_robots: [5]

@@ -1,0 +1,152 @@
+"""Car-like robots: the kinematic bicycle, exact rectangle collisions, the car modulator."""
+
+import numpy as np
+import pytest
+
+from stages.config import Config
+from tests.conftest import box_ring, room
+
+
+def car_config(**car) -> Config:
+    c = Config()
+    c.robot.model, c.robot.radius, c.sim.modulator = "car", 14.0, "car-orca"
+    for k, v in car.items():
+        setattr(c.car, k, v)
+    return c
+
+
+def test_the_bicycle_drives_the_closed_form_arc():
+    from stages.sim.car import CarRobot, slip
+
+    car = CarRobot.from_config(car_config())
+    x0 = np.array([[[100.0, 50.0, 0.7]]])
+    for v, delta in [(2.0, 0.4), (-1.2, -0.5), (3.0, 0.0), (1.0, 0.6)]:
+        u = np.array([[[v, delta]]])
+        x = x0.copy()
+        for _ in range(40):
+            x = car.step(x, u, 0.5)
+        beta, th0 = slip(delta), x0[0, 0, 2]
+        t = 20.0
+        if delta == 0:
+            want = x0[0, 0, :2] + v * t * np.array([np.cos(th0), np.sin(th0)])
+        else:
+            R = car.wheelbase / (2 * np.sin(beta))  # the centre's circle, signed
+            w = v / R
+            c = x0[0, 0, :2] + R * np.array([-np.sin(th0 + beta), np.cos(th0 + beta)])
+            a = th0 + beta + w * t
+            want = c + R * np.array([np.sin(a), -np.cos(a)])
+            assert np.isclose(np.mod(x[0, 0, 2] - th0 - w * t + np.pi, 2 * np.pi), np.pi)
+        assert np.allclose(x[0, 0, :2], want, atol=1e-9)
+    assert np.isclose(car.turning_radius, car.wheelbase / (2 * np.sin(slip(car.max_steer))))
+    fast = car.step(x0, np.array([[[99.0, 9.0]]]), 1.0)  # clipped to max speed and steering
+    assert np.allclose(fast, car.step(x0, np.array([[[car.max_speed, car.max_steer]]]), 1.0))
+    back = car.step(x0, np.array([[[-99.0, 0.0]]]), 1.0)
+    assert np.isclose(np.linalg.norm(back[0, 0, :2] - x0[0, 0, :2]), car.reverse_speed)
+
+
+def test_rectangle_overlaps_match_shapely():
+    from shapely.geometry import Polygon
+
+    from stages.geometry.rects import corners
+    from stages.sim.collisions import RectCollisionJudge
+
+    rng = np.random.default_rng(3)
+    L, W = 20.0, 12.0
+    m = room([box_ring(120, 100, 180, 200), [[40, 230], [90, 260], [60, 280], [70, 255]]])  # a box and a non-convex quad
+    judge = RectCollisionJudge([m], L, W)
+    walls = Polygon([(0, 0), (300, 0), (300, 300), (0, 300)]).exterior
+    obstacles = [Polygon(o) for o in m.obstacles]
+    agree = {True: 0, False: 0}
+    for _ in range(400):
+        x = rng.uniform(0, 300, (1, 2, 2))
+        x[0, 1] = x[0, 0] + rng.uniform(-25, 25, 2)  # often close enough to touch
+        th = rng.uniform(-np.pi, np.pi, (1, 2))
+        rects = [Polygon(corners(x[0, i], th[0, i], L, W)) for i in range(2)]
+        pair = rects[0].intersection(rects[1]).area > 1e-9
+        hits = sum(any(r.intersection(o).area > 1e-9 for o in obstacles) or r.intersects(walls) for r in rects)
+        got = judge.step(x, None, th)[0]
+        assert (got[0] == 1) == pair and got[1] == hits, (x, th, got, pair, hits)
+        agree[pair] += 1
+    assert min(agree.values()) > 40  # both outcomes were tried
+
+
+def _drive(config, m, starts, targets, headings, steps=200):
+    """Cars driving straight for their targets (preferred velocity toward them) through the car modulator."""
+    from stages.sim.car import CarRobot
+    from stages.sim.modulators import modulator_for
+    from stages.sim.modulators.base import Snapshot
+
+    car = CarRobot.from_config(config)
+    mod = modulator_for(config, [m])
+    judge = car.collision_judge([m])
+    state = np.concatenate([starts, headings[..., None]], axis=-1)[None]
+    vel = np.zeros((1, len(starts), 2))
+    worst = np.zeros(2, int)
+    for _ in range(steps):
+        x = car.position(state)
+        pref = targets[None] - x
+        pref *= np.minimum(1.0, config.sim.speed / np.maximum(np.linalg.norm(pref, axis=-1, keepdims=True), 1e-9))
+        snap = Snapshot(x, vel, car.heading(state), np.full((1, len(starts)), car.footprint_radius), np.ones((1, len(starts)), bool))
+        v = mod.modulate(snap, pref)
+        state = car.step(state, v, config.sim.dt)
+        vel = car.velocity(state, v)
+        worst = np.maximum(worst, judge.step(car.position(state), None, car.heading(state))[0])
+    return car.position(state)[0], worst
+
+
+def test_the_car_modulator_keeps_head_on_cars_and_a_car_at_a_wall_apart():
+    c = car_config()
+    m = room([])
+    end, worst = _drive(c, m, np.array([[60.0, 150.0], [240.0, 151.0]]), np.array([[250.0, 150.0], [50.0, 150.0]]),
+                        np.array([0.0, np.pi]), steps=400)
+    assert worst.tolist() == [0, 0]
+    assert np.linalg.norm(end - np.array([[250.0, 150.0], [50.0, 150.0]]), axis=1).max() < 20  # they passed each other
+    end, worst = _drive(c, m, np.array([[200.0, 150.0]]), np.array([[330.0, 150.0]]), np.array([0.0]))  # target beyond the wall
+    assert worst.tolist() == [0, 0] and end[0, 0] > 270  # up to the wall, never into it
+
+
+def test_a_trackable_velocity_is_tracked_within_the_error_bound():
+    from stages.sim.car import CarRobot
+    from stages.sim.modulators.car import ANGLES, trackable_speeds, tracking_error
+
+    c = car_config()
+    car = CarRobot.from_config(c)
+    limits = trackable_speeds(car, c.car.track_error, c.orca.time_horizon, c.car.lookahead, c.sim.dt)
+    assert limits[0] == car.max_speed and limits.min() > 0  # straight ahead at full speed; creeping any way
+    angles = np.linspace(0, np.pi, ANGLES)
+    err = tracking_error(car, angles, limits, c.orca.time_horizon, c.car.lookahead, c.sim.dt)
+    assert err.max() <= c.car.track_error
+    # a hand-built case: 25 degrees off the axis at full speed, held for the horizon, from rest
+    e = tracking_error(car, np.array([np.radians(25)]), np.array([car.max_speed]), c.orca.time_horizon, c.car.lookahead, c.sim.dt)
+    assert 0.1 < e[0] <= c.car.track_error  # it does deviate, within E
+    e = tracking_error(car, np.array([np.pi / 2]), np.array([car.max_speed]), c.orca.time_horizon, c.car.lookahead, c.sim.dt)
+    assert e[0] > c.car.track_error  # a right angle at full speed is not trackable: the bound is needed
+
+
+def test_car_config_is_checked(tmp_path, invoke):
+    for text, fragment in [("robot: {model: car, radius: 10}\nsim: {modulator: car-orca}\n", "robot.radius: expected at least 13.66"),
+                           ("robot: {model: car, radius: 14}\n", "sim.modulator: expected car-orca with robot.model: car"),
+                           ("sim: {modulator: car-orca}\n", "sim.modulator: expected car-orca with robot.model: car"),
+                           ("robot: {model: car, radius: 14}\nsim: {modulator: car-orca}\ncar: {max_steer: 2}\n", "car.max_steer")]:
+        (tmp_path / "c.yaml").write_text(text)
+        r = invoke("maps", "generate", "--config", tmp_path / "c.yaml", "--count", "1", "--out", tmp_path / "m.h5")
+        assert r.exit_code == 2 and fragment in r.output, r.output
+
+
+@pytest.mark.slow
+def test_expert_cars_store_headings_and_footprint_and_never_overlap(tmp_path, invoke):
+    from stages.artefacts import read_rollouts
+
+    (tmp_path / "c.yaml").write_text("robot: {model: car, radius: 14.0}\nsim: {modulator: car-orca}\n")
+    cfg = ["--config", tmp_path / "c.yaml"]
+    assert invoke("maps", "generate", "--count", "2", "--out", tmp_path / "m.h5", *cfg).exit_code == 0
+    assert invoke("routers", "build", "--maps", tmp_path / "m.h5", "--out", tmp_path / "r.h5", *cfg).exit_code == 0
+    r = invoke("expert", "rollout", "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--robots", "3", "--episodes", "4",
+               "--horizon", "300", "--out", tmp_path / "e.h5", *cfg)
+    assert r.exit_code == 0, r.output
+    eps, _ = read_rollouts(tmp_path / "e.h5")
+    for e in eps:
+        assert e.robot == "car" and e.attrs["length"] == 20.0 and e.attrs["reference"] == "centre"
+        assert e.headings.shape == e.positions.shape[:2] and np.ptp(e.headings) > 0
+        assert e.collisions.sum() == 0
+        assert np.all(np.abs(e.modulated[:, :, 1]) <= 0.6 + 1e-12)  # controls are (v, delta) within the limits
