@@ -15,6 +15,8 @@ car:
   track_error: 2.0
 sim:
   modulator: car-orca
+capt:
+  pass_radius: 15.0      # a route node this close counts as passed: a car turning at a corner is not sent back to it
 scenario:
   comm_range: 700.0
   sensing_range: 80.0

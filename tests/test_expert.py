@@ -200,3 +200,29 @@ def test_memoryless_label_does_not_depend_on_the_history(scene):
         assert np.array_equal(labels[0], fresh) and np.array_equal(labels[1], fresh)
         remembered += not np.array_equal(stateful[0], stateful[1])
     assert remembered > 0  # without forget, the history shows in some label: the test can fail
+
+
+def test_a_node_within_pass_radius_counts_as_passed_and_stays_passed(scene):
+    """capt.pass_radius (cars): the waypoint after a router the robot came close to is the next node,
+    and backing away from that router does not bring it back while the assignment holds."""
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
+    for seed in range(40):
+        x, t = instance(scene, 1, seed)
+        ex = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed))
+        ex.controls(x[None])
+        w0 = ex.waypoints[0, 0].copy()
+        if np.min(np.linalg.norm(g.router_positions - w0, axis=1)) > 1e-9:
+            continue  # heads for the target or a polyline vertex: no router to pass
+        d = np.linalg.norm(w0 - x[0])
+        ex = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed, pass_radius=d + 1))
+        ex.controls(x[None])
+        assert not np.allclose(ex.waypoints[0, 0], w0)
+        back = w0 + (x[0] - w0) * (d + 3) / d  # now farther than pass_radius from it
+        ex.controls(back[None, None])
+        assert not np.allclose(ex.waypoints[0, 0], w0)
+        fresh = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed, pass_radius=d + 1))
+        fresh.controls(back[None, None])
+        assert np.allclose(fresh.waypoints[0, 0], w0)  # a robot that was never that close is sent there
+        return
+    pytest.fail("no instance whose first waypoint is a router")

@@ -25,6 +25,10 @@ Choices where the paper is silent (all in the ``capt`` config section):
   is that fraction cheaper, so near-ties do not flip every step;
 * ``via_hold``: a robot keeps heading for its current router while the path
   through it is at most that much longer than the best one;
+* ``pass_radius`` (an extension for cars, 0 disables it): a path node within that distance
+  counts as passed, so the waypoint is the node after it. A car backing off a route corner it
+  must turn at would otherwise be sent back to the corner (the leg after it is hidden from there)
+  and undo its turn;
 * ``handoff_after`` (an extension, 0 disables it): a robot whose cost-to-go has
   not dropped for that many steps while a robot parked on its target sits
   within a few radii swaps targets with it. A parked robot in a one-robot-wide
@@ -64,12 +68,13 @@ class CaptParams:
     via_hold: float = 0.0
     radius: float = 10.0
     reach: float = 10.0
+    pass_radius: float = 0.0
 
     @staticmethod
     def from_config(config) -> "CaptParams":
         e = config.capt
         return CaptParams(config.step_length, e.direct_edges, e.lookahead, e.reassign_every, e.square_weight, e.switch_margin,
-                          e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance)
+                          e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance, e.pass_radius)
 
 
 class ExpertBatch:
@@ -111,6 +116,7 @@ class ExpertBatch:
         self.assignment = np.zeros((B, N), np.int64)
         self.started = np.zeros(B, bool)
         self.first = np.full((B, N), -2, np.int64)
+        self.passed = np.full((B, N), -3, np.int64)  # the last path node counted as passed (pass_radius)
         self.waypoints = None
         self.best_togo = np.full((B, N), np.inf)
         self.stalled = np.zeros((B, N), np.int64)
@@ -161,9 +167,10 @@ class ExpertBatch:
         if self.waypoints is None:
             self.waypoints = np.array(x, np.float64)
         keep = (self.assignment == before) & (self.first >= 0)
+        self.passed[~keep] = -3
         _batch_waypoints(np.ascontiguousarray(x, np.float64), self.targets, self.assignment, keep, cost, via, self.first,
                          self.nodes, self.node_off, self.edges, self.edge_off, self.grids(), self.to_target, self.next_hop,
-                         p.lookahead, p.via_hold, active, self.waypoints)
+                         p.lookahead, p.via_hold, p.pass_radius, self.passed, active, self.waypoints)
         self.steps += 1
         u = clip_norm(self.waypoints - x, p.speed)
         u[~active] = 0.0
@@ -276,7 +283,7 @@ def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, grids,
 
 @nb.njit(cache=True)
 def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off, edges, edge_off, grids, to_target, next_hop,
-                     lookahead, via_hold, active, waypoints):
+                     lookahead, via_hold, pass_radius, passed, active, waypoints):
     """Next position on each robot's assigned path (Algorithm 2, line 12), with via hold and lookahead."""
     B, N = x.shape[0], x.shape[1]
     cx = np.empty(lookahead + 1)
@@ -299,6 +306,14 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
             if f == -2:
                 continue  # sees nothing (not expected inside the free space): keep the last waypoint
             first[b, i] = f
+            # a node within pass_radius counts as passed, and stays passed (until the assignment changes):
+            # the path goes on from the node after it
+            while f >= 0 and pass_radius > 0 and (f == passed[b, i] or (px - nodes[o + f, 0]) ** 2 + (py - nodes[o + f, 1]) ** 2
+                                                  < pass_radius ** 2):
+                passed[b, i] = f
+                f = next_hop[o + f, j]
+            if f == -2:
+                continue
             if f == -1:
                 waypoints[b, i, 0], waypoints[b, i, 1] = targets[b, j, 0], targets[b, j, 1]
                 continue

@@ -25,6 +25,7 @@ controls (B, N, 2) = v, delta.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -152,17 +153,29 @@ class CarOrcaModulator(Modulator):
         way = self.sense[..., None] * np.stack([np.cos(move), np.sin(move)], axis=-1)
         pref = np.where(turning[..., None], self.turn_speed * way, preferred)
         u = self.holonomic(snapshot, pref)
-        control = track(self.car, th, u * self.ahead * self.dt, self.ahead, self.dt)
-        # ORCA's speed along the way the turn goes, and then the largest of it, a half and a quarter that
-        # ORCA accepts as it is: the projection of u on that way may leave ORCA's permitted velocities
-        along = np.where(turning, np.minimum(np.sum(u * way, axis=-1), self.turn_speed), 0.0)
-        speed = np.zeros(th.shape)
-        if turning.any():
-            for frac in (0.25, 0.5, 1.0):
-                trial = np.where(turning[..., None], (frac * along)[..., None] * way, u)
-                ok = np.linalg.norm(self.holonomic(snapshot, trial) - trial, axis=-1) < 1e-6
-                speed = np.where(turning & ok & (frac * along > 0), frac * along, speed)
-        blocked = turning & (speed < 0.05 * self.turn_speed)
-        control = np.where(turning[..., None], np.stack([self.sense * speed, steer], axis=-1), control)
+        along = np.clip(np.sum(u * way, axis=-1), 0.0, self.turn_speed)  # ORCA's speed along the way the turn goes
+        turn = np.stack([self.sense * along, steer], axis=-1)
+        control = np.where(turning[..., None], turn, track(self.car, th, u * self.ahead * self.dt, self.ahead, self.dt))
+        control = self.safe(snapshot, control)
+        blocked = turning & (np.abs(control[..., 0]) < 0.05 * self.turn_speed)
         self.sense = np.where(blocked, -self.sense, self.sense)  # the next leg of a K-turn
         return np.where(snapshot.active[..., None], control, 0.0)
+
+    def safe(self, snapshot: Snapshot, control: np.ndarray) -> np.ndarray:
+        """``control`` with its speed scaled to the largest of 1, 3/4, 1/2, 1/4, 1/10 (else 0) at which the
+        velocity the car's centre then has is one ORCA's obstacle constraints accept unchanged. A car
+        moves along its axis (+ beta), not along u: re-planned every step, the gap between the two
+        would add up and carry it into the padding around an obstacle (measured: a centre 6 units
+        from one). Other cars are left out of this check: a car cannot step sideways, so two cars
+        meeting head-on would both stop, while ORCA's reciprocity alone kept every pair apart."""
+        o = self.orca
+        state = np.concatenate([snapshot.position, snapshot.heading[..., None]], axis=-1)
+        full = np.full(snapshot.heading.shape, self.car.max_speed)
+        scale = np.zeros(snapshot.heading.shape)
+        walls_only = dataclasses.replace(o.params, max_neighbors=0)
+        for frac in (0.1, 0.25, 0.5, 0.75, 1.0):
+            trial = self.car.velocity(state, control * np.array([frac, 1.0]))
+            got = compute_velocities(snapshot.position, snapshot.velocity, trial, o.obstacles, walls_only, active=snapshot.active,
+                                     radius=snapshot.radius + self.E + o.buffer, speed_limit=full)
+            scale = np.where(np.linalg.norm(got - trial, axis=-1) < 1e-6, frac, scale)
+        return control * np.stack([scale, np.ones_like(scale)], axis=-1)
