@@ -35,7 +35,7 @@ install: $(STAMP) ## Create .venv and install gnnnav with pinned dependencies
 
 all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) \
      $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json $(DATA)/render/$(s)-rollouts.png) \
-     $(DATA)/report/report.md ## Whole pipeline on CONFIG; prints where the results are
+     $(DATA)/report/report.md $(DATA)/car/expert.png ## Whole pipeline on CONFIG; prints where the results are
 	@for s in $(EVAL_SETS); do echo "== $$s: GNN, expert and greedy baseline on the same instances ($(DATA)/eval/$$s/)"; cat $(DATA)/eval/$$s/table.txt; done
 	@echo "== the shipped paper-scale GNN ($(SHIPPED)) on the test maps, same instances as the test set above ($(DATA)/eval/shipped/)"
 	@cat $(DATA)/eval/shipped/table.txt
@@ -44,6 +44,7 @@ all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) \
 	@echo "GNN:            $(DATA)/model/ (checkpoint.pt, train_log.jsonl, loss.png)"
 	@echo "evaluation:     $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/) $(DATA)/eval/shipped/ (gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt)"
 	@echo "pictures:       $(foreach s,$(SETS),$(DATA)/render/$(s).png) $(foreach s,$(ROLL_SETS),$(DATA)/render/$(s)-rollouts.png $(DATA)/render/$(s)-rollouts.gif)"
+	@echo "cars:           $(DATA)/car/expert.gif (the expert driving car-like robots, $(CAR_CONFIG)); gnnnav metrics $(DATA)/car/expert.h5"
 	@echo "report:         $(DATA)/report/report.md"
 
 paper: ## The paper-scale pipeline under data/paper (configs/paper.yaml)
@@ -105,6 +106,18 @@ $(DATA)/metrics/%.json: $(DATA)/rollouts/%.h5 ## SR / RR / path length / collisi
 
 $(DATA)/render/%-rollouts.png: $(DATA)/maps/%.h5 $(DATA)/routers/%.h5 $(DATA)/rollouts/%.h5 ## Trajectories (PNG) and one animated GIF
 	$(GNNNAV) render --config $(CONFIG) --maps $< --routers $(word 2,$^) --rollouts $(word 3,$^) --out $@ --gif $(@:.png=.gif)
+
+# A few episodes with car-like robots (kinematic bicycles, the car modulator) on the test maps, so a newcomer sees cars move.
+CAR_CONFIG ?= configs/car.yaml
+
+$(DATA)/car/routers.h5: $(DATA)/maps/test.h5 $(CAR_CONFIG) ## Router graphs of the test maps at a car's clearance
+	$(GNNNAV) routers build --config $(CAR_CONFIG) --maps $< --out $@
+
+$(DATA)/car/expert.h5: $(DATA)/maps/test.h5 $(DATA)/car/routers.h5 ## Four expert episodes with five cars each
+	$(GNNNAV) expert rollout --config $(CAR_CONFIG) --maps $< --routers $(word 2,$^) --robots 5 --episodes 4 --horizon 600 --out $@
+
+$(DATA)/car/expert.png: $(DATA)/maps/test.h5 $(DATA)/car/routers.h5 $(DATA)/car/expert.h5 ## The car episodes drawn, and one animated
+	$(GNNNAV) render --config $(CAR_CONFIG) --maps $< --routers $(word 2,$^) --rollouts $(word 3,$^) --out $@ --gif $(@:.png=.gif)
 
 # The generalization benchmark: every set of GEN_CONFIG's maps.sets is a family the checkpoint never saw.
 GEN_CONFIG ?= configs/generalize.yaml

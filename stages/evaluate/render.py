@@ -110,12 +110,23 @@ def render_trajectories(episodes, maps: dict[str, MapData], graphs: dict[str, Ro
         t = ep.targets
         _, held, _ = robot_status(ep.positions[-1], t, ep.reach_tolerance)
         ax.scatter(t[:, 0], t[:, 1], marker="s", s=22, c=np.where(held, "red", "none"), edgecolors="red", zorder=4)
+        car = ep.robot == "car" and ep.headings is not None
         for i in range(ep.positions.shape[1]):
             xy = ep.positions[:, i]
             c = cmap(i % 20)
             ax.plot(xy[:, 0], xy[:, 1], color=c, lw=1.0)
-            ax.add_patch(Circle(xy[0], ep.radius, color=c, alpha=0.5))
-            ax.add_patch(Circle(xy[-1], ep.radius, fill=False, ec=c, lw=1.2))
+            if car:  # the rectangle at the start (filled) and at the end (outline), front edge dark
+                from matplotlib.patches import Polygon as Patch
+
+                from stages.geometry.rects import corners
+
+                for k, fill in ((0, True), (-1, False)):
+                    box = corners(xy[k], ep.headings[k, i], ep.attrs["length"], ep.attrs["width"])
+                    ax.add_patch(Patch(box, closed=True, fill=fill, color=c, alpha=0.5 if fill else 1.0, lw=1.2))
+                    ax.plot(box[:2, 0], box[:2, 1], color="black", lw=1.5)
+            else:
+                ax.add_patch(Circle(xy[0], ep.radius, color=c, alpha=0.5))
+                ax.add_patch(Circle(xy[-1], ep.radius, fill=False, ec=c, lw=1.2))
         ax.set_title(f"episode {ep.episode_id} on map {ep.map_id}: {ep.policy}, N={len(t)}, {len(ep.controls)} steps, {_status(ep)}", fontsize=8)
     return _png(fig, dpi)
 
