@@ -233,6 +233,7 @@ class LearnConfig:
     threads: int = 1  # torch intra-op threads: more than the free cores stalls it (README, where the time goes)
     ema_decay: float = 0.999  # rollouts, validation and the shipped policy use this moving average of the weights; 0: the raw weights
     val_episodes: int = 50  # after every round, the GNN alone on this many unseen instances of the training maps; best.pt keeps the best
+    val_robots: int = 0  # robots per validation episode (0: learn.robots); 5-robot validation does not predict 15-robot SR
     seed: int = 0
 
     def out_of_range(self) -> list[tuple[str, str]]:
@@ -436,7 +437,7 @@ RANGES = {
                     "warmup_passes": _NONNEG, "position_scale": _POSITIVE, "sense_range": _NONNEG, "pretrain_envs": _COUNT,
                     "dagger_envs": _NONNEG, "rounds": _NONNEG, "epochs": _NONNEG, "pretrain_epochs": _NONNEG, "lr": _POSITIVE,
                     "batch": _COUNT, "threads": _COUNT, "ema_decay": (lambda v: 0 <= v < 1, "a number in [0, 1)"),
-                    "val_episodes": _NONNEG, "seed": _SEED},
+                    "val_episodes": _NONNEG, "val_robots": _NONNEG, "seed": _SEED},
     EvaluateConfig: {"robots": _COUNT, "episodes": _COUNT, "seed": _SEED, "comm_ranges": _NONNEG, "sweep_robots": _COUNT},
     RenderConfig: {"max_maps": _COUNT, "dpi": _COUNT},
 }

@@ -475,3 +475,23 @@ def test_a_torn_last_log_line_is_dropped_and_the_log_rewritten_from_the_checkpoi
     log.write_text("")  # lost entirely: the checkpoint carries the rows
     dagger(c, ms, gs, plans, tmp_path, 2, quiet, lambda s: None)
     assert [r["round"] for r in read_log(log)] == [0, 1, 2] and read_log(log)[:2] == whole
+
+
+def test_validation_runs_at_learn_val_robots(monkeypatch):
+    """learn.val_robots: a model trained on 5 robots is validated (and best.pt chosen) at another count."""
+    from types import SimpleNamespace
+
+    import stages.learn.validate as V
+
+    seen = []
+
+    def fake_run(config, maps, graphs, robots, episodes, seed, horizon, policy, progress):
+        seen.append(robots)
+        return [SimpleNamespace(success=True, reached=np.ones(robots, bool))]
+    monkeypatch.setattr(V.ro, "run", fake_run)
+    monkeypatch.setattr(V, "GNNPolicy", lambda model: None)
+    c = Config()
+    c.learn.val_episodes = 1
+    for val_robots, want in ((0, c.learn.robots), (15, 15)):
+        c.learn.val_robots = val_robots
+        assert V.validate(c, [], {}, None, None)["val_success_rate"] == 1.0 and seen[-1] == want

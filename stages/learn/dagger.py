@@ -50,7 +50,7 @@ def _failpoint(stage: str, r: int) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
 
-FUTURE_ONLY = ("threads", "val_episodes", "rounds", "epochs", "dagger_envs", "gamma", "dagger_policy", "dagger_lr")  # may change on resume
+FUTURE_ONLY = ("threads", "val_episodes", "val_robots", "rounds", "epochs", "dagger_envs", "gamma", "dagger_policy", "dagger_lr")  # may change on resume
 
 
 def betas(gamma: float, rounds: int) -> list[float]:
@@ -201,7 +201,7 @@ class _Run:
         self.log.append(line)
         write_log(self.log_path, self.log)
         shown = (f", GNN alone SR {val['val_success_rate']:.2f} ± {val['val_success_rate_se']:.2f} RR {val['val_reach_rate']:.2f}"
-                 f" ({lc.val_episodes} episodes)") if val else ""
+                 f" ({lc.val_episodes} episodes, {lc.val_robots or lc.robots} robots)") if val else ""
         self.say(f"round {r}: beta {beta:.3f}, {len(self.data)} episodes, loss {losses[-1]:.4f}, rollout SR {sr:.2f}{shown}, "
                  f"{t1 - t0:.0f}s rollout + {t2 - t1:.0f}s training")
         plot_log(self.log_path, self.out_dir / "loss.png")

@@ -13,11 +13,12 @@ VAL_SEED = 7919  # instance seed of validation episodes: none of them is a train
 
 
 def validate(config, maps, graphs, model, progress) -> dict:
-    """The GNN alone (no expert mixing) on ``learn.val_episodes`` fixed instances of the training maps, H = horizon_eval."""
+    """The GNN alone (no expert mixing) on ``learn.val_episodes`` fixed instances of the training maps with
+    ``learn.val_robots`` robots (default ``learn.robots``), H = horizon_eval."""
     lc = config.learn
     if lc.val_episodes <= 0:
         return {}
-    eps = ro.run(config, maps, graphs, lc.robots, list(range(lc.val_episodes)), lc.seed + VAL_SEED,
+    eps = ro.run(config, maps, graphs, lc.val_robots or lc.robots, list(range(lc.val_episodes)), lc.seed + VAL_SEED,
                  config.scenario.horizon_eval, GNNPolicy(model), progress)
     sr, rr = [e.success for e in eps], [e.reached.mean() for e in eps]
     return {"val_success_rate": float(np.mean(sr)), "val_success_rate_se": standard_error(sr),

@@ -19,6 +19,13 @@ Where this simplifies the paper's method (measured in the README, *Car-like robo
 * the error bound assumes u is held over the horizon from the car's current heading, at the
   car's current speed taken as zero (a car at speed tracks better than from rest).
 
+Added to it (``modulate``, ``safe``):
+
+* a K-turn when the preferred velocity is more than ``car.turn_angle`` off the axis: full lock
+  along the way the centre then moves, legs reversing when blocked;
+* the velocity the car's centre actually gets is checked against ORCA's obstacle constraints
+  and its speed scaled down until they accept it: a car moves along its axis, not along u.
+
 Shapes: B environments, N cars each; positions, velocities (B, N, 2); headings (B, N);
 controls (B, N, 2) = v, delta.
 """
