@@ -52,7 +52,8 @@ learn:
   lr: 0.001
   batch: 2
   ema_decay: 0.999      # rollouts, validation and best.pt use the weights' moving average
-  val_episodes: 300      # GNN alone on 300 unseen instances after every round (SE of SR ~0.026; ~5 s): best.pt is chosen on these
+  val_episodes: 300      # GNN alone on 300 unseen instances after every round (SE of SR ~0.026): best.pt is chosen on these
+  val_robots: 15         # at 15 robots: 5-robot validation does not tell models apart at 15 (configs/paper.yaml)
 evaluate:                # Tables III-V and Fig. 6 (section VII)
   robots: [3, 5, 7, 9, 11, 13, 15]
   episodes: 100

@@ -11,7 +11,7 @@ def write(tmp_path, text):
 
 
 def test_defaults_load_and_shipped_configs_are_valid():
-    for name in ("configs/default.yaml", "configs/paper.yaml"):
+    for name in ("configs/default.yaml", "configs/paper.yaml", "configs/car.yaml"):
         c = load_config(name)
         assert c.robot.clearance == c.robot.radius + c.robot.margin
         assert {"train", "test", "irregular"} <= set(c.maps.sets)
