@@ -63,9 +63,7 @@ def metrics(
     eps, root = read_rollouts(rollouts)
     if not eps:
         raise GnnnavError(f"{rollouts}: the file holds no episodes")
-    for name, given in (("maps", maps_path), ("routers", routers_path)):
-        if given is not None:
-            check_made_from(rollouts, root.get("inputs"), name, given)
+    check_made_from(rollouts, root.get("inputs"), maps=maps_path, routers=routers_path)
     summary = mt.summarize(eps)
     typer.echo(f"{rollouts}: {len(eps)} episodes, policy {', '.join(sorted({e.policy for e in eps}))}")
     typer.echo(mt.table(summary))

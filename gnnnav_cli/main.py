@@ -56,9 +56,7 @@ def render(
     graphs = read_routers(routers_path) if routers_path else None
     if rollouts_path is not None:
         rolled, root = read_rollouts(rollouts_path)
-        check_made_from(rollouts_path, root.get("inputs"), "maps", maps_path)
-        if routers_path:
-            check_made_from(rollouts_path, root.get("inputs"), "routers", routers_path)
+        check_made_from(rollouts_path, root.get("inputs"), maps=maps_path, routers=routers_path)
         eps, by_id = rd.pick_episodes(rolled, all_maps, episode_ids, cfg.render.max_maps,
                                       str(rollouts_path), str(maps_path))
         atomic_write_bytes(out, rd.render_trajectories(eps, by_id, graphs, dpi=cfg.render.dpi))
@@ -92,9 +90,7 @@ def view(
     eps, root = read_rollouts(rollouts_path)
     if not eps:
         raise GnnnavError(f"{rollouts_path}: the file holds no episodes")
-    check_made_from(rollouts_path, root.get("inputs"), "maps", maps_path)
-    if routers_path is not None:
-        check_made_from(rollouts_path, root.get("inputs"), "routers", routers_path)
+    check_made_from(rollouts_path, root.get("inputs"), maps=maps_path, routers=routers_path)
     by_id = {e.episode_id: e for e in eps}
     if episode_id is None:
         episode_id = next((e.episode_id for e in eps if not e.success), eps[0].episode_id)
@@ -104,7 +100,7 @@ def view(
     runs = [(ep.policy, ep)]
     if compare is not None:
         other, other_root = read_rollouts(compare)
-        check_made_from(compare, other_root.get("inputs"), "maps", maps_path)
+        check_made_from(compare, other_root.get("inputs"), maps=maps_path)
         twin = next((e for e in other if e.episode_id == episode_id), None)
         if twin is None or twin.map_id != ep.map_id or not np.array_equal(twin.targets, ep.targets):
             raise GnnnavError(f"{compare}: no episode {episode_id} on map {ep.map_id} with the same targets; "

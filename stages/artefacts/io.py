@@ -58,20 +58,21 @@ def sha256_file(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def check_made_from(artefact, recorded, name: str, given) -> None:
-    """Refuse ``given`` as the ``name`` input of ``artefact`` when the sha256 that ``artefact`` recorded
-    for that input (``recorded``: its ``inputs`` attribute, JSON text or decoded) is another file's: maps
-    with the same ids but other obstacles would otherwise give a wrong figure or a failure deep inside a
-    stage. An artefact that recorded no hash for ``name`` is taken on trust."""
+def check_made_from(artefact, recorded, **given) -> None:
+    """Refuse each ``given`` input (name=path; None skipped) of ``artefact`` whose sha256 is not the one
+    ``artefact`` recorded for that name (``recorded``: its ``inputs`` attribute, JSON text or decoded):
+    maps with the same ids but other obstacles would otherwise give a wrong figure or a failure deep
+    inside a stage. A name ``artefact`` recorded no hash for is taken on trust."""
     if isinstance(recorded, str):
         try:
             recorded = json.loads(recorded)
         except json.JSONDecodeError:
             recorded = None
-    want = recorded.get(name) if isinstance(recorded, dict) else None
-    if want and sha256_file(given) != want:
-        raise GnnnavError(f"{given}: not the {name} file {artefact} was made from (its sha256 differs from the one "
-                          f"{artefact} recorded); pass the {name} that run used")
+    for name, path in given.items():
+        want = recorded.get(name) if isinstance(recorded, dict) else None
+        if path is not None and want and sha256_file(path) != want:
+            raise GnnnavError(f"{path}: not the {name} file {artefact} was made from (its sha256 differs from the one "
+                              f"{artefact} recorded); pass the {name} that run used")
 
 
 def sha256_json(obj) -> str:

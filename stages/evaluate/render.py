@@ -98,8 +98,10 @@ def render_trajectories(episodes, maps: dict[str, MapData], graphs: dict[str, Ro
     """PNG with one panel per episode: router graph, start (dot), path (line), end (ring), targets (red
     squares, filled when held at the end), and how the episode ended in the title."""
     from matplotlib.patches import Circle
+    from matplotlib.patches import Polygon as Patch
 
     from stages.evaluate.failures import robot_status
+    from stages.geometry.rects import corners
 
     fig, axes = _panels(len(episodes))
     cmap = _pyplot().get_cmap("tab20")
@@ -116,10 +118,6 @@ def render_trajectories(episodes, maps: dict[str, MapData], graphs: dict[str, Ro
             c = cmap(i % 20)
             ax.plot(xy[:, 0], xy[:, 1], color=c, lw=1.0)
             if car:  # the rectangle at the start (filled) and at the end (outline), front edge dark
-                from matplotlib.patches import Polygon as Patch
-
-                from stages.geometry.rects import corners
-
                 for k, fill in ((0, True), (-1, False)):
                     box = corners(xy[k], ep.headings[k, i], ep.attrs["length"], ep.attrs["width"])
                     ax.add_patch(Patch(box, closed=True, fill=fill, color=c, alpha=0.5 if fill else 1.0, lw=1.2))

@@ -167,19 +167,18 @@ function draw(view, k) {
   for (let i = 0; i < n; i++) {
     const x = X(p[i][0]), y = Y(p[i][1]);
     if (w) { ctx.strokeStyle = colour(i, n); ctx.lineWidth = 1.5; arrow(ctx, x, y, X(w[i][0]), Y(w[i][1])); }
+    let box = null;
     ctx.beginPath();
-    if (run.car) {  // the car's rectangle, its front edge thicker
+    if (run.car) {  // the car's rectangle; its front edge drawn thick below
       const h = run.car.headings[Math.min(k, run.car.headings.length - 1)][i], c = Math.cos(h), s = Math.sin(h);
       const a = run.car.length / 2 * scale, b = run.car.width / 2 * scale;
       // screen y points down: a heading h turns clockwise on screen
-      [[a, b], [a, -b], [-a, -b], [-a, b]].forEach(([u, v], j) => { const px = x + u * c - v * s, py = y - (u * s + v * c); j ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
-      ctx.closePath(); ctx.fillStyle = colour(i, n); ctx.fill();
-      ctx.save(); ctx.beginPath(); ctx.moveTo(x + a * c - b * s, y - (a * s + b * c)); ctx.lineTo(x + a * c + b * s, y - (a * s - b * c));
-      ctx.lineWidth = 3; ctx.strokeStyle = "#000"; ctx.stroke(); ctx.restore(); ctx.beginPath();
-      [[a, b], [a, -b], [-a, -b], [-a, b]].forEach(([u, v], j) => { const px = x + u * c - v * s, py = y - (u * s + v * c); j ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
-      ctx.closePath();
-    } else { ctx.arc(x, y, Math.max(run.radius * scale, 3), 0, 7); ctx.fillStyle = colour(i, n); ctx.fill(); }
+      box = [[a, b], [a, -b], [-a, -b], [-a, b]].map(([u, v]) => [x + u * c - v * s, y - (u * s + v * c)]);
+      box.forEach(([px, py], j) => j ? ctx.lineTo(px, py) : ctx.moveTo(px, py)); ctx.closePath();
+    } else ctx.arc(x, y, Math.max(run.radius * scale, 3), 0, 7);
+    ctx.fillStyle = colour(i, n); ctx.fill();
     ctx.lineWidth = pinned === i ? 3 : 1; ctx.strokeStyle = st.reached[i] ? "#fff" : "#000"; ctx.stroke();
+    if (box) { ctx.beginPath(); ctx.moveTo(box[0][0], box[0][1]); ctx.lineTo(box[1][0], box[1][1]); ctx.lineWidth = 3; ctx.strokeStyle = "#000"; ctx.stroke(); }
     ctx.fillStyle = "#000"; ctx.font = "10px sans-serif"; ctx.fillText(String(i), x + 7, y - 7);
   }
   // targets over the robots: a held one as a small filled square on its robot, a free one as an outline

@@ -47,12 +47,12 @@ class GNNController:
 
     @torch.no_grad()
     def communicate(self, x: np.ndarray) -> None:
-        pos, types, edges = [], [], []
+        pos, types, edges, heard = [], [], [], []
         N = x.shape[1]
         for b, (p, (routers, router_edges)) in enumerate(zip(self.plans, self.routers)):
             M = len(routers)
             rr, rt = robot_edges(p, x[b], self.config.scenario.comm_range, self.sense_range, self.targets[b], routers)
-            self.rounds[b].append((rr, rt))
+            heard.append((rr, rt))
             rf, tf = reach_flags(x[b], self.targets[b], self.tol)
             pos.append(np.concatenate([x[b], routers, self.targets[b]]).astype(np.float32))
             types.append(node_types(N, M, rf, tf))
@@ -63,8 +63,8 @@ class GNNController:
                                       self.model.warmup_passes if self.steps == 0 else None)
         w = out[self.robot_rows].numpy().astype(np.float64).reshape(x.shape)
         self.hold = x + label_to_displacement(w, self.L)
-        for b, log in enumerate(self.rounds):
-            log[-1] += (self.hold[b],)
+        for log, (rr, rt), hold in zip(self.rounds, heard, self.hold):
+            log.append((rr, rt, hold))
 
     def trace(self, b: int, steps: int) -> dict[str, np.ndarray]:
         """What environment ``b`` heard and output in the rounds of its first ``steps`` steps (the viewer's

@@ -70,7 +70,7 @@ def _batch_collisions(x, heading, active, segs, seg_off, ring_of, radius, hl, hw
         hits = 0
         for i in range(N):
             px, py = x[b, i, 0], x[b, i, 1]
-            c, s = np.cos(heading[b, i]), np.sin(heading[b, i])
+            c, s = (np.cos(heading[b, i]), np.sin(heading[b, i])) if rect else (1.0, 0.0)
             near = False
             for k in range(seg_off[b], seg_off[b + 1]):
                 ax, ay, bx, by = segs[k, 0], segs[k, 1], segs[k, 2], segs[k, 3]
