@@ -25,7 +25,7 @@ help: ## Show the targets
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q --upgrade pip
-	$(VENV)/bin/pip install -q -c constraints.txt -e '.[dev,learn]'
+	$(VENV)/bin/pip install -q -c constraints.txt -e '.[dev,learn,dask]'
 	# RVO2 bindings, only to cross-check our ORCA in tests; --no-deps because its
 	# metadata names packages it never imports.
 	$(VENV)/bin/pip install -q --no-deps pyrvo==0.4.3

@@ -17,6 +17,12 @@ from stages.errors import GnnnavError
 DEFAULT_CONFIG = Path(__file__).with_name("default.yaml")
 
 ConfigOpt = typer.Option(None, "--config", help="YAML config file (default: the packaged configs/default.yaml).", show_default=False)
+ExecutorOpt = typer.Option(None, "--executor", help="local or dask (default: exec.executor): where the independent tasks run.",
+                           show_default=False)
+SchedulerOpt = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler, e.g. tcp://host:8786 (implies "
+                            "--executor dask; default: exec.scheduler, or a LocalCluster here).", show_default=False)
+WorkersOpt = typer.Option(None, "--workers", help="LocalCluster worker processes (default: exec.workers, 0 = one per core).",
+                          show_default=False)
 
 
 def fail(message: str) -> None:
@@ -67,11 +73,29 @@ def config(path: Path | None) -> Config:
     return load_config(DEFAULT_CONFIG if path is None else path)
 
 
+def executor(cfg: Config, name: str | None, scheduler: str | None, workers: int | None):
+    """The executor of --executor / --scheduler / --workers over the config's ``exec:`` section (a context manager)."""
+    from dataclasses import replace
+
+    from stages.exec import executor_for
+
+    ec = cfg.exec
+    if name is not None and name not in ("local", "dask"):
+        raise GnnnavError(f"--executor: expected local or dask, got '{name}'")
+    if scheduler is not None and name == "local":
+        raise GnnnavError("--scheduler: needs --executor dask (a scheduler runs Dask workers)")
+    if workers is not None and workers < 0:
+        raise GnnnavError(f"--workers: expected 0 (one per core) or more, got {workers}")
+    ec = replace(ec, executor=name or ("dask" if scheduler else ec.executor), scheduler=scheduler or ec.scheduler,
+                 workers=ec.workers if workers is None else workers)
+    return executor_for(ec, say=lambda msg: typer.echo(msg, err=True))
+
+
 def progress(iterable, total: int, desc: str):
     """tqdm on stderr; silent when stderr is not a terminal (logs, CI, tests)."""
     from tqdm import tqdm
 
-    return tqdm(iterable, total=total, desc=desc, unit="map", file=sys.stderr, disable=None, leave=False)
+    return tqdm(iterable, total=total, desc=desc, file=sys.stderr, disable=None, leave=False)
 
 
 def check_seed(seed: int | None) -> None:

@@ -8,7 +8,8 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, check_out_dir, config, handle_errors, parse_shard, progress, torch_threads
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, SchedulerOpt, WorkersOpt, check_out_dir, config, executor, handle_errors,
+                               parse_shard, progress, torch_threads)
 from gnnnav_cli.learn import run_options
 from stages.artefacts import merge_shards, read_maps, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.artefacts.io import staged_dir
@@ -32,6 +33,9 @@ def evaluate(
                                                "(default: scenario.comm_range)."),
     sweep: bool = typer.Option(False, "--sweep", help="Fig. 6: one evaluation per d_l in evaluate.comm_ranges, "
                                "in OUT/dl<d_l>/, listed in OUT/sweep.json."),
+    executor_name: Optional[str] = ExecutorOpt,
+    scheduler: Optional[str] = SchedulerOpt,
+    workers: Optional[int] = WorkersOpt,
     config_path: Optional[Path] = ConfigOpt,
 ):
     """Roll out the GNN, the expert and the greedy baseline on the same seeded instances; SR / RR / TO per robot count."""
@@ -52,19 +56,20 @@ def evaluate(
         if d < 0:
             raise GnnnavError(f"{'evaluate.comm_ranges' if sweep else '--comm-range'}: expected 0 or more, got {d:g}")
     torch_threads(cfg)
-    maps = read_maps(maps_path)
-    graphs = read_routers(routers_path)
-    policies = {name: build_policy(PolicySpec(name, str(checkpoint) if name == "gnn" else None)) for name in ev.POLICIES}
+    read_maps(maps_path), read_routers(routers_path)  # a bad input is refused here, before any worker starts
+    policies = {name: PolicySpec(name, str(checkpoint) if name == "gnn" else None) for name in ev.POLICIES}
+    build_policy(policies["gnn"])  # a bad checkpoint is refused here, before any worker starts
     inputs = {"maps": str(maps_path), "routers": str(routers_path), "checkpoint": str(checkpoint)}
     hashes = {"maps": sha256_file(maps_path), "routers": sha256_file(routers_path), "checkpoint": sha256_file(checkpoint)}
     ids = shard_episodes(n_ep, parse_shard(shard))
     folders = []
-    with staged_dir(out) as staged:  # the folder appears whole, or the old one stays
+    with executor(cfg, executor_name, scheduler, workers) as ex, staged_dir(out) as staged:  # the folder appears whole, or the old one stays
         for d in ranges:
             folder, shown = (staged / f"dl{d:g}", out / f"dl{d:g}") if sweep else (staged, out)
             if sweep:
                 typer.echo(f"== d_l = {d:g}")
-            at, runs, result = ev.evaluate_at(cfg, d, maps, graphs, policies, counts, ids, seed, horizon, progress)
+            at, runs, result = ev.evaluate_at(ex, cfg, d, str(maps_path), str(routers_path), policies, counts, ids, seed, horizon,
+                                              progress)
             summary = {"horizon": horizon, "seed": seed, "robots": counts, "comm_range": d, "episodes_per_count": len(ids),
                        "shard": shard or "0/1", "inputs": hashes, "paths": inputs}
             summary["run_id"] = run_id(summary, cfg)

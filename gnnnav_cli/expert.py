@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors
+from gnnnav_cli.common import ConfigOpt, ExecutorOpt, SchedulerOpt, WorkersOpt, check_out, config, handle_errors
 from stages.artefacts import atomic_write_text, check_made_from, merge_shards, read_maps, read_rollouts, read_routers
 from stages.errors import GnnnavError
 
@@ -27,12 +27,16 @@ def rollout(
     seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: rollout.seed)."),
     horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode H (default: rollout.horizon)."),
     shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
+    executor_name: Optional[str] = ExecutorOpt,
+    scheduler: Optional[str] = SchedulerOpt,
+    workers: Optional[int] = WorkersOpt,
     config_path: Optional[Path] = ConfigOpt,
 ):
     """Run seeded expert episodes over the maps (cycling through them) and write a rollouts file."""
     from gnnnav_cli.learn import run_rollouts
 
-    run_rollouts(config_path, maps_path, routers_path, out, "expert", None, robots, episodes, seed, horizon, shard)
+    run_rollouts(config_path, maps_path, routers_path, out, "expert", None, robots, episodes, seed, horizon, shard,
+                 (executor_name, scheduler, workers))
 
 
 @rollouts_app.command("merge")

@@ -8,7 +8,8 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, check_out, check_out_dir, check_seed, config, handle_errors, parse_shard, progress, torch_threads
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, SchedulerOpt, WorkersOpt, check_out, check_out_dir, check_seed, config, executor,
+                               handle_errors, parse_shard, progress, torch_threads)
 from stages.artefacts import check_made_from, read_maps, read_rollouts, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.errors import GnnnavError
 
@@ -42,6 +43,9 @@ def dagger(
     routers_path: Path = typer.Option(..., "--routers", help="Their routers file (.h5)."),
     out: Path = typer.Option(..., "--out", help="Run folder: checkpoint.pt, dataset.h5, train_log.jsonl, loss.png."),
     rounds: Optional[int] = typer.Option(None, "--rounds", help="DAgger rounds I after pre-training (default: learn.rounds)."),
+    executor_name: Optional[str] = ExecutorOpt,
+    scheduler: Optional[str] = SchedulerOpt,
+    workers: Optional[int] = WorkersOpt,
     config_path: Optional[Path] = ConfigOpt,
 ):
     """Train the GNN: supervised pre-training on D expert episodes, then DAgger rounds (Algorithm 3).
@@ -57,7 +61,10 @@ def dagger(
     maps = read_maps(maps_path)
     graphs = read_routers(routers_path)
     torch_threads(cfg)
-    if run_dagger(cfg, maps, graphs, _plans(cfg, maps, graphs), out, rounds, progress, typer.echo, sha256_file(maps_path)) == 0:
+    with executor(cfg, executor_name, scheduler, workers) as ex:
+        ran = run_dagger(cfg, maps, graphs, _plans(cfg, maps, graphs), out, rounds, progress, typer.echo, sha256_file(maps_path),
+                         None if ex.name == "local" else ex, (str(maps_path), str(routers_path)))
+    if ran == 0:
         (out / "checkpoint.pt").touch()  # up to date with its inputs: make need not run it again
     typer.echo(f"checkpoint: {out / 'checkpoint.pt'}  log: {out / 'train_log.jsonl'}  curve: {out / 'loss.png'}")
 
@@ -129,10 +136,14 @@ def rollout(
     seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: rollout.seed): same instances as the expert's."),
     horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode H (default: rollout.horizon)."),
     shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
+    executor_name: Optional[str] = ExecutorOpt,
+    scheduler: Optional[str] = SchedulerOpt,
+    workers: Optional[int] = WorkersOpt,
     config_path: Optional[Path] = ConfigOpt,
 ):
     """Roll out a policy in the expert's simulator on the same seeded instances (same rollouts schema)."""
-    run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard)
+    run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard,
+                 (executor_name, scheduler, workers))
 
 
 def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shard, defaults=None):
@@ -154,9 +165,10 @@ def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shar
     return counts, n_ep, seed, horizon, parse_shard(shard)
 
 
-def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard) -> None:
-    """Shared by `gnnnav rollout` and `gnnnav expert rollout`."""
-    from stages.exec import LocalExecutor, rollout_tasks
+def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard,
+                 where=(None, None, None)) -> None:
+    """Shared by `gnnnav rollout` and `gnnnav expert rollout` (``where``: --executor, --scheduler, --workers)."""
+    from stages.exec import rollout_tasks
     from stages.policies import POLICIES, PolicySpec
     from stages.sim.instances import shard_episodes
 
@@ -171,7 +183,9 @@ def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, 
     if policy == "gnn":
         torch_threads(cfg)
     spec = PolicySpec(policy, str(checkpoint) if policy == "gnn" else None)
-    eps = LocalExecutor().run(rollout_tasks(cfg, maps_path, routers_path, counts, shard_episodes(n_ep, sh), seed, horizon, spec), progress)
+    tasks = rollout_tasks(cfg, maps_path, routers_path, counts, shard_episodes(n_ep, sh), seed, horizon, spec)
+    with executor(cfg, *where) as ex:
+        eps = ex.rollouts(tasks, progress)
     run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1", "policy": policy}
     write_rollouts(out, eps, rollout_hash(cfg, horizon, policy), inputs, run_attrs)
     ok = sum(e.success for e in eps)

@@ -7,7 +7,8 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import DEFAULT_CONFIG, ConfigOpt, check_out, check_seed, config, handle_errors, progress
+from gnnnav_cli.common import (DEFAULT_CONFIG, ConfigOpt, ExecutorOpt, SchedulerOpt, WorkersOpt, check_out, check_seed, config, executor,
+                               handle_errors, progress)
 from stages.scenes import maps as maps_stage
 from stages.artefacts import atomic_write_text, map_id, sha256_json, write_maps
 from stages.config import MapSetConfig
@@ -25,6 +26,9 @@ def generate(
                                        "or a MovingAI-style grid: random, rooms, maze, game."),
     count: Optional[int] = typer.Option(None, "--count", help="Number of maps."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Seed of the set (overrides the config)."),
+    executor_name: Optional[str] = ExecutorOpt,
+    scheduler: Optional[str] = SchedulerOpt,
+    workers: Optional[int] = WorkersOpt,
     config_path: Optional[Path] = ConfigOpt,
 ):
     """Generate seeded scenes whose configuration free space is connected and roomy enough."""
@@ -34,7 +38,11 @@ def generate(
     if kind == "files":
         _write_imported(out, [(config_path or DEFAULT_CONFIG).parent / f for f in spec.files], cfg, None)
         return
-    maps = maps_stage.generate(cfg, kind, count, seed, progress)
+    from stages.exec import maps_tasks, run_maps_task
+
+    maps_stage.check_set(cfg, kind, count)
+    with executor(cfg, executor_name, scheduler, workers) as ex:
+        maps = [m for part in ex.map(run_maps_task, maps_tasks(cfg, kind, count, seed), progress, f"maps ({kind})") for m in part]
     effective = cfg.sections("robot", "maps", "imports") | {"generate": {"kind": kind, "count": count, "seed": seed}}
     write_maps(out, maps, sha256_json(effective))
     typer.echo(f"wrote {len(maps)} {kind} maps to {out}")

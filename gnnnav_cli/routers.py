@@ -9,8 +9,10 @@ from typing import Optional
 import numpy as np
 import typer
 
-from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors, progress
-from stages.artefacts import atomic_write_text, read_maps, read_routers, sha256_json, write_routers
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, SchedulerOpt, WorkersOpt, check_out, config, executor, handle_errors,
+                               parse_shard, progress)
+from stages.artefacts import atomic_write_text, merge_routers, read_maps, read_routers, sha256_json, write_routers
+from stages.errors import GnnnavError
 
 app = typer.Typer(no_args_is_help=True, help="Router graphs: build (Algorithm 1) and verify.")
 
@@ -20,18 +22,41 @@ app = typer.Typer(no_args_is_help=True, help="Router graphs: build (Algorithm 1)
 def build(
     maps_path: Path = typer.Option(..., "--maps", help="Maps file (.h5), ours or any file in the maps layout."),
     out: Path = typer.Option(..., "--out", help="Routers file to write (.h5)."),
+    shard: Optional[str] = typer.Option(None, "--shard", help="i/n: build only the maps at positions p with p % n == i "
+                                        "(join the shards with gnnnav routers merge)."),
+    executor_name: Optional[str] = ExecutorOpt,
+    scheduler: Optional[str] = SchedulerOpt,
+    workers: Optional[int] = WorkersOpt,
     config_path: Optional[Path] = ConfigOpt,
 ):
     """Medial axis + constrained Delaunay + greedy visibility simplification, per map."""
-    from stages.scenes import routers as routers_stage
+    from stages.exec import run_routers_task
 
     cfg = config(config_path)
     check_out(out, (".h5", ".hdf5"), [maps_path])
+    sh = parse_shard(shard)
     maps = read_maps(maps_path)
-    graphs = routers_stage.run(cfg, maps, progress)
+    if sh is not None:
+        maps = maps[sh[0]::sh[1]]
+        if not maps:
+            raise GnnnavError(f"--shard {shard}: no map falls in it ({maps_path} holds fewer than {sh[0] + 1})")
+    with executor(cfg, executor_name, scheduler, workers) as ex:
+        graphs = ex.map(run_routers_task, [(cfg, m) for m in maps], progress, "routers")
     write_routers(out, graphs, sha256_json(cfg.sections("robot", "routers")), {"maps": str(maps_path)})
     counts = np.array([len(g.router_positions) for g in graphs])
     typer.echo(f"wrote {len(graphs)} router graphs to {out}: routers per map min {counts.min()} / mean {counts.mean():.1f} / max {counts.max()}")
+
+
+@app.command("merge")
+@handle_errors
+def merge(
+    files: list[Path] = typer.Argument(..., help="Routers files of one build's shards (.h5)."),
+    out: Path = typer.Option(..., "--out", help="Merged routers file (.h5)."),
+):
+    """Join the shards of one `routers build --shard` run into one file (graphs sorted by map id)."""
+    check_out(out, (".h5", ".hdf5"), files)
+    n = merge_routers(files, out)
+    typer.echo(f"merged {len(files)} shards, {n} router graphs, into {out}")
 
 
 @app.command("check")

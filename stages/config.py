@@ -116,6 +116,7 @@ class MapSetConfig:
     block_prob: float | None = None  # grid / irregular: obstacle density (maps.grid / maps.irregular block_prob otherwise)
     cells: int | None = None  # random / rooms / maze / game: cells per side (maps.grids.cells otherwise)
     blocked: float | None = None  # random: blocked fraction (maps.grids.blocked otherwise)
+    max_robots: int | None = None  # robots each scene must fit (maps.max_robots otherwise)
     files: list[str] = field(default_factory=list)  # kind files: maps to import, relative to the config file
 
     def out_of_range(self) -> list[tuple[str, str]]:
@@ -268,6 +269,19 @@ class RenderConfig:
 
 
 @dataclass
+class ExecConfig:
+    """Where the stages that are parallel over independent items run (stages/exec/): here, one task
+    after another, or on Dask workers. It never changes an artefact, so no artefact hashes it."""
+
+    executor: Literal["local", "dask"] = "local"  # --executor
+    scheduler: str = ""  # a running Dask scheduler (tcp://host:8786; --scheduler); empty: start a LocalCluster here
+    workers: int = 0  # LocalCluster worker processes (--workers; 0: one per core)
+    retries: int = 2  # Dask reruns a task that raised this many times (a task whose worker died is rerun anyway)
+    chunk: int = 1  # a rollout task is this many sim.batch batches of episodes
+    timeout: float = 10.0  # seconds to wait for --scheduler to answer
+
+
+@dataclass
 class Config:
     seed: int = 0
     robot: RobotConfig = field(default_factory=RobotConfig)
@@ -283,6 +297,7 @@ class Config:
     learn: LearnConfig = field(default_factory=LearnConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    exec: ExecConfig = field(default_factory=ExecConfig)
 
     @property
     def step_length(self) -> float:
@@ -423,7 +438,7 @@ RANGES = {
     GridMapsConfig: {"cells": _COUNT, "blocked": _FRACTION, "room": _COUNT, "door": _COUNT, "extra_doors": _FRACTION,
                        "corridor": _COUNT, "cave_fill": _FRACTION, "cave_steps": _NONNEG},
     MapSetConfig: {"count": _COUNT, "seed": _SEED, "size": _POSITIVE, "block_prob": _FRACTION, "cells": _COUNT,
-                     "blocked": _FRACTION},
+                     "blocked": _FRACTION, "max_robots": _COUNT},
     MapsConfig: {"width": _POSITIVE, "height": _POSITIVE, "max_robots": _COUNT, "max_attempts": _COUNT, "max_side": _POSITIVE},
     ImportConfig: {"cell_size": _POSITIVE, "ros_units_per_meter": _POSITIVE},
     RoutersConfig: {"min_width": _NONNEG, "boundary_spacing": _POSITIVE, "prune_length": _NONNEG, "chain_tolerance": _NONNEG,
@@ -440,6 +455,7 @@ RANGES = {
                     "val_episodes": _NONNEG, "val_robots": _NONNEG, "seed": _SEED},
     EvaluateConfig: {"robots": _COUNT, "episodes": _COUNT, "seed": _SEED, "comm_ranges": _NONNEG, "sweep_robots": _COUNT},
     RenderConfig: {"max_maps": _COUNT, "dpi": _COUNT},
+    ExecConfig: {"workers": _NONNEG, "retries": _NONNEG, "chunk": _COUNT, "timeout": _POSITIVE},
 }
 
 

@@ -53,8 +53,9 @@ class RouterGraph:
         return np.array([np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in self.edge_paths])
 
 
-def write_routers(path, graphs: list[RouterGraph], config_sha256: str, inputs: dict[str, str]) -> None:
-    with atomic_h5(path, ROUTERS, config_sha256, inputs) as f:
+def write_routers(path, graphs: list[RouterGraph], config_sha256: str, inputs: dict[str, str],
+                  input_sha256: dict[str, str] | None = None) -> None:
+    with atomic_h5(path, ROUTERS, config_sha256, inputs, input_sha256) as f:
         root = f.create_group("maps", track_order=True)
         for r in graphs:
             g = root.create_group(r.map_id)
@@ -109,6 +110,29 @@ def read_routers(path) -> dict[str, RouterGraph]:
     if not out:
         raise GnnnavError(f"{path}: the file holds no router graphs")
     return out
+
+
+def merge_routers(files: list, out) -> int:
+    """Join routers files built with ``routers build --shard`` from one maps file and config into
+    ``out`` (graphs sorted by map id); the number of graphs. A map in two files is refused."""
+    from stages.artefacts.io import open_artefact, provenance
+
+    graphs, first = {}, None
+    for f in files:
+        with open_artefact(f, ROUTERS) as h:
+            prov = provenance(h)
+        key = (prov.get("config_sha256"), str(prov.get("inputs")))
+        if first is None:
+            first = (key, prov)
+        elif key != first[0]:
+            raise GnnnavError(f"{f}: built with another config or from other maps than {files[0]}; merge shards of one build only")
+        for mid, g in read_routers(f).items():
+            if mid in graphs:
+                raise GnnnavError(f"{f}: map {mid} is also in an earlier file; merge each shard once")
+            graphs[mid] = g
+    prov = first[1]
+    write_routers(out, [graphs[k] for k in sorted(graphs)], prov["config_sha256"], {}, prov.get("inputs") or {})
+    return len(graphs)
 
 
 def _rings(g, prefix: str, where: str) -> list[np.ndarray]:

@@ -74,19 +74,28 @@ def table(result: dict[str, dict[int, dict]]) -> str:
     return "\n".join(rows)
 
 
-def run(config, maps, graphs, policies: dict, robots: list[int], episodes: list[int], seed: int, horizon: int,
-        progress=ro.no_progress) -> dict[str, list]:
-    """Rollouts of every policy (name -> policy object) on the same instances (same seed, episode ids, maps)."""
-    return {name: [e for n in robots for e in ro.run(config, maps, graphs, n, episodes, seed, horizon, p, progress)]
-            for name, p in policies.items()}
+def run(executor, config, maps: str, routers: str, policies: dict, robots: list[int], episodes: list[int], seed: int,
+        horizon: int, progress=ro.no_progress) -> dict[str, list]:
+    """Rollouts of every policy (name -> ``PolicySpec``) on the same instances (same seed, episode ids, maps),
+    as tasks of ``executor`` (``stages.exec``); ``maps`` and ``routers`` are the files' paths."""
+    from stages.exec import rollout_tasks
+
+    tasks = {name: rollout_tasks(config, maps, routers, robots, episodes, seed, horizon, spec) for name, spec in policies.items()}
+    flat = [t for ts in tasks.values() for t in ts]
+    # One call for all policies: a cluster works on the three at once.
+    done, runs, i = executor.rollouts(flat, progress), {}, 0
+    for name, ts in tasks.items():  # one episode per episode id, in task order
+        n = sum(len(t.episodes) for t in ts)
+        runs[name], i = done[i:i + n], i + n
+    return runs
 
 
-def evaluate_at(config, comm_range: float, maps, graphs, policies: dict, robots: list[int], episodes: list[int], seed: int,
-                horizon: int, progress=ro.no_progress):
+def evaluate_at(executor, config, comm_range: float, maps: str, routers: str, policies: dict, robots: list[int],
+                episodes: list[int], seed: int, horizon: int, progress=ro.no_progress):
     """One evaluation with the GNN's graph built at d_l = ``comm_range`` (only the GNN reads it: the
     expert is centralized, greedy silent). Returns (the config it ran with, runs, compared metrics)."""
     at = replace(config, scenario=replace(config.scenario, comm_range=comm_range))
-    runs = run(at, maps, graphs, policies, robots, episodes, seed, horizon, progress)
+    runs = run(executor, at, maps, routers, policies, robots, episodes, seed, horizon, progress)
     return at, runs, compare(runs)
 
 

@@ -1,7 +1,21 @@
-"""Executors: rollout work as plain-data tasks (``tasks``), run here (``local``); a process
-pool or a cluster scheduler is another executor with the same ``run``."""
+"""Executors: the stages' independent work as plain-data tasks (``tasks``), run here (``local``)
+or on a Dask cluster (``dask``). An executor has ``map(fn, items, progress, desc)`` and
+``rollouts(tasks, progress)`` and is a context manager; ``executor_for`` picks one from the
+``exec:`` config section."""
 
 from stages.exec.local import LocalExecutor
-from stages.exec.tasks import RolloutTask, rollout_tasks, run_task
+from stages.exec.tasks import (MapsTask, RolloutTask, maps_tasks, rollout_tasks, run_maps_task, run_routers_task, run_task,
+                               split_task)
 
-__all__ = ["LocalExecutor", "RolloutTask", "rollout_tasks", "run_task"]
+
+def executor_for(ec, say=lambda msg: None):
+    """The executor ``exec.executor`` names (``ec``: an ``ExecConfig``)."""
+    if ec.executor == "local":
+        return LocalExecutor()
+    from stages.exec.dask import DaskExecutor
+
+    return DaskExecutor(ec.scheduler, ec.workers, ec.retries, ec.chunk, ec.timeout, say)
+
+
+__all__ = ["LocalExecutor", "MapsTask", "RolloutTask", "executor_for", "maps_tasks", "rollout_tasks", "run_maps_task",
+           "run_routers_task", "run_task", "split_task"]

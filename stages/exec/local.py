@@ -7,6 +7,20 @@ from stages.sim.rollout import no_progress
 
 
 class LocalExecutor:
-    def run(self, tasks: list[RolloutTask], progress=no_progress) -> list:
+    """Runs here; a rollout task stays whole so its progress bar counts batches."""
+
+    name = "local"
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def map(self, fn, items: list, progress=no_progress, desc: str = "tasks") -> list:
+        """``fn`` of every item, in order."""
+        return [fn(x) for x in progress(items, len(items), desc)]
+
+    def rollouts(self, tasks: list[RolloutTask], progress=no_progress) -> list:
         """All tasks' episodes, in task order."""
         return [e for t in tasks for e in run_task(t, progress)]

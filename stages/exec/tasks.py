@@ -1,15 +1,21 @@
-"""Rollout tasks: everything a worker needs to reproduce a piece of a run, as plain data.
+"""Tasks: everything a worker needs to reproduce a piece of a run, as plain data.
 
-A task names its inputs by path and its policy by ``PolicySpec``, so it pickles and can
-be run in another process or on another machine; the instances it rolls out depend only
-on (maps, seed, robot count, episode ids), never on which worker runs them.
+A task names its inputs by path (rollouts) or carries them (a scene's polygons), and its policy
+by ``PolicySpec``, so it pickles and can be run in another process or on another machine. What
+a task produces depends only on the task, never on which worker runs it: scene i of a set only
+on (seed, i), a router graph only on its map, an episode only on (maps, seed, N, episode id).
+Rollout pieces are whole ``sim.batch`` batches of the episode list, so the environments
+simulated together in lockstep are the ones a local run batches together, and the GNN's
+floats come out the same to the last digit.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+import os
+from dataclasses import dataclass, replace
 
-from stages.artefacts import Episode, read_maps, read_routers
+from stages.artefacts import Episode, MapData, RouterGraph, read_maps, read_routers
 from stages.policies.registry import PolicySpec, build_policy
 from stages.sim import rollout as ro
 
@@ -32,8 +38,61 @@ def rollout_tasks(config, maps: str, routers: str, counts: list[int], episodes: 
     return [RolloutTask(config, str(maps), str(routers), n, tuple(episodes), seed, horizon, policy) for n in counts]
 
 
+def split_task(task: RolloutTask, batches: int) -> list[RolloutTask]:
+    """``task`` in pieces of ``batches`` whole ``sim.batch`` batches of its episodes, in order."""
+    size = batches * task.config.sim.batch
+    return [replace(task, episodes=task.episodes[i:i + size]) for i in range(0, len(task.episodes), size)]
+
+
+@functools.lru_cache(maxsize=4)
+def _read(maps: str, routers: str, stamp: tuple):
+    return read_maps(maps), read_routers(routers)
+
+
+def _inputs(maps: str, routers: str):
+    """The task's maps and routers, read once per process while the files stay as they are
+    (an evaluation's tasks share them)."""
+    stamp = tuple((s.st_mtime_ns, s.st_size) for s in (os.stat(maps), os.stat(routers))) if all(
+        os.path.exists(p) for p in (maps, routers)) else ()
+    return _read(maps, routers, stamp)
+
+
 def run_task(task: RolloutTask, progress=ro.no_progress) -> list[Episode]:
     """Read the task's inputs, build its policy, roll it out."""
-    maps, graphs = read_maps(task.maps), read_routers(task.routers)
+    maps, graphs = _inputs(task.maps, task.routers)
+    if task.policy.checkpoint is not None:  # a worker process starts with torch's default threads
+        import torch
+
+        torch.set_num_threads(task.config.learn.threads)
     return ro.run(task.config, maps, graphs, task.robots, list(task.episodes), task.seed, task.horizon,
                   build_policy(task.policy), progress)
+
+
+@dataclass(frozen=True)
+class MapsTask:
+    """Scenes ``indices`` of a generated set."""
+
+    config: object
+    kind: str
+    count: int
+    seed: int
+    indices: tuple[int, ...]
+
+
+def maps_tasks(config, kind: str, count: int, seed: int) -> list[MapsTask]:
+    """One task per scene: scenes differ a lot in how many draws they need."""
+    return [MapsTask(config, kind, count, seed, (i,)) for i in range(count)]
+
+
+def run_maps_task(task: MapsTask) -> list[MapData]:
+    from stages.scenes.maps import generate
+
+    return generate(task.config, task.kind, task.count, task.seed, indices=list(task.indices))
+
+
+def run_routers_task(task: tuple) -> RouterGraph:
+    """(config, map): the map's router graph (Algorithm 1)."""
+    from stages.scenes.routers import build
+
+    config, m = task
+    return build(m, config)

@@ -67,23 +67,51 @@ def round_episodes(config, r: int) -> list[int]:
     return list(range(start, start + lc.dagger_envs))
 
 
-def collect_round(config, maps, graphs, plans: dict, model, r: int, beta: float, progress):
+def in_process(config, maps, graphs, model, progress):
+    """A ``roll`` that runs here with the live network ``model``: ``roll(name, beta, robots, ids, seed, horizon)``
+    -> episodes, ``name`` one of expert, gnn, dagger (the mix at ``beta``), learner."""
+    def roll(name: str, beta: float, robots: int, ids: list[int], seed: int, horizon: int):
+        policy = {"expert": ExpertPolicy, "gnn": lambda: GNNPolicy(model), "dagger": lambda: MixedPolicy(GNNPolicy(model), beta),
+                  "learner": lambda: LearnerPolicy(GNNPolicy(model))}[name]()
+        return ro.run(config, maps, graphs, robots, ids, seed, horizon, policy, progress)
+
+    return roll
+
+
+def on_executor(executor, config, maps_path: str, routers_path: str, model, optimizer, weights: Path, progress):
+    """A ``roll`` that runs as tasks of ``executor`` (``stages.exec``): the network's current weights go to
+    ``weights`` first, which the workers' GNN policies load (the same floats as ``in_process``)."""
+    from stages.exec import rollout_tasks
+    from stages.policies import PolicySpec
+
+    def roll(name: str, beta: float, robots: int, ids: list[int], seed: int, horizon: int):
+        if name != "expert":
+            save_checkpoint(weights, model, optimizer, config, 0, beta)
+        spec = PolicySpec(name, None if name == "expert" else str(weights), {"beta": beta} if name == "dagger" else {})
+        return executor.rollouts(rollout_tasks(config, maps_path, routers_path, [robots], ids, seed, horizon, spec), progress)
+
+    return roll
+
+
+def collect_round(config, maps, graphs, plans: dict, model, r: int, beta: float, progress, roll=None):
     """Round r's rollouts as dataset episodes: the expert for r = 0; after that, with ``learn.dagger_policy``
     ``blend`` the mixed policy at ``beta``, with ``learner`` each episode driven by the expert with
-    probability ``beta`` (a seeded draw) and otherwise by the GNN alone, labelled by a memoryless expert."""
+    probability ``beta`` (a seeded draw) and otherwise by the GNN alone, labelled by a memoryless expert.
+    ``roll`` runs the episodes (default ``in_process`` with ``model``)."""
     lc = config.learn
+    roll = roll or in_process(config, maps, graphs, model, progress)
     episodes, seed, H = round_episodes(config, r), lc.seed + 1000 * r, config.scenario.horizon_train
     if r == 0:
-        parts = [(ExpertPolicy(), episodes)]
+        parts = [("expert", episodes)]
     elif lc.dagger_policy == "blend":
-        parts = [(MixedPolicy(GNNPolicy(model), beta), episodes)]
+        parts = [("dagger", episodes)]
     else:
         by_expert = np.random.default_rng([lc.seed, r, 1]).random(len(episodes)) < beta
-        parts = [(ExpertPolicy(), [e for e, x in zip(episodes, by_expert) if x]),
-                 (LearnerPolicy(GNNPolicy(model)), [e for e, x in zip(episodes, by_expert) if not x])]
+        parts = [("expert", [e for e, x in zip(episodes, by_expert) if x]),
+                 ("learner", [e for e, x in zip(episodes, by_expert) if not x])]
     counts = lc.robot_mix or [lc.robots]
-    eps = [e for policy, part in parts for n, ids in _by_count(part, counts) if ids
-           for e in ro.run(config, maps, graphs, n, ids, seed, H, policy, progress)]
+    eps = [e for name, part in parts for n, ids in _by_count(part, counts) if ids
+           for e in roll(name, beta, n, ids, seed, H)]
     return [dataset_episode(e, plans[e.map_id], graphs[e.map_id], config, r) for e in eps], eps
 
 
@@ -92,16 +120,21 @@ def _by_count(episodes: list[int], counts: list[int]) -> list[tuple[int, list[in
     return [(n, [e for e in episodes if e % len(counts) == i]) for i, n in enumerate(counts)]
 
 
-def dagger(config, maps, graphs, plans: dict, out_dir: Path, rounds: int, progress, say, maps_sha: str = "") -> int:
+def dagger(config, maps, graphs, plans: dict, out_dir: Path, rounds: int, progress, say, maps_sha: str = "",
+           executor=None, paths: tuple[str, str] | None = None) -> int:
     """Algorithm 3 through round ``rounds``: ``out_dir`` holds checkpoint.pt, dataset.h5, train_log.jsonl,
-    loss.png (and best.pt, the best validated round). Returns how many rounds this call ran."""
+    loss.png (and best.pt, the best validated round). With an ``executor`` and ``paths`` (the maps and
+    routers files) the rollouts and validations run as its tasks. Returns how many rounds this call ran."""
     run = _Run(config, maps, graphs, plans, out_dir, progress, say, maps_sha)
+    if executor is not None:
+        run.roll = on_executor(executor, config, *paths, run.policy, run.optimizer, out_dir / "rollout-policy.pt", progress)
     start = run.resume() if run.ckpt.exists() else 0
     if start > rounds:
         say(f"already trained through round {start - 1}")
     schedule = betas(config.learn.gamma, rounds)
     for r in range(start, rounds + 1):
         run.round(r, schedule[r])
+    (out_dir / "rollout-policy.pt").unlink(missing_ok=True)  # the workers' copy of the weights, rewritten before each use
     return max(0, rounds + 1 - start)
 
 
@@ -119,6 +152,7 @@ class _Run:
         self.policy = copy.deepcopy(self.model) if config.learn.ema_decay > 0 else self.model
         self.data: list[dict] = []
         self.log: list[dict] = []
+        self.roll = in_process(config, maps, graphs, self.policy, progress)
 
     def store(self, episodes: list[dict], append: bool) -> None:
         c = self.config
@@ -161,7 +195,7 @@ class _Run:
             say(f"{data_path} is missing: rebuilding rounds 0..{ck['round']} (round 0 exactly, later rounds with these weights)")
             for r in range(ck["round"] + 1):
                 new, _ = collect_round(self.config, self.maps, self.graphs, self.plans, self.policy, r, betas(lc.gamma, r)[r],
-                                       self.progress)
+                                       self.progress, self.roll)
                 self.store(new, append=r > 0)
                 self.data += new
         say(f"resuming after round {ck['round']} ({len(self.data)} dataset episodes)")
@@ -171,7 +205,7 @@ class _Run:
         """Roll out, aggregate, train, validate, checkpoint, log."""
         config, lc, model, policy = self.config, self.config.learn, self.model, self.policy
         t0 = time.perf_counter()
-        new, eps = collect_round(config, self.maps, self.graphs, self.plans, policy, r, beta, self.progress)
+        new, eps = collect_round(config, self.maps, self.graphs, self.plans, policy, r, beta, self.progress, self.roll)
         _failpoint("collected", r)
         # Round 0 starts the dataset afresh: one left from a run stopped before its first checkpoint is that round, unfinished.
         self.store(new, append=r > 0)
@@ -186,7 +220,7 @@ class _Run:
         t2 = time.perf_counter()
         _failpoint("trained", r)
         sr = float(np.mean([e.success for e in eps]))
-        val = validate(config, self.maps, self.graphs, policy, self.progress)
+        val = validate(config, self.maps, self.graphs, policy, self.progress, self.roll)
         t3 = time.perf_counter()
         extra = {"maps_sha256": self.maps_sha} | ({"ema_state_dict": policy.state_dict()} if policy is not model else {})
         line = {"round": r, "beta": beta, "new_episodes": len(new), "dataset_episodes": len(self.data), "rollout_success_rate": sr,

@@ -38,7 +38,8 @@ def map_seed(seed: int, index: int) -> int:
 
 
 def for_set(config: Config, spec: MapSetConfig) -> Config:
-    """``config`` with the set's overrides (scene size, obstacle density, grid cells, blocked fraction) applied to maps.*."""
+    """``config`` with the set's overrides (scene size, obstacle density, grid cells, blocked fraction, robots to fit)
+    applied to maps.*."""
     m = config.maps
     if spec.size is not None:
         m = replace(m, width=spec.size, height=spec.size)
@@ -48,17 +49,21 @@ def for_set(config: Config, spec: MapSetConfig) -> Config:
         m = replace(m, grids=replace(m.grids, cells=spec.cells))
     if spec.blocked is not None:
         m = replace(m, grids=replace(m.grids, blocked=spec.blocked))
+    if spec.max_robots is not None:
+        m = replace(m, max_robots=spec.max_robots)
     return replace(config, maps=m)
 
 
-def generate(config: Config, kind: str, count: int, seed: int, progress: Progress = _no_progress) -> list[MapData]:
-    """Generate ``count`` scenes of ``kind`` (one of ``KINDS``) from ``seed``.
+def generate(config: Config, kind: str, count: int, seed: int, progress: Progress = _no_progress,
+             indices: list[int] | None = None) -> list[MapData]:
+    """Generate ``count`` scenes of ``kind`` (one of ``KINDS``) from ``seed``, or only the scenes ``indices``
+    of that set (scene i depends only on (seed, i): an executor's tasks each draw a few).
 
     A benchmark-grid kind is drawn as a grid (``gridmaps.draw``) and imported at
     ``imports.cell_size`` units per cell, exactly as its ``.map`` file would be.
     """
     return [MapData(map_id(i), w, h, kind, s, rings, {"obstacle_count": len(rings)})
-            for i, s, w, h, rings, _grid in _draw(config, kind, count, seed, progress)]
+            for i, s, w, h, rings, _grid in _draw(config, kind, count, seed, progress, indices)]
 
 
 def grids(config: Config, kind: str, count: int, seed: int) -> list[np.ndarray]:
@@ -68,8 +73,8 @@ def grids(config: Config, kind: str, count: int, seed: int) -> list[np.ndarray]:
     return [grid for *_, grid in _draw(config, kind, count, seed, _no_progress)]
 
 
-def _draw(config: Config, kind: str, count: int, seed: int, progress: Progress):
-    """(index, seed, width, height, rings, grid or None) per scene: redrawn from the scene's generator until it fits."""
+def check_set(config: Config, kind: str, count: int) -> None:
+    """Refuse a set that cannot be drawn, before any scene is."""
     if kind not in KINDS:
         raise GnnnavError(f"maps generate: kind must be one of {', '.join(KINDS)}, got '{kind}'")
     if count < 1:
@@ -77,7 +82,14 @@ def _draw(config: Config, kind: str, count: int, seed: int, progress: Progress):
     m = config.maps
     if kind in ("grid", "irregular") and (m.width <= 4 * config.robot.clearance or m.height <= 4 * config.robot.clearance):
         raise GnnnavError("maps: width and height must exceed 4 x robot clearance")
-    for index in progress(range(count), count, f"maps ({kind})"):
+
+
+def _draw(config: Config, kind: str, count: int, seed: int, progress: Progress, indices: list[int] | None = None):
+    """(index, seed, width, height, rings, grid or None) per scene: redrawn from the scene's generator until it fits."""
+    check_set(config, kind, count)
+    m = config.maps
+    indices = range(count) if indices is None else indices
+    for index in progress(indices, len(indices), f"maps ({kind})"):
         s = map_seed(seed, index)
         rng = np.random.default_rng(s)
         for _attempt in range(m.max_attempts):

@@ -35,11 +35,6 @@ from stages.geometry.polygons import configuration_space, rings_of_space
 from stages.geometry.visibility import Visibility
 
 
-def run(config: Config, maps: list[MapData], progress=lambda it, total, desc: it) -> list[RouterGraph]:
-    """Build one router graph per map."""
-    return [build(m, config) for m in progress(maps, len(maps), "routers")]
-
-
 def build(m: MapData, config: Config) -> RouterGraph:
     rc = config.routers
     space, pieces = configuration_space(m.width, m.height, m.obstacles, config, m.map_id)
