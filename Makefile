@@ -148,12 +148,18 @@ test: $(STAMP) ## Run the whole test suite, slow tests included (what CI runs)
 test-fast: $(STAMP) ## Tests without the slow marker
 	$(PY) -m pytest -q -m "not slow"
 
-bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs RVO2; GNN training and inference
+bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs RVO2; GNN training and inference; Dask 2 vs 1 worker
 	$(PY) benchmarks/bench_routers.py
 	$(PY) benchmarks/bench_expert.py
 	$(PY) benchmarks/bench_learn.py
+	$(PY) benchmarks/bench_exec.py
+
+scale: $(DATA)/scale/scale.json ## Scale scenarios (configs/scale.yaml): 100 / 300 / 1000 robots, cost per step against N
+
+$(DATA)/scale/scale.json: configs/scale.yaml $(SHIPPED) | $(STAMP)
+	$(PY) benchmarks/bench_scale.py --out $(@D)
 
 clean: ## Remove pipeline artefacts under DATA (keeps .venv)
 	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics $(DATA)/model $(DATA)/eval $(DATA)/report
 
-.PHONY: help install all paper paper-resume generalize test test-fast bench clean
+.PHONY: help install all paper paper-resume generalize test test-fast bench scale clean

@@ -9,6 +9,7 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
+import json
 import sys
 import tempfile
 import time
@@ -22,13 +23,16 @@ def main():
     from stages.artefacts import sha256_json, write_maps, write_routers
     from stages.config import load_config
     from stages.evaluate import evaluate as ev
-    from stages.exec import LocalExecutor
+    from stages.exec import LocalExecutor, rollout_tasks
     from stages.exec.dask import DaskExecutor
     from stages.policies import PolicySpec
     from stages.scenes import maps as M
     from stages.scenes.routers import build
 
-    episodes = int(sys.argv[1]) if len(sys.argv) > 1 else 32
+    import torch
+
+    torch.set_num_threads(1)  # as in every worker (learn.threads): the local run gets one core too
+    episodes = int(sys.argv[1]) if len(sys.argv) > 1 else 96
     cfg = load_config(CONFIG)
     d = Path(tempfile.mkdtemp(prefix="bench-exec-"))
     maps = M.generate(cfg, "grid", 20, 2)
@@ -44,31 +48,23 @@ def main():
                        ("dask, 2 workers", lambda: DaskExecutor(workers=2))):
         with make() as ex:
             if name != "local":  # warm the workers up too: compile time is not throughput
-                ex.map(_warm, [CONFIG] * 8)
+                ex.map(_warm, [t for spec in policies.values()
+                               for t in rollout_tasks(cfg, d / "m.h5", d / "r.h5", [5], [0], 7, 20, spec)] * 4)
             t = time.perf_counter()
             runs = ev.run(ex, cfg, str(d / "m.h5"), str(d / "r.h5"), policies, counts, ids, 7, cfg.scenario.horizon_eval)
             rate[name] = total / (time.perf_counter() - t)
-            results[name] = ev.compare(runs)
+            results[name] = json.dumps(ev.compare(runs), sort_keys=True)  # NaN TOs compare as text
         print(f"  {name:<16} {rate[name]:6.2f} episodes/s ({total} episodes: 3 policies x N in {counts} x {episodes})", flush=True)
     same = results["local"] == results["dask, 1 worker"] == results["dask, 2 workers"]
     print(f"ratios: dask 2 workers / 1 worker {rate['dask, 2 workers'] / rate['dask, 1 worker']:.2f}x, "
           f"dask 1 worker / local {rate['dask, 1 worker'] / rate['local']:.2f}x; metrics identical: {same}")
 
 
-def _warm(config_path):
-    """Compile the numba kernels and load torch in a worker."""
-    from stages.config import load_config
-    from stages.policies.expert import ExpertPolicy
-    from stages.scenes import maps as M
-    from stages.scenes.routers import build
-    from stages.sim import rollout as ro
+def _warm(task):
+    """A short rollout in a worker: numba compiles, torch loads, the inputs are read once."""
+    from stages.exec import run_task
 
-    cfg = load_config(config_path)
-    m = M.generate(cfg, "grid", 1, 99)[0]
-    ro.run(cfg, [m], {m.map_id: build(m, cfg)}, 5, [0], 0, 10, ExpertPolicy())
-    import torch
-
-    torch.set_num_threads(1)
+    run_task(task)
     return os.getpid()
 
 

@@ -2,14 +2,17 @@
 
 1. Scenarios: the expert and the shipped GNN (models/point-paper.pt, trained on 5 robots) with
    100 and 300 robots on 1400 x 1400 scenes and 1000 on 2400 x 2400 (the sets s1400 / s2400),
-   the same instances for both: SR, RR, collision episodes, seconds per simulation step and the
-   peak resident memory of the process that ran it (each scenario in a fresh process).
+   the same instances for both: SR, RR (over collision-free episodes, as in the tables, and over
+   all), collision episodes (steps with robot-robot / robot-obstacle overlap, the closest two
+   robots came), seconds per environment-step (environments run sim.batch at a time in
+   lockstep) and the peak resident memory of the process that ran it (a fresh process each).
 2. Time per step against N in one run, one thread: the full expert step, ORCA alone, one GNN
    communication round (graph construction + one message-passing round; a robot talks every
    H0 steps) and RVO2 (pyrvo, driven from Python), on one environment; a log-log plot.
 
-Usage: python benchmarks/bench_scale.py [--episodes E] [--horizon-1000 H] [--out DIR]
-(defaults: configs/scale.yaml's rollout.episodes and horizon, H = 2500 for 1000 robots, data/scale).
+Usage: python benchmarks/bench_scale.py [--episodes E] [--episodes-1000 E] [--horizon-1000 H] [--only scenarios|steps]
+[--out DIR] (defaults: configs/scale.yaml's rollout.episodes and horizon; 2 episodes of H = 2500 with 1000
+robots; data/scale).
 """
 
 import os
@@ -61,10 +64,31 @@ def scenario(args):
     seconds = time.perf_counter() - t
     s = summarize(eps)[n]
     steps = sum(len(e.controls) for e in eps)
+    gap = min(_closest(e) for e in eps) - 2 * cfg.robot.radius  # < 0: the deepest robot-robot overlap
     return {"policy": policy_name, "robots": n, "maps": set_name, "episodes": episodes, "horizon": horizon,
             "success_rate": s["success_rate"], "success_rate_se": s["success_rate_se"], "reach_rate": s["reach_rate"],
-            "collision_episodes": s["collision_episodes"], "seconds_per_step": seconds / steps,
-            "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+            "reached_all_episodes": float(np.mean([e.reached.mean() for e in eps])),
+            "collision_episodes": s["collision_episodes"],
+            "robot_robot_steps": int(sum((np.asarray(e.collisions)[:, 0] > 0).sum() for e in eps)),
+            "robot_obstacle_steps": int(sum((np.asarray(e.collisions)[:, 1] > 0).sum() for e in eps)),
+            "closest_gap": float(gap), "seconds_per_env_step": seconds / steps,
+            "peak_rss_mib": _peak_rss_mib()}
+
+
+def _peak_rss_mib() -> float:
+    """This process's peak resident memory: VmHWM, which starts afresh at exec (ru_maxrss would carry the
+    RSS of the parent that forked it)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _closest(e) -> float:
+    """The smallest centre distance of two robots over an episode."""
+    from scipy.spatial import cKDTree
+
+    return min(cKDTree(p).query(p, k=2)[0][:, 1].min() for p in e.positions)
 
 
 def step_costs(counts):
@@ -90,9 +114,12 @@ def step_costs(counts):
         m, g = maps[0], graphs[maps[0].map_id]
         steps = 40 if n <= 100 else 10
         ro.run(cfg, [m], graphs, n, [0], 0, 2, ExpertPolicy())  # compile the numba kernels
-        t = time.perf_counter()
-        ro.run(cfg, [m], graphs, n, [0], 0, steps, ExpertPolicy())
-        expert = (time.perf_counter() - t) / steps
+        took = []
+        for h in (steps, 2 * steps):  # the difference leaves out the episode's set-up (sampling, planning)
+            t = time.perf_counter()
+            ro.run(cfg, [m], graphs, n, [0], 0, h, ExpertPolicy())
+            took.append(time.perf_counter() - t)
+        expert = (took[1] - took[0]) / steps
         space, _ = configuration_space(m.width, m.height, m.obstacles, cfg)
         rng = np.random.default_rng(n)
         sep = 2 * cfg.robot.radius + cfg.robot.margin
@@ -142,6 +169,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--episodes", type=int, default=None)
     ap.add_argument("--horizon-1000", type=int, default=2500)
+    ap.add_argument("--episodes-1000", type=int, default=2)
     ap.add_argument("--out", default="data/scale")
     ap.add_argument("--only", choices=("scenarios", "steps"), default=None)
     a = ap.parse_args()
@@ -160,7 +188,8 @@ def main():
     if a.only != "steps":
         print("scale scenarios (the same instances for both policies; each in a fresh process):", flush=True)
         ep = a.episodes or cfg.rollout.episodes
-        jobs = [(p, n, s, ep, a.horizon_1000 if n >= 1000 else cfg.rollout.horizon) for n, s in SCENARIOS for p in ("expert", "gnn")]
+        jobs = [(p, n, s, a.episodes_1000 if n >= 1000 else ep, a.horizon_1000 if n >= 1000 else cfg.rollout.horizon)
+                for n, s in SCENARIOS for p in ("expert", "gnn")]
         ctx = mp.get_context("spawn")
         result["scenarios"] = []
         for job in jobs:
@@ -168,9 +197,10 @@ def main():
                 r = pool.apply(scenario, (job,))
             result["scenarios"].append(r)
             print(f"  N={r['robots']:<5} {r['maps']} {r['policy']:<6} {r['episodes']} episodes, H {r['horizon']}: "
-                  f"SR {r['success_rate']:.2f} ± {r['success_rate_se']:.2f}  RR {r['reach_rate']:.3f}  "
-                  f"collision episodes {r['collision_episodes']}  {r['seconds_per_step'] * 1e3:.1f} ms/step  "
-                  f"peak RSS {r['peak_rss_mib']:.0f} MiB", flush=True)
+                  f"SR {r['success_rate']:.2f} ± {r['success_rate_se']:.2f}  RR {r['reach_rate']:.3f} (all episodes "
+                  f"{r['reached_all_episodes']:.3f})  collision episodes {r['collision_episodes']} (steps robot-robot "
+                  f"{r['robot_robot_steps']}, robot-obstacle {r['robot_obstacle_steps']}; closest gap {r['closest_gap']:+.2f})  "
+                  f"{r['seconds_per_env_step'] * 1e3:.1f} ms per environment-step  peak RSS {r['peak_rss_mib']:.0f} MiB", flush=True)
     (out / "scale.json").write_text(json.dumps(result, indent=1))
     print(f"wrote {out / 'scale.json'}")
 

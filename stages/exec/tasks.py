@@ -12,10 +12,11 @@ floats come out the same to the last digit.
 from __future__ import annotations
 
 import functools
+import json
 import os
 from dataclasses import dataclass, replace
 
-from stages.artefacts import Episode, MapData, RouterGraph, read_maps, read_routers
+from stages.artefacts import Episode, MapData, RouterGraph, read_maps, read_routers, sha256_file
 from stages.policies.registry import PolicySpec, build_policy
 from stages.sim import rollout as ro
 
@@ -57,6 +58,19 @@ def _inputs(maps: str, routers: str):
     return _read(maps, routers, stamp)
 
 
+@functools.lru_cache(maxsize=8)
+def _build(name: str, checkpoint: str | None, params: str, stamp: str):
+    return build_policy(PolicySpec(name, checkpoint, json.loads(params)))
+
+
+def _policy(spec: PolicySpec):
+    """The spec's policy, built once per process for each content of its checkpoint (DAgger rewrites
+    one file with each round's weights, within a file system's mtime resolution; policies keep no
+    state between batches: a controller holds a batch's)."""
+    stamp = sha256_file(spec.checkpoint) if spec.checkpoint is not None and os.path.exists(spec.checkpoint) else ""
+    return _build(spec.name, spec.checkpoint, json.dumps(spec.params, sort_keys=True), stamp)
+
+
 def run_task(task: RolloutTask, progress=ro.no_progress) -> list[Episode]:
     """Read the task's inputs, build its policy, roll it out."""
     maps, graphs = _inputs(task.maps, task.routers)
@@ -65,7 +79,7 @@ def run_task(task: RolloutTask, progress=ro.no_progress) -> list[Episode]:
 
         torch.set_num_threads(task.config.learn.threads)
     return ro.run(task.config, maps, graphs, task.robots, list(task.episodes), task.seed, task.horizon,
-                  build_policy(task.policy), progress)
+                  _policy(task.policy), progress)
 
 
 @dataclass(frozen=True)
