@@ -14,6 +14,7 @@ NSHARDS ?= 2
 SHARD_IDS := $(shell seq 0 $$(($(NSHARDS) - 1)))
 MOVINGAI := $(sort $(wildcard tests/fixtures/*.map))
 SHIPPED := models/point-paper.pt
+SHIPPED_NM := models/modulator.pt
 
 .DEFAULT_GOAL := help
 .DELETE_ON_ERROR:
@@ -39,6 +40,8 @@ all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) \
 	@for s in $(EVAL_SETS); do echo "== $$s: GNN, expert and greedy baseline on the same instances ($(DATA)/eval/$$s/)"; cat $(DATA)/eval/$$s/table.txt; done
 	@echo "== the shipped paper-scale GNN ($(SHIPPED)) on the test maps, same instances as the test set above ($(DATA)/eval/shipped/)"
 	@cat $(DATA)/eval/shipped/table.txt
+	@echo "== end to end: the shipped GNN with the learned modulator $(SHIPPED_NM) instead of ORCA, same instances ($(DATA)/eval/e2e/)"
+	@cat $(DATA)/eval/e2e/table.txt
 	@echo "router checks:  $(DATA)/checks/*.json"
 	@echo "expert metrics: $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json)"
 	@echo "GNN:            $(DATA)/model/ (checkpoint.pt, train_log.jsonl, loss.png)"
@@ -97,9 +100,15 @@ $(DATA)/eval/sweep/sweep.json: $(DATA)/model/checkpoint.pt $(DATA)/maps/test.h5 
 $(DATA)/eval/shipped/metrics.json: $(SHIPPED) $(DATA)/maps/test.h5 $(DATA)/routers/test.h5 ## The shipped models/point-paper.pt on the test maps
 	$(GNNNAV) evaluate --config $(CONFIG) --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --out $(@D)
 
-$(DATA)/report/report.md: $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/metrics.json) $(DATA)/eval/sweep/sweep.json $(DATA)/eval/shipped/metrics.json ## Markdown report: Tables III-V beside the paper's, d_l sweep, the shipped model, plots, GIFs
+$(DATA)/eval/e2e/metrics.json: $(SHIPPED) $(SHIPPED_NM) $(DATA)/maps/test.h5 $(DATA)/routers/test.h5 ## End to end: the shipped GNN with the shipped N_M instead of ORCA
+	$(GNNNAV) evaluate --config $(CONFIG) --checkpoint $< --modulator-checkpoint $(word 2,$^) --maps $(word 3,$^) --routers $(word 4,$^) \
+	  --out $(@D)
+
+$(DATA)/report/report.md: $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/metrics.json) $(DATA)/eval/sweep/sweep.json $(DATA)/eval/shipped/metrics.json \
+                          $(DATA)/eval/e2e/metrics.json ## Markdown report: Tables II-V beside the paper's, d_l sweep, the shipped model, plots, GIFs
 	$(GNNNAV) report --config $(CONFIG) --eval seen=$(DATA)/eval/train --eval unseen=$(DATA)/eval/test --eval irregular=$(DATA)/eval/irregular \
-	  --eval shipped-unseen=$(DATA)/eval/shipped --sweep $(DATA)/eval/sweep --out $(@D)
+	  --eval shipped-unseen=$(DATA)/eval/shipped --eval end-to-end=$(DATA)/eval/e2e --eval partial-analytic=$(DATA)/eval/shipped \
+	  --sweep $(DATA)/eval/sweep --out $(@D)
 
 $(DATA)/metrics/%.json: $(DATA)/rollouts/%.h5 ## SR / RR / path length / collisions of rollouts %
 	$(GNNNAV) metrics $< --out $@

@@ -21,6 +21,10 @@ ExecutorOpt = typer.Option(None, "--executor", help="local or dask (default: exe
                            show_default=False)
 SchedulerOpt = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler, e.g. tcp://host:8786 (implies "
                             "--executor dask; default: exec.scheduler, or a LocalCluster here).", show_default=False)
+ModulatorOpt = typer.Option(None, "--modulator", help="orca or learned (N_M; needs --modulator-checkpoint or nm.checkpoint; "
+                            "default: sim.modulator).", show_default=False)
+ModulatorCkptOpt = typer.Option(None, "--modulator-checkpoint", help="N_M's weights (.pt, gnnnav modulator train) for "
+                                "--modulator learned.", show_default=False)
 WorkersOpt = typer.Option(None, "--workers", help="LocalCluster worker processes (default: exec.workers, 0 = one per core).",
                           show_default=False)
 
@@ -89,6 +93,29 @@ def executor(cfg: Config, name: str | None, scheduler: str | None, workers: int 
     ec = replace(ec, executor=name or ("dask" if scheduler else ec.executor), scheduler=scheduler or ec.scheduler,
                  workers=ec.workers if workers is None else workers)
     return executor_for(ec, say=lambda msg: typer.echo(msg, err=True))
+
+
+def with_modulator(cfg: Config, name: str | None, checkpoint: Path | None) -> tuple[Config, dict]:
+    """The config with --modulator / --modulator-checkpoint applied, and the inputs to record (N_M's weights)."""
+    from dataclasses import replace
+
+    if name is not None and name not in ("orca", "learned"):
+        raise GnnnavError(f"--modulator: expected orca or learned, got '{name}'")
+    if checkpoint is not None and name is None:
+        name = "learned"
+    if name is not None:
+        cfg = replace(cfg, sim=replace(cfg.sim, modulator=name),
+                      nm=replace(cfg.nm, checkpoint=str(checkpoint) if checkpoint is not None else cfg.nm.checkpoint))
+    if cfg.sim.modulator != "learned":
+        return cfg, {}
+    if not cfg.nm.checkpoint:
+        raise GnnnavError("--modulator learned needs --modulator-checkpoint M.pt (train one with gnnnav modulator train)")
+    if cfg.robot.model != "disk":
+        raise GnnnavError("--modulator learned: N_M is trained on disk robots; this config drives cars")
+    from stages.sim.modulators.learned import load_nm
+
+    load_nm(cfg.nm.checkpoint)  # a bad file is refused before any rollout
+    return cfg, {"modulator_checkpoint": cfg.nm.checkpoint}
 
 
 def progress(iterable, total: int, desc: str):

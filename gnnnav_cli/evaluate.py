@@ -8,8 +8,8 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, SchedulerOpt, WorkersOpt, check_out_dir, config, executor, handle_errors,
-                               parse_shard, progress, torch_threads)
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out_dir, config,
+                               executor, handle_errors, parse_shard, progress, torch_threads, with_modulator)
 from gnnnav_cli.learn import run_options
 from stages.artefacts import merge_shards, read_maps, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.artefacts.io import staged_dir
@@ -33,6 +33,8 @@ def evaluate(
                                                "(default: scenario.comm_range)."),
     sweep: bool = typer.Option(False, "--sweep", help="Fig. 6: one evaluation per d_l in evaluate.comm_ranges, "
                                "in OUT/dl<d_l>/, listed in OUT/sweep.json."),
+    modulator_name: Optional[str] = ModulatorOpt,
+    modulator_checkpoint: Optional[Path] = ModulatorCkptOpt,
     executor_name: Optional[str] = ExecutorOpt,
     scheduler: Optional[str] = SchedulerOpt,
     workers: Optional[int] = WorkersOpt,
@@ -43,7 +45,7 @@ def evaluate(
     from stages.policies import PolicySpec, build_policy
     from stages.sim.instances import shard_episodes
 
-    cfg = config(config_path)
+    cfg, nm_input = with_modulator(config(config_path), modulator_name, modulator_checkpoint)
     check_out_dir(out)
     ec = cfg.evaluate
     if sweep and (comm_range is not None or shard is not None):
@@ -59,8 +61,8 @@ def evaluate(
     read_maps(maps_path), read_routers(routers_path)  # a bad input is refused here, before any worker starts
     policies = {name: PolicySpec(name, str(checkpoint) if name == "gnn" else None) for name in ev.POLICIES}
     build_policy(policies["gnn"])  # a bad checkpoint is refused here, before any worker starts
-    inputs = {"maps": str(maps_path), "routers": str(routers_path), "checkpoint": str(checkpoint)}
-    hashes = {"maps": sha256_file(maps_path), "routers": sha256_file(routers_path), "checkpoint": sha256_file(checkpoint)}
+    inputs = {"maps": str(maps_path), "routers": str(routers_path), "checkpoint": str(checkpoint)} | nm_input
+    hashes = {k: sha256_file(v) for k, v in inputs.items()}
     ids = shard_episodes(n_ep, parse_shard(shard))
     folders = []
     with executor(cfg, executor_name, scheduler, workers) as ex, staged_dir(out) as staged:  # the folder appears whole, or the old one stays

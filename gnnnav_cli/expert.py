@@ -8,7 +8,8 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, ExecutorOpt, SchedulerOpt, WorkersOpt, check_out, config, handle_errors
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out, config,
+                               handle_errors)
 from stages.artefacts import atomic_write_text, check_made_from, merge_shards, read_maps, read_rollouts, read_routers
 from stages.errors import GnnnavError
 
@@ -27,6 +28,8 @@ def rollout(
     seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: rollout.seed)."),
     horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode H (default: rollout.horizon)."),
     shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
+    modulator_name: Optional[str] = ModulatorOpt,
+    modulator_checkpoint: Optional[Path] = ModulatorCkptOpt,
     executor_name: Optional[str] = ExecutorOpt,
     scheduler: Optional[str] = SchedulerOpt,
     workers: Optional[int] = WorkersOpt,
@@ -36,7 +39,7 @@ def rollout(
     from gnnnav_cli.learn import run_rollouts
 
     run_rollouts(config_path, maps_path, routers_path, out, "expert", None, robots, episodes, seed, horizon, shard,
-                 (executor_name, scheduler, workers))
+                 (executor_name, scheduler, workers), (modulator_name, modulator_checkpoint))
 
 
 @rollouts_app.command("merge")

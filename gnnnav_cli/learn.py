@@ -8,8 +8,8 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, SchedulerOpt, WorkersOpt, check_out, check_out_dir, check_seed, config, executor,
-                               handle_errors, parse_shard, progress, torch_threads)
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out, check_out_dir,
+                               check_seed, config, executor, handle_errors, parse_shard, progress, torch_threads, with_modulator)
 from stages.artefacts import check_made_from, read_maps, read_rollouts, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.errors import GnnnavError
 
@@ -136,6 +136,8 @@ def rollout(
     seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: rollout.seed): same instances as the expert's."),
     horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode H (default: rollout.horizon)."),
     shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
+    modulator_name: Optional[str] = ModulatorOpt,
+    modulator_checkpoint: Optional[Path] = ModulatorCkptOpt,
     executor_name: Optional[str] = ExecutorOpt,
     scheduler: Optional[str] = SchedulerOpt,
     workers: Optional[int] = WorkersOpt,
@@ -143,7 +145,7 @@ def rollout(
 ):
     """Roll out a policy in the expert's simulator on the same seeded instances (same rollouts schema)."""
     run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard,
-                 (executor_name, scheduler, workers))
+                 (executor_name, scheduler, workers), (modulator_name, modulator_checkpoint))
 
 
 def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shard, defaults=None):
@@ -166,20 +168,21 @@ def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shar
 
 
 def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard,
-                 where=(None, None, None)) -> None:
-    """Shared by `gnnnav rollout` and `gnnnav expert rollout` (``where``: --executor, --scheduler, --workers)."""
+                 where=(None, None, None), mod=(None, None)) -> None:
+    """Shared by `gnnnav rollout` and `gnnnav expert rollout` (``where``: --executor, --scheduler, --workers;
+    ``mod``: --modulator, --modulator-checkpoint)."""
     from stages.exec import rollout_tasks
     from stages.policies import POLICIES, PolicySpec
     from stages.sim.instances import shard_episodes
 
-    cfg = config(config_path)
-    check_out(out, (".h5", ".hdf5"), [maps_path, routers_path, checkpoint])
+    cfg, nm_input = with_modulator(config(config_path), *mod)
+    check_out(out, (".h5", ".hdf5"), [maps_path, routers_path, checkpoint, mod[1]])
     if policy not in POLICIES or policy == "dagger":
         raise GnnnavError(f"--policy: expected gnn, expert or greedy, got '{policy}'")
     if policy == "gnn" and checkpoint is None:
         raise GnnnavError("--policy gnn needs --checkpoint (train one with gnnnav dagger)")
     counts, n_ep, seed, horizon, sh = run_options(cfg, robots, episodes, seed, horizon, cfg.rollout.horizon, shard)
-    inputs = {"maps": str(maps_path), "routers": str(routers_path)} | ({"checkpoint": str(checkpoint)} if policy == "gnn" else {})
+    inputs = {"maps": str(maps_path), "routers": str(routers_path)} | ({"checkpoint": str(checkpoint)} if policy == "gnn" else {}) | nm_input
     if policy == "gnn":
         torch_threads(cfg)
     spec = PolicySpec(policy, str(checkpoint) if policy == "gnn" else None)

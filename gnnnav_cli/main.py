@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli import evaluate, expert, learn, maps, routers
+from gnnnav_cli import evaluate, expert, learn, maps, modulator, routers
 from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors
 from stages.errors import GnnnavError
 
@@ -22,6 +22,7 @@ app.add_typer(expert.app, name="expert")
 app.add_typer(expert.rollouts_app, name="rollouts")
 app.command("metrics")(handle_errors(expert.metrics))
 app.add_typer(learn.dataset_app, name="dataset")
+app.add_typer(modulator.app, name="modulator")
 app.command("dagger")(learn.dagger)
 app.command("train")(learn.train)
 app.command("rollout")(learn.rollout)

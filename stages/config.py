@@ -163,7 +163,8 @@ class SimConfig:
 
     speed: float = 3.0  # max speed per step; a 700 x 700 detour fits well inside H = 500
     dt: float = 1.0
-    modulator: Literal["orca", "car-orca"] = "orca"  # M of section VI (stages/sim/modulators); car-orca for cars
+    modulator: Literal["orca", "car-orca", "learned"] = "orca"  # M of section VI (stages/sim/modulators); car-orca for cars;
+    # learned: the network N_M of nm.checkpoint on the robot's LiDAR scan (the end-to-end mode)
     batch: int = 32  # environments simulated in lockstep
     deadlock_window: int = 50  # no unreached robot moved more than one radius in this many steps
     max_steps: int = 100000  # horizons above this are refused: trajectories are preallocated for the horizon
@@ -269,6 +270,31 @@ class RenderConfig:
 
 
 @dataclass
+class LidarConfig:
+    """The LiDAR of the end-to-end mode (stages/sim/lidar.py)."""
+
+    beams: int = 64  # K beams over 360 degrees, in the robot's frame
+    range: float = 0.0  # d_s of the scan (0: scenario.sensing_range)
+
+
+@dataclass
+class NMConfig:
+    """The learned modulator N_M(u, L) (stages/sim/modulators/learned.py) and its data and training
+    (`gnnnav modulator dataset / train`)."""
+
+    checkpoint: str = ""  # N_M's weights for sim.modulator: learned (--modulator-checkpoint)
+    shield: bool = True  # scale N_M's velocity so no beam's gap closes by more than half in a step (own scan only)
+    hidden: int = 128
+    layers: int = 3  # hidden layers of the MLP
+    perturb: float = 0.5  # share of recorded steps whose preferred velocity is redrawn at random (diversity)
+    record: float = 0.05  # share of (step, robot) pairs kept as samples
+    epochs: int = 30
+    lr: float = 0.001
+    batch: int = 512
+    seed: int = 0
+
+
+@dataclass
 class ExecConfig:
     """Where the stages that are parallel over independent items run (stages/exec/): here, one task
     after another, or on Dask workers. It never changes an artefact, so no artefact hashes it."""
@@ -297,6 +323,8 @@ class Config:
     learn: LearnConfig = field(default_factory=LearnConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    nm: NMConfig = field(default_factory=NMConfig)
     exec: ExecConfig = field(default_factory=ExecConfig)
 
     @property
@@ -320,7 +348,11 @@ class Config:
         bad = [(f"scenario.{k}", limit) for k in ("horizon_train", "horizon_eval") if getattr(self.scenario, k) > self.sim.max_steps] + \
             [("rollout.horizon", limit)] * (self.rollout.horizon > self.sim.max_steps)
         car = self.robot.model == "car"
-        if car != (self.sim.modulator == "car-orca"):
+        if self.sim.modulator == "learned" and not self.nm.checkpoint:
+            bad.append(("nm.checkpoint", "N_M's weights (gnnnav modulator train) with sim.modulator: learned"))
+        if self.sim.modulator == "learned" and car:
+            bad.append(("sim.modulator", "orca-like for disks only: learned is trained on disk robots"))
+        elif car != (self.sim.modulator == "car-orca"):
             bad.append(("sim.modulator", "car-orca with robot.model: car, and only then (ORCA alone drives disks)"))
         c = self.car
         if car and self.robot.radius < c.circumscribed + c.track_error:
@@ -336,7 +368,7 @@ class Config:
 
 
 # What an artefact depends on, for its config_sha256.
-SIMULATION = ("robot", "car", "scenario", "sim", "orca", "capt")  # any rollout
+SIMULATION = ("robot", "car", "scenario", "sim", "orca", "capt")  # any rollout (a learned modulator: its checkpoint is an input)
 LEARNING = SIMULATION + ("learn",)  # datasets and checkpoints
 
 # Keys of configs written before the sections were split (gnnnav 0.1), where they went (gnnnav 0.2).
@@ -455,6 +487,9 @@ RANGES = {
                     "val_episodes": _NONNEG, "val_robots": _NONNEG, "seed": _SEED},
     EvaluateConfig: {"robots": _COUNT, "episodes": _COUNT, "seed": _SEED, "comm_ranges": _NONNEG, "sweep_robots": _COUNT},
     RenderConfig: {"max_maps": _COUNT, "dpi": _COUNT},
+    LidarConfig: {"beams": _COUNT, "range": _NONNEG},
+    NMConfig: {"hidden": _COUNT, "layers": _COUNT, "perturb": _FRACTION, "record": (lambda v: 0 < v <= 1, "a number in (0, 1]"),
+               "epochs": _COUNT, "lr": _POSITIVE, "batch": _COUNT, "seed": _SEED},
     ExecConfig: {"workers": _NONNEG, "retries": _NONNEG, "chunk": _COUNT, "timeout": _POSITIVE},
 }
 

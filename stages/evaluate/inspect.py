@@ -6,7 +6,7 @@ from collections import Counter
 
 import numpy as np
 
-from stages.artefacts import DATASET, MAPS, ROLLOUTS, ROUTERS, SCHEMAS, open_artefact, provenance
+from stages.artefacts import DATASET, MAPS, MODULATOR_DATASET, ROLLOUTS, ROUTERS, SCHEMAS, open_artefact, provenance
 
 
 def _stats(values) -> str:
@@ -41,6 +41,10 @@ def summarize(path) -> tuple[dict, list[tuple[str, str]]]:
             if eps:
                 rows.append(("rounds x robots", f"{eps[0]['positions'].shape[0]} x {_stats(g['positions'].shape[1] for g in eps)}"))
             rows.append(("run", ", ".join(f"{k} {prov[k]}" for k in ("comm_interval", "rounds", "label_reach") if k in prov)))
+        elif name == MODULATOR_DATASET.name and "samples" in f:
+            rows.append(("samples", str(len(f["samples/label"])) if "label" in f["samples"] else "0"))
+            rows.append(("scan", ", ".join(f"{k} {prov[k]}" for k in ("beams", "range", "speed", "radius") if k in prov)))
+            rows.append(("from", ", ".join(f"{k} {prov[k]}" for k in ("robots", "episodes", "seed", "shard") if k in prov)))
         elif name not in SCHEMAS:
             rows.append(("note", f"unknown schema '{name}'; top-level entries: {', '.join(f.keys())}"))
         elif "maps" in f:
@@ -65,11 +69,30 @@ def summarize(path) -> tuple[dict, list[tuple[str, str]]]:
     return prov, rows
 
 
+def _nm_rows(path) -> list[tuple[str, str]]:
+    from stages.sim.modulators.learned import load_nm
+
+    net, m = load_nm(path)
+    return [("kind", "learned modulator N_M (torch)"),
+            ("network", f"{net!r}, {sum(p.numel() for p in net.parameters())} parameters"),
+            ("lidar", f"{m['beams']} beams, range {m['range']:g}; robot radius {m['radius']:g}, speed {m['speed']:g}"),
+            ("trained", f"{m['epoch'] + 1} epochs on {m['samples']} samples, loss {m['loss']:.5f}"),
+            ("held-out |N_M - ORCA|", f"median {m['heldout_median']:.3f}, p95 {m['heldout_p95']:.3f}")]
+
+
 def summarize_checkpoint(path) -> list[tuple[str, str]]:
     """[(label, value), ...] for a checkpoint of ``gnnnav dagger`` / ``gnnnav train`` (.pt)."""
+    import torch
+
     from stages.artefacts.checkpoint import load_checkpoint
     from stages.nn.model import model_from_checkpoint
 
+    try:
+        kind = torch.load(path, weights_only=True, map_location="cpu").get("kind")
+    except Exception:
+        kind = None  # load_checkpoint says what is wrong with it
+    if kind == "gnnnav/nm":
+        return _nm_rows(path)
     ck = load_checkpoint(path)
     from stages.artefacts.checkpoint import checkpoint_config
 

@@ -27,6 +27,14 @@ PAPER = {
         "RR": (0.938, 0.956, 0.967, 0.974, 0.970, 0.964, 0.948),
         "TO": (1.190, 1.314, 1.443, 1.559, 1.712, 1.836, 2.118)}),
 }
+# Table II (section VII-A): the two modes, trained and tested with the same robot count (the RR the text
+# gives only as 0.970-0.993 per mode; TO not reported). Labels end-to-end / partial-analytic.
+_NONE = (None,) * 7
+PAPER["end-to-end"] = ("Table II: end-to-end mode (learned modulator N_M)", {
+    "SR": (0.856, 0.815, 0.764, 0.678, 0.676, 0.801, 0.721), "RR": _NONE, "TO": _NONE})
+PAPER["partial-analytic"] = ("Table II: partial-analytic mode (ORCA)", {
+    "SR": (0.908, 0.912, 0.873, 0.759, 0.840, 0.908, 0.922), "RR": _NONE, "TO": _NONE})
+TABLE_II = ("end-to-end", "partial-analytic")
 # `make all` also evaluates the shipped paper-scale model on its (small) test set.
 PAPER["shipped-unseen"] = ("models/point-paper.pt on the unseen regular maps (paper: Table IV)", PAPER["unseen"][1])
 KEYS = {"SR": "success_rate", "RR": "reach_rate", "TO": "trajectory_optimality"}
@@ -61,6 +69,10 @@ def scenario_table(scenario: str, summary: dict) -> str:
         for name, s in pol.items():
             label = f"**{POLICY_NAMES.get(name, name)}**" if name == "gnn" else POLICY_NAMES.get(name, name)
             rows.append(f"| {metric} | {label} | " + " | ".join(_cell(s.get(str(n), {}), key) for n in counts) + " |")
+    if scenario in TABLE_II:  # a learned modulator can collide: count it per mode
+        for name, s in pol.items():
+            rows.append(f"| collision rate | {POLICY_NAMES.get(name, name)} | "
+                        + " | ".join(_fmt(s.get(str(n), {}).get("collision_rate")) for n in counts) + " |")
     return "\n".join(rows)
 
 
@@ -199,6 +211,25 @@ def sweep_plot(summaries: list[dict], dpi: int = 100) -> bytes:
     return _png(fig, dpi)
 
 
+def evaluated_nm(summary: dict) -> str:
+    """What the report says of an evaluation's learned modulator: its file and held-out error against ORCA
+    (read only if the file is the one the evaluation recorded); empty for ORCA."""
+    from pathlib import Path
+
+    from stages.artefacts import sha256_file
+
+    path = summary.get("paths", {}).get("modulator_checkpoint")
+    if not path:
+        return ""
+    if not Path(path).is_file() or sha256_file(path) != summary.get("inputs", {}).get("modulator_checkpoint"):
+        return f"{path} (not found, or not the file that evaluation used: held-out error not shown)"
+    from stages.sim.modulators.learned import load_nm
+
+    _, meta = load_nm(path)
+    return (f"{path}: {meta['samples']} samples, {meta['beams']} beams, range {meta['range']:g}; held-out |N_M − ORCA| "
+            f"median {meta['heldout_median']:.3f}, p95 {meta['heldout_p95']:.3f} (max speed {meta['speed']:g} per step)")
+
+
 def build(summaries: dict[str, dict], dirs: dict, swept: list[dict], title: str, gifs: bool,
           generalization: bool = False) -> dict[str, bytes]:
     """Every file of a report folder by name: report.md, metrics.png, sweep.png (with ``swept``),
@@ -220,6 +251,11 @@ def build(summaries: dict[str, dict], dirs: dict, swept: list[dict], title: str,
     images, pages, kinds = ["metrics.png"], {}, {}
     notes = [f"`{label}`: {dirs[label]} (maps {summaries[label].get('paths', {}).get('maps', '?')}, "
              f"checkpoint {summaries[label].get('paths', {}).get('checkpoint', '?')})" for label in summaries]
+
+    for label in summaries:
+        nm = evaluated_nm(summaries[label])
+        if nm:
+            notes.append(f"`{label}` ran with the learned modulator N_M {nm}")
 
     def evaluated(label: str, name: str) -> Path | None:
         """The evaluation's maps or routers file: metrics.json names it by a path outside its folder, so

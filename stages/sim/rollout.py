@@ -34,8 +34,9 @@ def no_progress(it, total, desc):
 
 
 def run(config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int, episodes: list[int], seed: int, horizon: int,
-        policy: Policy, progress=no_progress) -> list[Episode]:
-    """Rollouts of the given episode indices with ``robots`` robots each."""
+        policy: Policy, progress=no_progress, modulator=modulator_for) -> list[Episode]:
+    """Rollouts of the given episode indices with ``robots`` robots each; ``modulator(config, maps)``
+    builds each batch's modulator (default: the one ``sim.modulator`` names)."""
     sc = config.sim
     missing = [m.map_id for m in maps if m.map_id not in graphs]
     if missing:
@@ -56,5 +57,5 @@ def run(config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int
             envs.append(Instance(e, m, starts, targets))
         controller = policy.controller(config, [plans[i.map.map_id] for i in envs], np.stack([i.targets for i in envs]),
                                        [graphs[i.map.map_id] for i in envs])
-        out.extend(simulate(envs, robot, modulator_for(config, [i.map for i in envs]), controller, limits))
+        out.extend(simulate(envs, robot, modulator(config, [i.map for i in envs]), controller, limits))
     return out

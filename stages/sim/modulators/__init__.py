@@ -11,7 +11,13 @@ def _car_orca(config, maps) -> Modulator:
     return CarOrcaModulator.for_maps(config, maps)
 
 
-MODULATORS = {"orca": OrcaModulator.for_maps, "car-orca": _car_orca}  # sim.modulator -> factory(config, maps)
+def _learned(config, maps) -> Modulator:
+    from stages.sim.modulators.learned import LearnedModulator
+
+    return LearnedModulator.for_maps(config, maps)
+
+
+MODULATORS = {"orca": OrcaModulator.for_maps, "car-orca": _car_orca, "learned": _learned}  # sim.modulator -> factory(config, maps)
 
 
 def modulator_for(config, maps) -> Modulator:
