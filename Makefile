@@ -45,7 +45,7 @@ all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) \
 	@echo "router checks:  $(DATA)/checks/*.json"
 	@echo "expert metrics: $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json)"
 	@echo "GNN:            $(DATA)/model/ (checkpoint.pt, train_log.jsonl, loss.png)"
-	@echo "evaluation:     $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/) $(DATA)/eval/shipped/ (gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt)"
+	@echo "evaluation:     $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/) $(DATA)/eval/shipped/ $(DATA)/eval/e2e/ (gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt)"
 	@echo "pictures:       $(foreach s,$(SETS),$(DATA)/render/$(s).png) $(foreach s,$(ROLL_SETS),$(DATA)/render/$(s)-rollouts.png $(DATA)/render/$(s)-rollouts.gif)"
 	@echo "cars:           $(DATA)/car/expert.gif (the expert driving car-like robots, $(CAR_CONFIG)); gnnnav metrics $(DATA)/car/expert.h5"
 	@echo "report:         $(DATA)/report/report.md"

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import ConfigOpt, check_out, check_seed, config, handle_errors, parse_shard, progress, torch_threads
+from gnnnav_cli.common import DEFAULT_CONFIG, ConfigOpt, check_out, check_seed, config, handle_errors, parse_shard, progress, torch_threads
 from stages.artefacts import read_maps, read_routers, sha256_file, sha256_json
 from stages.errors import GnnnavError
 
@@ -39,7 +39,8 @@ def dataset(
     if samples < 1:
         raise GnnnavError(f"--samples: expected a positive number, got {samples}")
     if cfg.robot.model != "disk":
-        raise GnnnavError(f"{config_path}: robot.model: N_M is learned for disk robots (ORCA labels), got {cfg.robot.model}")
+        raise GnnnavError(f"{config_path or DEFAULT_CONFIG}: robot.model: N_M is learned for disk robots (ORCA labels), "
+                          f"got {cfg.robot.model}")
     counts = parse_robots(robots, [5, 15])
     seed = cfg.nm.seed + 2000 if seed is None else seed
     check_seed(seed)
