@@ -283,7 +283,7 @@ class NMConfig:
     (`gnnnav modulator dataset / train`)."""
 
     checkpoint: str = ""  # N_M's weights for sim.modulator: learned (--modulator-checkpoint)
-    shield: bool = True  # scale N_M's velocity so no beam's gap closes by more than half in a step (own scan only)
+    shield: bool = True  # project out what of N_M's velocity would close a beam's gap by more than half in a step (own scan)
     hidden: int = 128
     layers: int = 3  # hidden layers of the MLP
     perturb: float = 0.5  # share of recorded steps whose preferred velocity is redrawn at random (diversity)

@@ -7,8 +7,8 @@ the preferred velocity u_i and its own velocity v_i (both / max speed), its LiDA
 velocities, and ORCA uses the neighbours' velocities: the change between two consecutive
 scans is how N_M can tell a robot coming closer from a wall. The output, the applied velocity
 in the same frame, is clipped to the max speed. With ``nm.shield`` (an addition to the paper's
-N_M) it is then scaled down so that along no beam it closes more than half the free gap in one
-step. Nothing else enters, so a robot's output does not change when a robot its beams do not
+N_M) the part of it that would close a beam's free gap by more than half in one step is then
+projected out (``LearnedModulator.shielded``). Nothing else enters, so a robot's output does not change when a robot its beams do not
 reach moves (decentralized).
 
 Shapes: features (B, N, 4 + 2K) -> velocity (B, N, 2).
@@ -57,6 +57,9 @@ def features(preferred, velocity, heading, scan, previous, speed: float, reach: 
     return np.concatenate([u, v, scan / reach, (scan - previous) / speed], axis=-1).astype(np.float32)
 
 
+SHIELD_PASSES = 3  # projections of the shield before it falls back to scaling
+
+
 class LearnedModulator(Modulator):
     """N_M as the modulator M: one scan per robot per step, then the network; the previous scan is
     remembered per batch (the first step uses the current one, i.e. nothing moved)."""
@@ -91,17 +94,26 @@ class LearnedModulator(Modulator):
         return np.where(snapshot.active[..., None], v, 0.0)
 
     def shielded(self, v: np.ndarray, scan: np.ndarray, heading: np.ndarray, margin: float = 0.5) -> np.ndarray:
-        """``nm.shield``: v scaled down so that along every beam the robot closes at most half the free gap
-        in one step (the other half is the other robot's, if a robot is what the beam met). The gap of a
-        beam is the least of it and its two neighbours' (a disk can sit between beams). Own scan only.
+        """``nm.shield``: along every beam the robot closes at most half the free gap in one step (the other
+        half is the other robot's, if a robot is what the beam met). The excess along the worst beam is
+        projected out, up to ``SHIELD_PASSES`` times, so the motion along the obstacle stays; what still
+        exceeds is scaled down. The gap of a beam is the least of it and its two neighbours' (a disk can
+        sit between beams). Own scan only.
         Shapes: v (B, N, 2), scan (B, N, K), heading (B, N) -> (B, N, 2)."""
         gap = np.minimum(scan, np.minimum(np.roll(scan, 1, axis=-1), np.roll(scan, -1, axis=-1))) - self.radius - margin
         a = self.lidar.angles(heading)
-        closing = v[..., None, 0] * np.cos(a) + v[..., None, 1] * np.sin(a)  # (B, N, K)
+        d = np.stack([np.cos(a), np.sin(a)], axis=-1)  # (B, N, K, 2)
         allowed = np.maximum(gap, 0.0) / 2
-        with np.errstate(divide="ignore", invalid="ignore"):
+        for _ in range(SHIELD_PASSES):  # take away the worst beam's excess closing speed, keep the rest (a sidestep)
+            excess = np.einsum("bnc,bnkc->bnk", v, d) - allowed
+            k = excess.argmax(axis=-1)
+            worst = np.take_along_axis(excess, k[..., None], axis=-1)[..., 0]
+            v = v - np.maximum(worst, 0.0)[..., None] * np.take_along_axis(d, k[..., None, None], axis=2)[:, :, 0]
+        excess = (np.einsum("bnc,bnkc->bnk", v, d) - allowed).max(axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore"):  # what projections left: scale down the whole velocity
+            closing = np.einsum("bnc,bnkc->bnk", v, d)
             scale = np.where(closing > allowed, allowed / closing, 1.0).min(axis=-1)
-        return v * scale[..., None]
+        return np.where((excess > 0)[..., None], v * scale[..., None], v)
 
 
 def save_nm(path, net: NMNet, optimizer, meta: dict) -> None:
