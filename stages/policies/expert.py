@@ -151,12 +151,12 @@ class ExpertBatch:
         cost, via = self.distances(x, active)
         before = self.assignment.copy()
         rows = np.arange(N)
-        for b in np.flatnonzero(active):
-            if self.started[b] and not (self.steps % p.reassign_every == 0 and self.steps >= self.frozen_until[b]):
-                continue
-            c = np.full((N, N), BIG)
-            f = np.isfinite(cost[b])
-            c[f] = cost[b][f] + p.square_weight * cost[b][f] ** 2
+        todo = [b for b in np.flatnonzero(active)
+                if not self.started[b] or (self.steps % p.reassign_every == 0 and self.steps >= self.frozen_until[b])]
+        with np.errstate(invalid="ignore", over="ignore"):  # inf entries are replaced by BIG
+            costs = np.where(np.isfinite(cost), cost + p.square_weight * cost ** 2, BIG) if todo else None
+        for b in todo:
+            c = costs[b]
             _, cols = linear_sum_assignment(c)
             if not self.started[b] or c[rows, cols].sum() < (1 - p.switch_margin) * c[rows, self.assignment[b]].sum():
                 self.assignment[b] = cols

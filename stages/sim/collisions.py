@@ -74,6 +74,10 @@ def _batch_collisions(x, heading, active, segs, seg_off, ring_of, radius, hl, hw
             near = False
             for k in range(seg_off[b], seg_off[b + 1]):
                 ax, ay, bx, by = segs[k, 0], segs[k, 1], segs[k, 2], segs[k, 3]
+                # An edge whose box is farther than reach cannot be within reach: skip its distance.
+                if (min(ax, bx) - reach > px or max(ax, bx) + reach < px or
+                        min(ay, by) - reach > py or max(ay, by) + reach < py):
+                    continue
                 if _segment_dist_sq(px, py, ax, ay, bx, by) < reach * reach and (
                         not rect or rect_hits_segment(px, py, c, s, hl - tol, hw - tol, ax, ay, bx, by)):
                     near = True
