@@ -43,6 +43,8 @@ def dagger(
     routers_path: Path = typer.Option(..., "--routers", help="Their routers file (.h5)."),
     out: Path = typer.Option(..., "--out", help="Run folder: checkpoint.pt, dataset.h5, train_log.jsonl, loss.png."),
     rounds: Optional[int] = typer.Option(None, "--rounds", help="DAgger rounds I after pre-training (default: learn.rounds)."),
+    modulator_name: Optional[str] = ModulatorOpt,
+    modulator_checkpoint: Optional[Path] = ModulatorCkptOpt,
     executor_name: Optional[str] = ExecutorOpt,
     scheduler: Optional[str] = SchedulerOpt,
     workers: Optional[int] = WorkersOpt,
@@ -53,7 +55,7 @@ def dagger(
     Resumable: a run folder with a checkpoint continues after its last round."""
     from stages.learn.dagger import dagger as run_dagger
 
-    cfg = config(config_path)
+    cfg, _ = with_modulator(config(config_path), modulator_name, modulator_checkpoint)  # the end-to-end mode's second phase
     check_out_dir(out)
     rounds = cfg.learn.rounds if rounds is None else rounds
     if rounds < 0:

@@ -80,6 +80,7 @@ def trained(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("nm")
     (d / "c.yaml").write_text("seed: 0\nsim:\n  batch: 4\nlidar:\n  beams: 16\nnm:\n  hidden: 16\n  layers: 1\n  epochs: 2\n"
+                              "learn:\n  hidden: 8\n  pretrain_envs: 4\n  pretrain_epochs: 1\n  val_episodes: 2\n"
                               "maps:\n  sets:\n    tiny: {kind: grid, count: 2, seed: 5}\n")
     run = lambda *a: CliRunner().invoke(app, [str(x) for x in a] + ["--config", str(d / "c.yaml")])
     assert run("maps", "generate", "--set", "tiny", "--out", d / "m.h5").exit_code == 0
@@ -130,3 +131,12 @@ def test_the_shield_keeps_a_robot_off_a_wall_and_off_a_robot():
         s.position = s.position + v
     assert s.position[0, 0, 0] >= 10.0  # never into the wall
     assert s.position[0, 2, 0] - s.position[0, 1, 0] >= 20.0  # never into each other
+
+
+def test_cli_dagger_rolls_out_with_the_learned_modulator_and_keeps_it_on_resume(trained):
+    d, run = trained
+    base = ["dagger", "--maps", d / "m.h5", "--routers", d / "r.h5", "--out", d / "run"]
+    r = run(*base, "--rounds", "0", "--modulator-checkpoint", d / "nm.pt")
+    assert r.exit_code == 0, r.output
+    r = run(*base, "--rounds", "1")
+    assert r.exit_code == 2 and "rolled out with modulator learned" in r.output

@@ -173,6 +173,10 @@ class _Run:
         if changed:
             raise GnnnavError(f"{ckpt}: trained with other learn settings (learn.{changed[0]}: {old_lc[changed[0]]!r} there, "
                               f"{getattr(lc, changed[0])!r} here); use another --out or delete {self.out_dir}")
+        mods = (ck["config"].get("sim", {}).get("modulator", "orca"), ck["config"].get("nm", {}).get("checkpoint", ""))
+        if mods != (self.config.sim.modulator, self.config.nm.checkpoint if self.config.sim.modulator == "learned" else mods[1]):
+            raise GnnnavError(f"{ckpt}: rolled out with modulator {mods[0]} {mods[1]} there, {self.config.sim.modulator} here; "
+                              f"use another --out or delete {self.out_dir}")
         if self.maps_sha and ck.get("maps_sha256") not in (None, self.maps_sha):
             raise GnnnavError(f"{ckpt}: trained on other maps than these; use another --out or delete {self.out_dir}")
         self.model.load_state_dict(ck["state_dict"])
