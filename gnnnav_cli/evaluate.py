@@ -11,7 +11,7 @@ import typer
 from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out_dir, config,
                                executor, handle_errors, parse_shard, progress, torch_threads, with_modulator)
 from gnnnav_cli.learn import run_options
-from stages.artefacts import merge_shards, read_maps, read_routers, sha256_file, sha256_json, write_rollouts
+from stages.artefacts import merge_shards, sha256_file, sha256_json, write_rollouts
 from stages.artefacts.io import staged_dir
 from stages.artefacts.summaries import check_evaluation, sweep_folders, write_evaluation, write_sweep
 from stages.errors import GnnnavError
@@ -42,6 +42,7 @@ def evaluate(
 ):
     """Roll out the GNN, the expert and the greedy baseline on the same seeded instances; SR / RR / TO per robot count."""
     from stages.evaluate import evaluate as ev
+    from stages.exec.tasks import read_inputs
     from stages.policies import PolicySpec, build_policy
     from stages.sim.instances import shard_episodes
 
@@ -58,7 +59,7 @@ def evaluate(
         if d < 0:
             raise GnnnavError(f"{'evaluate.comm_ranges' if sweep else '--comm-range'}: expected 0 or more, got {d:g}")
     torch_threads(cfg)
-    read_maps(maps_path), read_routers(routers_path)  # a bad input is refused here, before any worker starts
+    read_inputs(str(maps_path), str(routers_path))  # a bad input is refused here, before any worker starts
     policies = {name: PolicySpec(name, str(checkpoint) if name == "gnn" else None) for name in ev.POLICIES}
     build_policy(policies["gnn"])  # a bad checkpoint is refused here, before any worker starts
     inputs = {"maps": str(maps_path), "routers": str(routers_path), "checkpoint": str(checkpoint)} | nm_input

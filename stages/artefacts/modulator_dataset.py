@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stages.artefacts.io import Schema, atomic_h5, members, open_artefact, provenance, read_array
+from stages.artefacts.io import Schema, atomic_h5, members, read_array
 from stages.errors import GnnnavError
 
 MODULATOR_DATASET = Schema("gnnnav/modulator-dataset", 1, "gnnnav modulator dataset")
@@ -34,10 +34,7 @@ def write_modulator_dataset(path, samples: dict[str, np.ndarray], config_sha256:
 def read_modulator_dataset(path) -> tuple[dict[str, np.ndarray], dict]:
     """(arrays by name, root attributes); shapes checked against the file's beams."""
     with members(path, MODULATOR_DATASET, "samples") as (root, items):
-        names = [name for name, _ in items]
-        with open_artefact(path, MODULATOR_DATASET) as f:
-            arrays = {name: np.asarray(read_array(f["samples"], name, f"{path}:/samples"), np.float32) for name in names}
-            prov = provenance(f)
+        arrays = {name: np.asarray(read_array(ds.parent, name, f"{path}:/samples"), np.float32) for name, ds in items}
     beams = int(root.get("beams", -1))
     missing = [k for k in FIELDS if k not in arrays]
     if missing:
@@ -50,4 +47,4 @@ def read_modulator_dataset(path) -> tuple[dict[str, np.ndarray], dict]:
                               f"(rebuild with {MODULATOR_DATASET.regenerate})")
     if n == 0:
         raise GnnnavError(f"{path}: the file holds no samples")
-    return arrays, prov
+    return arrays, root

@@ -50,9 +50,9 @@ def _read(maps: str, routers: str, stamp: tuple):
     return read_maps(maps), read_routers(routers)
 
 
-def _inputs(maps: str, routers: str):
-    """The task's maps and routers, read once per process while the files stay as they are
-    (an evaluation's tasks share them)."""
+def read_inputs(maps: str, routers: str):
+    """(maps, router graphs) of a task, read once per process while the files stay as they are
+    (an evaluation's tasks share them; a command that checks them first primes the local run)."""
     stamp = tuple((s.st_mtime_ns, s.st_size) for s in (os.stat(maps), os.stat(routers))) if all(
         os.path.exists(p) for p in (maps, routers)) else ()
     return _read(maps, routers, stamp)
@@ -73,7 +73,7 @@ def _policy(spec: PolicySpec):
 
 def run_task(task: RolloutTask, progress=ro.no_progress) -> list[Episode]:
     """Read the task's inputs, build its policy, roll it out."""
-    maps, graphs = _inputs(task.maps, task.routers)
+    maps, graphs = read_inputs(task.maps, task.routers)
     if task.policy.checkpoint is not None:  # a worker process starts with torch's default threads
         import torch
 

@@ -109,11 +109,10 @@ class LearnedModulator(Modulator):
             k = excess.argmax(axis=-1)
             worst = np.take_along_axis(excess, k[..., None], axis=-1)[..., 0]
             v = v - np.maximum(worst, 0.0)[..., None] * np.take_along_axis(d, k[..., None, None], axis=2)[:, :, 0]
-        excess = (np.einsum("bnc,bnkc->bnk", v, d) - allowed).max(axis=-1)
+        closing = np.einsum("bnc,bnkc->bnk", v, d)
         with np.errstate(divide="ignore", invalid="ignore"):  # what projections left: scale down the whole velocity
-            closing = np.einsum("bnc,bnkc->bnk", v, d)
             scale = np.where(closing > allowed, allowed / closing, 1.0).min(axis=-1)
-        return np.where((excess > 0)[..., None], v * scale[..., None], v)
+        return v * scale[..., None]
 
 
 def save_nm(path, net: NMNet, optimizer, meta: dict) -> None:
