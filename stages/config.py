@@ -230,6 +230,7 @@ class LearnConfig:
     pretrain_epochs: int = 5  # epochs of the supervised pre-training (round 0); the paper uses E
     lr: float = 1e-3
     dagger_lr: float = 0.0  # Adam's learning rate in rounds > 0 (0: lr), so on-policy data fine-tunes instead of washing out
+    dagger_robots: list[int] = field(default_factory=list)  # rounds > 0: robot counts of the new episodes (e % len), instead of robot_mix / robots
     batch: int = 2  # environments per gradient step (small: many steps per epoch)
     augment: bool = False  # each training episode in one of the 8 symmetries of the square, drawn per step
     threads: int = 1  # torch intra-op threads: more than the free cores stalls it (README, where the time goes)
@@ -247,6 +248,8 @@ class LearnConfig:
             bad.append(("dagger_lr", "0 (use lr) or a positive learning rate"))
         if any(n < 1 for n in self.robot_mix):
             bad.append(("robot_mix", "robot counts of 1 or more"))
+        if any(n < 1 for n in self.dagger_robots):
+            bad.append(("dagger_robots", "robot counts of 1 or more"))
         if self.loss == "ce" and self.head != "pointer":
             bad.append(("loss", "mse with head mlp (ce names a sender: it needs head pointer)"))
         return bad

@@ -41,6 +41,7 @@ def test_nested_values_are_typed(tmp_path):
         ("learn: {gamma: 1.5}\n", "learn.gamma: expected a number in [0, 1], got 1.5"),
         ("learn: {dagger_lr: -0.1}\n", "learn.dagger_lr: expected 0 (use lr) or a positive"),
         ("learn: {robot_mix: [3, 0]}\n", "learn.robot_mix: expected robot counts of 1 or more"),
+        ("learn: {dagger_robots: [0]}\n", "learn.dagger_robots: expected robot counts of 1 or more"),
         ("learn: {loss: ce, head: mlp}\n", "learn.loss: expected mse with head mlp"),
     ],
 )

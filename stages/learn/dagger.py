@@ -50,7 +50,7 @@ def _failpoint(stage: str, r: int) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
 
-FUTURE_ONLY = ("threads", "val_episodes", "val_robots", "rounds", "epochs", "dagger_envs", "gamma", "dagger_policy", "dagger_lr")  # may change on resume
+FUTURE_ONLY = ("threads", "val_episodes", "val_robots", "rounds", "epochs", "dagger_envs", "gamma", "dagger_policy", "dagger_lr", "dagger_robots")  # may change on resume
 
 
 def betas(gamma: float, rounds: int) -> list[float]:
@@ -109,7 +109,8 @@ def collect_round(config, maps, graphs, plans: dict, model, r: int, beta: float,
         by_expert = np.random.default_rng([lc.seed, r, 1]).random(len(episodes)) < beta
         parts = [("expert", [e for e, x in zip(episodes, by_expert) if x]),
                  ("learner", [e for e, x in zip(episodes, by_expert) if not x])]
-    counts = lc.robot_mix or [lc.robots]
+    # The learner's failures live in crowds it was not trained in: its rounds may roll out at other counts.
+    counts = (lc.dagger_robots if r > 0 else []) or lc.robot_mix or [lc.robots]
     eps = [e for name, part in parts for n, ids in _by_count(part, counts) if ids
            for e in roll(name, beta, n, ids, seed, H)]
     return [dataset_episode(e, plans[e.map_id], graphs[e.map_id], config, r) for e in eps], eps
