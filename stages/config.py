@@ -231,6 +231,7 @@ class LearnConfig:
     pretrain_epochs: int = 5  # epochs of the supervised pre-training (round 0); the paper uses E
     lr: float = 1e-3
     dagger_lr: float = 0.0  # Adam's learning rate in rounds > 0 (0: lr), so on-policy data fine-tunes instead of washing out
+    dagger_keep_parked: bool = False  # dagger_policy learner: the labeller leaves robots on targets there (CaptParams.keep_parked)
     dagger_robots: list[int] = field(default_factory=list)  # rounds > 0: robot counts of the new episodes (e % len), instead of robot_mix / robots
     batch: int = 2  # environments per gradient step (small: many steps per epoch)
     augment: bool = False  # each training episode in one of the 8 symmetries of the square, drawn per step

@@ -393,6 +393,36 @@ def test_learner_policy_drives_like_the_gnn_and_labels_like_a_fresh_expert(small
             assert np.array_equal(d.expert_waypoints[k], fresh.expert_waypoints[0])
 
 
+def test_keep_parked_leaves_robots_on_targets_and_sends_the_lost_one_to_the_free_target():
+    """Three targets on a line at 0, 100, 200; robots parked on the first two and one lost at -50. With
+    e + 0.01 e^2 the Hungarian method shifts the chain (the lost robot to target 0, the parked ones on,
+    cost 475 against 875); ``keep_parked`` sends the lost robot to the free target instead."""
+    from scipy.optimize import linear_sum_assignment
+
+    from stages.policies.expert import _parked_kept
+
+    targets = np.array([[0.0, 0.0], [100.0, 0.0], [200.0, 0.0]])
+    x = np.array([[0.0, 0.0], [100.0, 0.0], [-50.0, 0.0]])
+    e = np.linalg.norm(x[:, None] - targets[None], axis=-1)
+    c = e + 0.01 * e**2
+    assert linear_sum_assignment(c)[1].tolist() == [1, 2, 0]
+    assert linear_sum_assignment(_parked_kept(c, x, targets, 10.0))[1].tolist() == [0, 1, 2]
+
+
+def test_learn_dagger_keep_parked_reaches_the_learners_labeller(small):
+    from stages.policies.gnn import GNNPolicy
+    from stages.policies.learner import LearnerPolicy
+
+    c, ms, gs, plans = small
+    c = copy.deepcopy(c)
+    m = ms[0]
+    targets = np.zeros((1, 3, 2))
+    for keep in (False, True):
+        c.learn.dagger_keep_parked = keep
+        ctl = LearnerPolicy(GNNPolicy(new_model(c))).controller(c, [plans[m.map_id]], targets, [gs[m.map_id]])
+        assert ctl.labeller.p.keep_parked is keep
+
+
 def test_the_8_symmetries_keep_which_sender_each_label_names(small):
     """``learn.augment`` rotates and mirrors positions and labels and keeps the edges: each label still
     names the same senders, so with equal scores the cross-entropy of every (robot, round) is unchanged."""

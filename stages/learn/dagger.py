@@ -50,7 +50,7 @@ def _failpoint(stage: str, r: int) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
 
-FUTURE_ONLY = ("threads", "val_episodes", "val_robots", "rounds", "epochs", "dagger_envs", "gamma", "dagger_policy", "dagger_lr", "dagger_robots")  # may change on resume
+FUTURE_ONLY = ("threads", "val_episodes", "val_robots", "rounds", "epochs", "dagger_envs", "gamma", "dagger_policy", "dagger_lr", "dagger_robots", "dagger_keep_parked")  # may change on resume
 
 
 def betas(gamma: float, rounds: int) -> list[float]:

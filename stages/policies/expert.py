@@ -69,6 +69,11 @@ class CaptParams:
     radius: float = 10.0
     reach: float = 10.0
     pass_radius: float = 0.0
+    # A robot on a target keeps it and the others share the free ones (the learner's labeller with
+    # learn.dagger_keep_parked): the Hungarian method would otherwise shift a chain of parked robots
+    # on toward a far free target (with square_weight, several short moves beat one long one), a
+    # label the GNN cannot follow: it never names an occupied target (PointerHead.blocked).
+    keep_parked: bool = False
 
     @staticmethod
     def from_config(config) -> "CaptParams":
@@ -156,7 +161,7 @@ class ExpertBatch:
         with np.errstate(invalid="ignore", over="ignore"):  # inf entries are replaced by BIG
             costs = np.where(np.isfinite(cost), cost + p.square_weight * cost ** 2, BIG) if todo else None
         for b in todo:
-            c = costs[b]
+            c = costs[b] if not p.keep_parked else _parked_kept(costs[b], x[b], self.targets[b], p.reach)
             _, cols = linear_sum_assignment(c)
             if not self.started[b] or c[rows, cols].sum() < (1 - p.switch_margin) * c[rows, self.assignment[b]].sum():
                 self.assignment[b] = cols
@@ -206,6 +211,22 @@ class ExpertBatch:
             self.stalled[b, [i, k]] = 0
             self.best_togo[b, [i, k]] = np.inf
             parked[b, [i, k]] = False
+
+
+def _parked_kept(c: np.ndarray, x: np.ndarray, targets: np.ndarray, reach: float) -> np.ndarray:
+    """Assignment costs (N, N) with each robot within ``reach`` of a target tied to it: its row and the
+    target's column BIG but for their pair, 0 (``CaptParams.keep_parked``)."""
+    d = np.linalg.norm(x[:, None] - targets[None], axis=-1)
+    i, j = np.nonzero(d < reach)
+    i, first = np.unique(i, return_index=True)  # a robot within reach of two targets keeps the first
+    j = j[first]
+    j, first = np.unique(j, return_index=True)  # a target two robots are on goes to the first
+    i = i[first]
+    c = c.copy()
+    c[i, :] = BIG
+    c[:, j] = BIG
+    c[i, j] = 0.0
+    return c
 
 
 def _target_trees(plan: MapPlan, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

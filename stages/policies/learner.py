@@ -13,6 +13,8 @@ disagreed with a memoryless one in 15% of GNN states against 2.8% of its own. So
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from stages.policies.expert import CaptParams, ExpertBatch
 from stages.policies.gnn import GNNController, GNNPolicy
 
@@ -45,4 +47,5 @@ class LearnerPolicy:
 
     def controller(self, config, plans, targets, graphs) -> LearnerController:
         return LearnerController(self.gnn.controller(config, plans, targets, graphs),
-                                 ExpertBatch(plans, targets, CaptParams.from_config(config)))
+                                 ExpertBatch(plans, targets, replace(CaptParams.from_config(config),
+                                                                     keep_parked=config.learn.dagger_keep_parked)))
