@@ -221,7 +221,6 @@ class LearnConfig:
     position_scale: float = 100.0  # relative positions enter the blocks divided by this
     sense_range: float = 80.0  # robots also hear targets they sense within this range (d_s); 0: Eq. 2 only
     relays: bool = False  # the routers' polyline vertices join the GNN as relay routers (stages/nn/graphs.py)
-    target_hears: bool = False  # targets also hear the robots that sense them (robot -> target where target -> robot is)
     pretrain_envs: int = 500  # D
     dagger_envs: int = 10  # D'
     rounds: int = 100  # I

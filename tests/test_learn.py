@@ -202,21 +202,20 @@ def test_loss_ignores_rounds_after_an_episode_ended(small):
     assert loss(dead) != pytest.approx(base)
 
 
-@pytest.mark.parametrize("aggregate, target_hears", [("sum", False), ("sum+max", False), ("sum+max", True)])
-def test_training_unroll_is_the_rollouts_round_by_round(small, aggregate, target_hears):
+@pytest.mark.parametrize("aggregate", ["sum", "sum+max"])
+def test_training_unroll_is_the_rollouts_round_by_round(small, aggregate):
     """A Batch unrolled at once (all rounds and environments, an episode's edges only while it is
     live) gives every live output that ``step`` gives one environment and round at a time."""
     import torch
 
     c, ms, gs, plans = small
-    c = copy.deepcopy(c)
-    c.learn.aggregate, c.learn.target_hears, c.learn.sense_range = aggregate, target_hears, c.scenario.comm_range
     eps = RO.run(c, ms, gs, 3, [0, 1, 2], 0, c.scenario.horizon_train, ExpertPolicy())
     data = [dataset_episode(e, plans[e.map_id], gs[e.map_id], c, 0) for e in eps]
+    c = copy.deepcopy(c)
+    c.learn.aggregate = aggregate
     model = new_model(c)
-    b = Batch(data, target_hears)
+    b = Batch(data)
     assert len({d["live_rounds"] for d in data}) > 1  # some episode ends before the unroll does
-    assert sum(d["robot_target"].sum() for d in data) > 0  # robots sense targets: the target edges are there
     with torch.no_grad():
         g = RoundGraphs.build(b.pos, b.types, b.is_robot, b.edges, model.position_scale)
         _, out = model.unroll(model.initial_state(b.n_nodes), g, model.warmup_passes)
@@ -227,7 +226,7 @@ def test_training_unroll_is_the_rollouts_round_by_round(small, aggregate, target
             for k in range(d["live_rounds"]):
                 pos = np.concatenate([d["positions"][k], d["routers"], d["targets"]]).astype(np.float32)
                 types = node_types(N, M, d["robot_reached"][k], d["target_reached"][k])
-                e = edges_of(N, M, d["router_edges"], d["robot_router"][k], d["target_router"], d["robot_target"][k], target_hears)
+                e = edges_of(N, M, d["router_edges"], d["robot_router"][k], d["target_router"], d["robot_target"][k])
                 h, o = model.step(h, torch.from_numpy(pos), torch.from_numpy(types), is_robot, torch.from_numpy(e),
                                   model.position_scale, model.warmup_passes if k == 0 else None)
                 assert torch.allclose(o[:N], out[k, row:row + N], atol=1e-5)

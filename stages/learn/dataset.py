@@ -61,7 +61,7 @@ class Batch:
     (30% of the (episode, round) pairs of a batch of 8 expert episodes).
     """
 
-    def __init__(self, episodes: list[dict], target_hears: bool = False):
+    def __init__(self, episodes: list[dict]):
         R = max(ep["live_rounds"] for ep in episodes)
         sizes = [(len(ep["targets"]), len(ep["routers"])) for ep in episodes]
         offsets = np.cumsum([0] + [2 * N + M for N, M in sizes])
@@ -76,7 +76,7 @@ class Batch:
             types.append(node_types(N, M, ep["robot_reached"][:R], ep["target_reached"][:R]))
             live = ep["live_rounds"]
             e, k = round_edges(N, M, ep["router_edges"], ep["robot_router"][:live], ep["target_router"],
-                               ep["robot_target"][:live], target_hears)
+                               ep["robot_target"][:live])
             edges.append(e + o + k * V)
         self.pos = torch.from_numpy(np.concatenate(pos, axis=1).astype(np.float32))
         self.types = torch.from_numpy(np.concatenate(types, axis=1))

@@ -76,7 +76,7 @@ def train_epochs(model, optimizer, data: list[dict], config, epochs: int, rng: n
         it = progress(chunks, len(chunks), "train") if progress else chunks
         total, count = 0.0, 0
         for idx in it:
-            batch = Batch([symmetric(data[i], int(rng.integers(8))) if lc.augment else data[i] for i in idx], model.target_hears)
+            batch = Batch([symmetric(data[i], int(rng.integers(8))) if lc.augment else data[i] for i in idx])
             optimizer.zero_grad()
             loss = batch_loss(model, batch, model.position_scale, lc.loss)
             loss.backward()
@@ -117,7 +117,7 @@ def new_model(config) -> NavGNN:
     lc = config.learn
     torch.manual_seed(lc.seed)
     return NavGNN(lc.hidden, lc.layers, lc.head_layers, lc.passes, lc.position_scale, lc.sense_range, lc.warmup_passes, lc.head,
-                  config.label_reach, lc.aggregate, CHOICE[lc.loss], config.reach_tolerance, lc.relays, lc.target_hears)
+                  config.label_reach, lc.aggregate, CHOICE[lc.loss], config.reach_tolerance, lc.relays)
 
 
 

@@ -80,18 +80,17 @@ def reach_flags(x: np.ndarray, targets: np.ndarray, tol: float) -> tuple[np.ndar
 
 
 def edges_of(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_router: np.ndarray, target_router: np.ndarray,
-             robot_target: np.ndarray | None = None, target_hears: bool = False) -> np.ndarray:
+             robot_target: np.ndarray | None = None) -> np.ndarray:
     """Directed edge list (2, E) of one environment (local node indices, order robots, routers, targets).
 
-    ``robot_target`` (N, N) adds target -> robot edges: targets the robot senses itself; with
-    ``target_hears`` (``learn.target_hears``) the same pairs robot -> target too.
+    ``robot_target`` (N, N) adds target -> robot edges: targets the robot senses itself.
     """
     return round_edges(n_robots, n_routers, router_edges, robot_router[None], target_router,
-                       None if robot_target is None else robot_target[None], target_hears)[0]
+                       None if robot_target is None else robot_target[None])[0]
 
 
 def round_edges(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_router: np.ndarray, target_router: np.ndarray,
-                robot_target: np.ndarray | None = None, target_hears: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                robot_target: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``edges_of`` for R rounds of one environment at once (a training unroll builds them for every step).
 
     Shapes: robot_router (R, N, M), target_router (N, M), robot_target (R, N, N) or None ->
@@ -115,8 +114,4 @@ def round_edges(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_r
         src.append(sj + N + M)
         dst.append(si)
         rounds.append(ks)
-        if target_hears:
-            src.append(si)
-            dst.append(sj + N + M)
-            rounds.append(ks)
     return np.stack([np.concatenate(src), np.concatenate(dst)]).astype(np.int64, copy=False), np.concatenate(rounds)

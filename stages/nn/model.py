@@ -359,11 +359,9 @@ class NavGNN(nn.Module):
 
     def __init__(self, hidden: int = 64, layers: int = 2, head_layers: int = 2, passes: int = 1, position_scale: float = 100.0,
                  sense_range: float = 0.0, warmup_passes: int = 1, head: str = "mlp", reach: float = 60.0,
-                 aggregate: str = "sum", choice: str = "soft", stay_radius: float = 0.0, relays: bool = False,
-                 target_hears: bool = False):
+                 aggregate: str = "sum", choice: str = "soft", stay_radius: float = 0.0, relays: bool = False):
         super().__init__()
         self.relays = relays  # which router nodes the policy's graph has (stages.nn.graphs.gnn_routers)
-        self.target_hears = target_hears  # robot -> target edges where the target -> robot ones are (stages.nn.graphs.edges_of)
         self.hidden, self.passes, self.position_scale, self.sense_range = hidden, passes, position_scale, sense_range
         self.warmup_passes = warmup_passes  # exchanges before the first move (round 0)
         self.head_kind = head
@@ -446,7 +444,7 @@ def model_from_checkpoint(ck: dict, where: str = "checkpoint") -> NavGNN:
         reach = c["sim"]["speed"] * c["sim"]["dt"] * c["scenario"]["comm_interval"]  # label_reach of that config
         model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"],
                        lc["warmup_passes"], lc["head"], reach, lc["aggregate"], CHOICE[lc["loss"]],
-                       c["scenario"]["sensing_range"] / 8, lc["relays"], lc["target_hears"])  # reach_tolerance of that config
+                       c["scenario"]["sensing_range"] / 8, lc["relays"])  # reach_tolerance of that config
         model.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))  # the policy: averaged weights where trained so
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         what = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__

@@ -56,7 +56,7 @@ class GNNController:
             rf, tf = reach_flags(x[b], self.targets[b], self.tol)
             pos.append(np.concatenate([x[b], routers, self.targets[b]]).astype(np.float32))
             types.append(node_types(N, M, rf, tf))
-            edges.append(edges_of(N, M, router_edges, rr, self.target_router[b], rt, self.model.target_hears) + self.offsets[b])
+            edges.append(edges_of(N, M, router_edges, rr, self.target_router[b], rt) + self.offsets[b])
         self.model.eval()
         self.h, out = self.model.step(self.h, torch.from_numpy(np.concatenate(pos)), torch.from_numpy(np.concatenate(types)),
                                       self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale,
