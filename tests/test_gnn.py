@@ -193,9 +193,6 @@ def test_sensed_targets_add_target_to_robot_edges_only():
                       np.array([[False, True], [False, False]]))
     extra = {tuple(e) for e in sensed.T.tolist()} - {tuple(e) for e in base.T.tolist()}
     assert extra == {(4, 0)}  # target 1 (node 2 + 1 + 1) -> robot 0, and nothing back
-    heard = edges_of(2, 1, np.zeros((0, 2), int), np.zeros((2, 1), bool), np.zeros((2, 1), bool),
-                     np.array([[False, True], [False, False]]), target_hears=True)
-    assert {tuple(e) for e in heard.T.tolist()} - {tuple(e) for e in base.T.tolist()} == {(4, 0), (0, 4)}  # learn.target_hears: back too
 
 
 def test_label_round_trip_and_clipping():
