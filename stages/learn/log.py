@@ -33,7 +33,7 @@ def write_log(log_path: Path, rows: list[dict]) -> None:
 
 
 def plot_log(log_path: Path, png: Path) -> None:
-    """Loss per epoch across DAgger rounds (a PNG beside the log)."""
+    """Loss per epoch across DAgger rounds and, where rounds were validated, validation SR / RR per round (a PNG beside the log)."""
     import io
 
     import matplotlib
@@ -43,22 +43,29 @@ def plot_log(log_path: Path, png: Path) -> None:
 
     rows = read_log(log_path)
     ys = [l for r in rows for l in r["epoch_losses"]]
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    val = [r for r in rows if "val_success_rate" in r]
+    # The rounds' validation on a panel of its own: on the epoch axis round 0's long pre-training squeezes them together.
+    fig, axes = plt.subplots(1, 2 if val else 1, figsize=(9 if val else 6, 3.5), squeeze=False)
+    ax = axes[0, 0]
     ax.plot(np.arange(1, len(ys) + 1), ys, lw=1.2)
     ends = np.cumsum([len(r["epoch_losses"]) for r in rows])
     for end in ends[:-1]:
         ax.axvline(end + 0.5, color="0.85", lw=0.6)
     ax.set_xlabel("epoch (grey lines: DAgger rounds)")
-    ax.set_ylabel("loss (Eq. 3, mean)")
+    ax.set_ylabel("loss (mean)")
     ax.set_yscale("log")
-    val = [(e, r) for e, r in zip(ends, rows) if "val_success_rate" in r]
     if val:
-        right = ax.twinx()
-        right.plot([e for e, _ in val], [r["val_success_rate"] for _, r in val], "o-", color="tab:green", ms=3, lw=1, label="validation SR")
-        right.plot([e for e, _ in val], [r["val_reach_rate"] for _, r in val], "s-", color="tab:orange", ms=3, lw=1, label="validation RR")
-        right.set_ylim(0, 1)
+        right = axes[0, 1]
+        rounds = [r["round"] for r in val]
+        right.errorbar(rounds, [r["val_success_rate"] for r in val], yerr=[r.get("val_success_rate_se", 0.0) for r in val],
+                       fmt="o-", color="tab:green", ms=3, lw=1, capsize=2, label="SR ± SE")
+        right.plot(rounds, [r["val_reach_rate"] for r in val], "s-", color="tab:orange", ms=3, lw=1, label="RR")
+        right.set_ylim(0, 1.02)
+        right.set_xlabel("DAgger round")
         right.set_ylabel("GNN alone, unseen instances")
-        right.legend(fontsize=7, loc="upper right")
+        right.set_xticks(rounds)
+        right.legend(fontsize=7, loc="lower right")
+        right.set_title("validation after each round", fontsize=9)
     ax.set_title(f"training loss, {len(rows)} rounds", fontsize=9)
     fig.tight_layout()
     buf = io.BytesIO()
