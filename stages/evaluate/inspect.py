@@ -105,7 +105,9 @@ def summarize_checkpoint(path) -> list[tuple[str, str]]:
             ("graph and loss", f"sense_range {lc['sense_range']:g}, relays {'on' if lc['relays'] else 'off'}, loss {lc['loss']}"),
             ("policy weights", "moving average (ema_decay {})".format(lc.get("ema_decay")) if "ema_state_dict" in ck else "raw"),
             ("trained on", f"{', '.join(map(str, lc.get('robot_mix') or [lc['robots']]))} robots, D = {lc['pretrain_envs']}, "
-                           f"D' = {lc['dagger_envs']} ({lc.get('dagger_policy', 'blend')}), "
+                           f"D' = {lc['dagger_envs']} ({lc.get('dagger_policy', 'blend')}"
+                           + (f" at {', '.join(map(str, lc['dagger_robots']))} robots" if lc.get("dagger_robots") else "")
+                           + (", parked robots kept" if lc.get("dagger_keep_parked") else "") + "), "
                            f"{lc.get('pretrain_epochs', lc['epochs'])} pre-training epochs, then {lc['epochs']} per round")]
     if "val_success_rate" in ck:
         se = f" ± {ck['val_success_rate_se']:.2f}" if "val_success_rate_se" in ck else ""
