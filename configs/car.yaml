@@ -45,7 +45,7 @@ learn:
   augment: true          # every episode in one of the 8 symmetries of the square, drawn per step
   pretrain_envs: 1500    # D; the paper's 500 (more expert data beat DAgger rounds here: README, The learner)
   dagger_envs: 10        # D'
-  rounds: 0              # I; DAgger rounds did not raise validation SR here (README, The learner)
+  rounds: 0              # I; round 0 only (configs/paper.yaml adds six learner-driven rounds at 15 robots)
   gamma: 0.94
   epochs: 5              # E
   pretrain_epochs: 60    # round 0: the expert data alone, trained to convergence (the paper uses E)
