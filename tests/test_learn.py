@@ -126,6 +126,8 @@ def test_dagger_rebuilds_a_missing_dataset(small, tmp_path):
     dagger(c, ms, gs, plans, tmp_path, 1, quiet, said.append)
     first, _ = read_dataset(tmp_path / "dataset.h5")
     (tmp_path / "dataset.h5").unlink()
+    assert dagger(c, ms, gs, plans, tmp_path, 1, quiet, said.append) == 0  # trained through round 1: nothing to rebuild for
+    assert not (tmp_path / "dataset.h5").exists() and said[-1] == "already trained through round 1"
     dagger(c, ms, gs, plans, tmp_path, 2, quiet, said.append)
     assert any("rebuilding rounds 0..1" in s for s in said)
     data, _ = read_dataset(tmp_path / "dataset.h5")

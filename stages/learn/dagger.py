@@ -129,7 +129,7 @@ def dagger(config, maps, graphs, plans: dict, out_dir: Path, rounds: int, progre
     run = _Run(config, maps, graphs, plans, out_dir, progress, say, maps_sha)
     if executor is not None:
         run.roll = on_executor(executor, config, *paths, run.policy, run.optimizer, out_dir / "rollout-policy.pt", progress)
-    start = run.resume() if run.ckpt.exists() else 0
+    start = run.resume(rounds) if run.ckpt.exists() else 0
     if start > rounds:
         say(f"already trained through round {start - 1}")
     schedule = betas(config.learn.gamma, rounds)
@@ -160,8 +160,9 @@ class _Run:
         write_dataset(self.data_path, episodes, sha256_json(c.sections(*LEARNING)), {}, dataset_attrs(c), append=append,
                       input_sha256={"maps": self.maps_sha})
 
-    def resume(self) -> int:
-        """Load the checkpoint and the dataset up to its round (rebuilt if missing); the next round."""
+    def resume(self, rounds: int) -> int:
+        """Load the checkpoint and, if rounds up to ``rounds`` remain, the dataset up to its round (rebuilt if
+        missing); the next round."""
         lc, ckpt, data_path, say = self.config.learn, self.ckpt, self.data_path, self.say
         ck = load_checkpoint(ckpt)
         # Threads change speed and validation only reports; the DAgger schedule shapes the rounds still to come,
@@ -187,6 +188,8 @@ class _Run:
         self.log = ck.get("log") or [row for row in (read_log(self.log_path) if self.log_path.exists() else [])
                                      if row["round"] <= ck["round"]]
         write_log(self.log_path, self.log)
+        if ck["round"] >= rounds:
+            return ck["round"] + 1  # nothing left to train: a missing dataset need not be rebuilt
         if data_path.exists():
             self.data, _ = read_dataset(data_path, max_round=ck["round"])
             if max(dataset_rounds(data_path), default=0) > ck["round"]:
