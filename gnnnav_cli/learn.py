@@ -43,6 +43,8 @@ def dagger(
     routers_path: Path = typer.Option(..., "--routers", help="Their routers file (.h5)."),
     out: Path = typer.Option(..., "--out", help="Run folder: checkpoint.pt, dataset.h5, train_log.jsonl, loss.png."),
     rounds: Optional[int] = typer.Option(None, "--rounds", help="DAgger rounds I after pre-training (default: learn.rounds)."),
+    start_from: Optional[Path] = typer.Option(None, "--from", help="A new run starts from this checkpoint's weights "
+                                              "(fine-tuning a model on other maps), not from fresh ones."),
     modulator_name: Optional[str] = ModulatorOpt,
     modulator_checkpoint: Optional[Path] = ModulatorCkptOpt,
     executor_name: Optional[str] = ExecutorOpt,
@@ -65,7 +67,7 @@ def dagger(
     torch_threads(cfg)
     with executor(cfg, executor_name, scheduler, workers) as ex:
         ran = run_dagger(cfg, maps, graphs, _plans(cfg, maps, graphs), out, rounds, progress, typer.echo, sha256_file(maps_path),
-                         None if ex.name == "local" else ex, (str(maps_path), str(routers_path)))
+                         None if ex.name == "local" else ex, (str(maps_path), str(routers_path)), start_from)
     if ran == 0:
         (out / "checkpoint.pt").touch()  # up to date with its inputs: make need not run it again
     typer.echo(f"checkpoint: {out / 'checkpoint.pt'}  log: {out / 'train_log.jsonl'}  curve: {out / 'loss.png'}")

@@ -96,6 +96,12 @@ def test_cli_dagger_rollout_dataset_and_train(invoke, tmp_path, small):
     r = invoke("dagger", "--config", cfg, "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--out", tmp_path / "run")
     assert r.exit_code == 0, r.output
     assert "round 1" in r.output and (tmp_path / "run" / "checkpoint.pt").exists()
+    tune = ["dagger", "--config", cfg, "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--rounds", "0",
+            "--from", tmp_path / "run" / "checkpoint.pt"]
+    r = invoke(*tune, "--out", tmp_path / "tuned")
+    assert r.exit_code == 0 and "starts from the weights of" in r.output, r.output
+    r = invoke(*tune, "--out", tmp_path / "tuned")
+    assert r.exit_code == 2 and "already holds a run" in r.output
     common = ["--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--robots", "3", "--episodes", "2", "--horizon", "60"]
     r = invoke("rollout", "--policy", "gnn", "--checkpoint", tmp_path / "run" / "checkpoint.pt", *common, "--out", tmp_path / "g.h5")
     assert r.exit_code == 0, r.output
@@ -136,6 +142,28 @@ def test_dagger_rebuilds_a_missing_dataset(small, tmp_path):
         if a["dagger_round"] == 0:  # the expert's round comes back exactly
             assert np.array_equal(a["positions"], b["positions"]) and np.array_equal(a["labels"], b["labels"])
     assert [r["round"] for r in read_log(tmp_path / "train_log.jsonl")] == [0, 1, 2]
+
+
+def test_dagger_from_a_checkpoint_starts_round_0_from_its_weights(small, tmp_path):
+    c, ms, gs, plans = small
+    quiet = lambda it, n, d: it
+    c = copy.deepcopy(c)
+    c.learn.pretrain_epochs = 20
+    dagger(c, ms, gs, plans, tmp_path / "a", 0, quiet, lambda s: None)
+    c.learn.pretrain_epochs = 1
+    said = []
+    dagger(c, ms, gs, plans, tmp_path / "b", 0, quiet, said.append, start_from=tmp_path / "a" / "checkpoint.pt")
+    a, b = (read_log(tmp_path / d / "train_log.jsonl")[0]["epoch_losses"] for d in "ab")
+    # Fresh weights (the same seed) would repeat a's first epoch exactly; b starts near where a ended.
+    assert b[0] < a[0] - 0.5 * (a[0] - a[-1])
+    ck = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
+    assert ck["start_from"].endswith("checkpoint.pt") and len(ck["start_from_sha256"]) == 64
+    assert any("starts from the weights of" in s for s in said)
+    with pytest.raises(GnnnavError, match="already holds a run"):
+        dagger(c, ms, gs, plans, tmp_path / "b", 0, quiet, said.append, start_from=tmp_path / "a" / "checkpoint.pt")
+    c.learn.hidden = 12
+    with pytest.raises(GnnnavError, match="does not fit the learn: section"):
+        dagger(c, ms, gs, plans, tmp_path / "c", 0, quiet, said.append, start_from=tmp_path / "a" / "checkpoint.pt")
 
 
 def test_dagger_resumes_after_a_stop_between_dataset_append_and_checkpoint(small, tmp_path):

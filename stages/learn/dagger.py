@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from stages.artefacts import dataset_rounds, read_dataset, sha256_json, write_dataset
+from stages.artefacts import dataset_rounds, read_dataset, sha256_file, sha256_json, write_dataset
 from stages.artefacts.checkpoint import load_checkpoint, save_checkpoint
 from stages.config import LEARNING
 from stages.errors import GnnnavError
@@ -122,11 +122,17 @@ def _by_count(episodes: list[int], counts: list[int]) -> list[tuple[int, list[in
 
 
 def dagger(config, maps, graphs, plans: dict, out_dir: Path, rounds: int, progress, say, maps_sha: str = "",
-           executor=None, paths: tuple[str, str] | None = None) -> int:
+           executor=None, paths: tuple[str, str] | None = None, start_from: Path | None = None) -> int:
     """Algorithm 3 through round ``rounds``: ``out_dir`` holds checkpoint.pt, dataset.h5, train_log.jsonl,
     loss.png (and best.pt, the best validated round). With an ``executor`` and ``paths`` (the maps and
-    routers files) the rollouts and validations run as its tasks. Returns how many rounds this call ran."""
+    routers files) the rollouts and validations run as its tasks. ``start_from`` (a new run folder only):
+    round 0 trains from that checkpoint's policy weights instead of fresh ones, e.g. a finished model
+    fine-tuned on other maps. Returns how many rounds this call ran."""
     run = _Run(config, maps, graphs, plans, out_dir, progress, say, maps_sha)
+    if start_from is not None:
+        if run.ckpt.exists():
+            raise GnnnavError(f"--from: {out_dir} already holds a run; resume it without --from, or use another --out")
+        run.start_from(Path(start_from))
     if executor is not None:
         run.roll = on_executor(executor, config, *paths, run.policy, run.optimizer, out_dir / "rollout-policy.pt", progress)
     start = run.resume(rounds) if run.ckpt.exists() else 0
@@ -154,6 +160,22 @@ class _Run:
         self.data: list[dict] = []
         self.log: list[dict] = []
         self.roll = in_process(config, maps, graphs, self.policy, progress)
+        self.started_from: dict = {}
+
+    def start_from(self, path: Path) -> None:
+        """Both the weights and their average start as ``path``'s policy weights (its average where it kept
+        one); the optimizer starts afresh."""
+        ck = load_checkpoint(path)
+        weights = ck.get("ema_state_dict", ck["state_dict"])
+        try:
+            self.model.load_state_dict(weights)
+        except RuntimeError as e:
+            first = str(e).strip().splitlines()[0]
+            raise GnnnavError(f"{path}: its network does not fit the learn: section of this config ({first[:120]}); "
+                              "use the config it was trained with") from None
+        self.policy.load_state_dict(weights)
+        self.started_from = {"start_from": str(path), "start_from_sha256": sha256_file(path)}
+        self.say(f"round 0 starts from the weights of {path}")
 
     def store(self, episodes: list[dict], append: bool) -> None:
         c = self.config
@@ -184,6 +206,7 @@ class _Run:
         self.model.load_state_dict(ck["state_dict"])
         self.optimizer.load_state_dict(ck["optimizer"])
         self.policy.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))
+        self.started_from = {k: ck[k] for k in ("start_from", "start_from_sha256") if k in ck}
         # The checkpoint's own rows; a checkpoint written before it carried them: the log file's rows up to its round.
         self.log = ck.get("log") or [row for row in (read_log(self.log_path) if self.log_path.exists() else [])
                                      if row["round"] <= ck["round"]]
@@ -230,7 +253,8 @@ class _Run:
         sr = float(np.mean([e.success for e in eps]))
         val = validate(config, self.maps, self.graphs, policy, self.progress, self.roll)
         t3 = time.perf_counter()
-        extra = {"maps_sha256": self.maps_sha} | ({"ema_state_dict": policy.state_dict()} if policy is not model else {})
+        extra = ({"maps_sha256": self.maps_sha} | self.started_from
+                 | ({"ema_state_dict": policy.state_dict()} if policy is not model else {}))
         line = {"round": r, "beta": beta, "new_episodes": len(new), "dataset_episodes": len(self.data), "rollout_success_rate": sr,
                 "epoch_losses": losses, "loss": losses[-1], "seconds_rollout": t1 - t0, "seconds_train": t2 - t1,
                 **val, "seconds_validation": t3 - t2}
