@@ -191,7 +191,7 @@ class CaptConfig:
     switch_margin: float = 0.05  # re-assign only when the optimum is this fraction better than the current
     via_hold: float = 10.0  # keep the current router while its path is at most this much longer
     handoff_after: int = 20  # stalled steps before swapping targets with a parked robot in the way (0: off)
-    pass_radius: float = 0.0  # a path node this close counts as passed (cars: configs/car.yaml; 0: off)
+    pass_radius: float = 0.0  # a path node this close counts as passed, and the route is kept (cars: configs/car.yaml; 0: off)
 
 
 @dataclass

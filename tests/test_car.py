@@ -150,3 +150,14 @@ def test_expert_cars_store_headings_and_footprint_and_never_overlap(tmp_path, in
         assert e.headings.shape == e.positions.shape[:2] and np.ptp(e.headings) > 0
         assert e.collisions.sum() == 0
         assert np.all(np.abs(e.modulated[:, :, 1]) <= 0.6 + 1e-12)  # controls are (v, delta) within the limits
+
+
+def test_a_car_inside_a_walls_padding_backs_out_instead_of_stopping():
+    """A car 14.2 from a wall (inside ORCA's padding around it), nosing toward it, wants to go on along
+    the wall: every forward speed closes in and is refused (before the backing out, it stood there for
+    good). It backs out and gets there, never touching."""
+    c = car_config()
+    start, goal = np.array([[285.8, 100.0]]), np.array([[270.0, 250.0]])
+    end, worst = _drive(c, room([]), start, goal, np.array([1.2]), steps=400)
+    assert worst.tolist() == [0, 0]
+    assert np.linalg.norm(end[0] - goal[0]) < 10

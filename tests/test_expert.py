@@ -226,3 +226,41 @@ def test_a_node_within_pass_radius_counts_as_passed_and_stays_passed(scene):
         assert np.allclose(fresh.waypoints[0, 0], w0)  # a robot that was never that close is sent there
         return
     pytest.fail("no instance whose first waypoint is a router")
+
+
+def test_with_pass_radius_a_robot_keeps_its_route(scene):
+    """capt.pass_radius > 0 (cars): the route chosen at the start is kept while the assignment holds.
+    A robot moved to where a fresh expert picks another first router still heads along the route it
+    had (the disk expert re-chooses every step, and a turning car swung between two routes)."""
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
+    rng = np.random.default_rng(0)
+    params = CaptParams(speed=cfg.sim.speed, pass_radius=1.0, via_hold=0.0)  # no hold: only the route is kept
+    tried = 0
+    for seed in range(40):
+        x, t = instance(scene, 1, seed)
+        ex = ExpertBatch([plan], t[None], params)
+        ex.controls(x[None])
+        if ex.first[0, 0] < 0:
+            continue  # straight to the target: no route to keep
+        route, v = [], ex.first[0, 0]
+        while v >= 0:  # the route's nodes from its first router to the target
+            route.append(ex.nodes[ex.node_off[0] + v])
+            v = ex.next_hop[ex.node_off[0] + v, ex.assignment[0, 0]]
+        for _ in range(20):
+            y = x[0] + rng.uniform(-40, 40, 2)
+            fresh = ExpertBatch([plan], t[None], params)
+            fresh.controls(y[None, None])
+            kept = ExpertBatch([plan], t[None], params)
+            kept.controls(x[None])
+            kept.controls(y[None, None])
+            def on_route(w):
+                return any(np.allclose(w, r) for r in route + [t[0]])
+
+            if fresh.first[0, 0] < 0 or on_route(fresh.waypoints[0, 0]):
+                continue  # y sees no router, or from y the best route is (or joins) the one it had
+            tried += 1
+            assert on_route(kept.waypoints[0, 0])
+        if tried >= 5:
+            return
+    pytest.fail(f"only {tried} moves changed a fresh expert's first router")

@@ -26,9 +26,11 @@ Choices where the paper is silent (all in the ``capt`` config section):
 * ``via_hold``: a robot keeps heading for its current router while the path
   through it is at most that much longer than the best one;
 * ``pass_radius`` (an extension for cars, 0 disables it): a path node within that distance
-  counts as passed, so the waypoint is the node after it. A car backing off a route corner it
-  must turn at would otherwise be sent back to the corner (the leg after it is hidden from there)
-  and undo its turn;
+  counts as passed, so the waypoint is the node after it; so does a node once a node after it was
+  in sight. A car backing off a route corner it must turn at would otherwise be sent back to the
+  corner (the leg after it is hidden from there) and undo its turn. With it the route is also
+  kept while the assignment holds (no re-choice of the first router each step): a turning car
+  swung between two routes;
 * ``handoff_after`` (an extension, 0 disables it): a robot whose cost-to-go has
   not dropped for that many steps while a robot parked on its target sits
   within a few radii swaps targets with it. A parked robot in a one-robot-wide
@@ -54,6 +56,7 @@ from stages.geometry.visibility import segment_free_grid, visibility_matrix
 from stages.scenes.plan import MapPlan
 
 BIG = 1e12  # finite stand-in for "no path" in the assignment
+PASS_WALK = 64  # path nodes searched ahead of the first router for the passed one (cars, pass_radius > 0)
 
 
 @dataclass
@@ -309,6 +312,7 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
     B, N = x.shape[0], x.shape[1]
     cx = np.empty(lookahead + 1)
     cy = np.empty(lookahead + 1)
+    cid = np.empty(lookahead + 1, np.int64)
     for b in range(B):
         if not active[b]:
             continue
@@ -319,7 +323,9 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
             j = assign[b, i]
             f = via[b, i, j]
             prev = first[b, i]
-            if keep[b, i] and f >= 0 and prev != f:
+            if keep[b, i] and pass_radius > 0 and prev >= 0:
+                f = prev  # a car keeps to its route: re-choosing it each step swung a turning car between two
+            elif keep[b, i] and f >= 0 and prev != f:
                 rx, ry = nodes[o + prev, 0], nodes[o + prev, 1]
                 if (np.sqrt((px - rx) ** 2 + (py - ry) ** 2) + to_target[o + prev, j] <= cost[b, i, j] + via_hold
                         and segment_free_grid(px, py, rx, ry, e, meta, st, it)):
@@ -327,6 +333,16 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
             if f == -2:
                 continue  # sees nothing (not expected inside the free space): keep the last waypoint
             first[b, i] = f
+            if pass_radius > 0 and passed[b, i] >= 0:
+                # progress along the path is kept: a passed node further on from f sends it on past that node
+                v = f
+                for _ in range(PASS_WALK):
+                    if v < 0:
+                        break
+                    if v == passed[b, i]:
+                        f = next_hop[o + v, j]
+                        break
+                    v = next_hop[o + v, j]
             # a node within pass_radius counts as passed, and stays passed (until the assignment changes):
             # the path goes on from the node after it
             while f >= 0 and pass_radius > 0 and (f == passed[b, i] or (px - nodes[o + f, 0]) ** 2 + (py - nodes[o + f, 1]) ** 2
@@ -338,7 +354,7 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
             if f == -1:
                 waypoints[b, i, 0], waypoints[b, i, 1] = targets[b, j, 0], targets[b, j, 1]
                 continue
-            cx[0], cy[0] = nodes[o + f, 0], nodes[o + f, 1]
+            cx[0], cy[0], cid[0] = nodes[o + f, 0], nodes[o + f, 1], f
             n = 1
             v = f
             for _ in range(lookahead):
@@ -346,10 +362,10 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
                 if v == -2:
                     break
                 if v == -1:
-                    cx[n], cy[n] = targets[b, j, 0], targets[b, j, 1]
+                    cx[n], cy[n], cid[n] = targets[b, j, 0], targets[b, j, 1], -1
                     n += 1
                     break
-                cx[n], cy[n] = nodes[o + v, 0], nodes[o + v, 1]
+                cx[n], cy[n], cid[n] = nodes[o + v, 0], nodes[o + v, 1], v
                 n += 1
             k = n - 1
             # The farthest visible of the next nodes, even past one it does not
@@ -357,6 +373,12 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
             while k > 0 and not segment_free_grid(px, py, cx[k], cy[k], e, meta, st, it):
                 k -= 1
             waypoints[b, i, 0], waypoints[b, i, 1] = cx[k], cy[k]
+            if pass_radius > 0 and k > 0:
+                # once a node past a corner has been in sight, the corner counts as passed: a car backing
+                # off it to turn would otherwise lose sight of the next leg and be sent back to the corner
+                passed[b, i] = cid[k - 1]
+            if pass_radius > 0 and cid[k] >= 0:
+                first[b, i] = cid[k]
 
 
 class ExpertPolicy:

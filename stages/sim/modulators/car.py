@@ -24,7 +24,9 @@ Added to it (``modulate``, ``safe``):
 * a K-turn when the preferred velocity is more than ``car.turn_angle`` off the axis: full lock
   along the way the centre then moves, legs reversing when blocked;
 * the velocity the car's centre actually gets is checked against ORCA's obstacle constraints
-  and its speed scaled down until they accept it: a car moves along its axis, not along u.
+  and its speed scaled down until they accept it: a car moves along its axis, not along u;
+* a car refused every speed (it drifted into the padding around an obstacle) backs out for a few
+  steps instead of standing there for good.
 
 Shapes: B environments, N cars each; positions, velocities (B, N, 2); headings (B, N);
 controls (B, N, 2) = v, delta.
@@ -43,6 +45,8 @@ from stages.sim.modulators.orca import OrcaModulator, compute_velocities
 
 ANGLES = 73  # grid of |angle(u) - heading| over [0, pi] for the trackable speeds (2.5 degrees)
 SPEEDS = 61
+ESCAPE = 0.5  # fraction of the turn speed a car refused every speed backs out at
+BACK_STEPS = 8  # and for that many steps
 HOLD = 8  # steps a turn manoeuvre goes on after its reason went away
 
 
@@ -110,6 +114,7 @@ class CarOrcaModulator(Modulator):
         self.turn_speed = min(car.max_speed, car.reverse_speed, np.sqrt(2 * car.turning_radius * track_error) / (p.time_horizon * self.dt))
         # per car: +1 forward, -1 reverse leg of a turn; turning; steps the turn goes on; its last angle
         self.sense, self.turning, self.left, self.alpha = None, None, None, None
+        self.backing, self.back = None, None  # per car: steps left backing out of an obstacle's padding, and how
 
     @staticmethod
     def for_maps(config, maps) -> "CarOrcaModulator":
@@ -178,11 +183,37 @@ class CarOrcaModulator(Modulator):
         o = self.orca
         state = np.concatenate([snapshot.position, snapshot.heading[..., None]], axis=-1)
         full = np.full(snapshot.heading.shape, self.car.max_speed)
-        scale = np.zeros(snapshot.heading.shape)
         walls_only = dataclasses.replace(o.params, max_neighbors=0)
-        for frac in (0.1, 0.25, 0.5, 0.75, 1.0):
-            trial = self.car.velocity(state, control * np.array([frac, 1.0]))
+
+        def accepted(c: np.ndarray) -> np.ndarray:
+            trial = self.car.velocity(state, c)
             got = compute_velocities(snapshot.position, snapshot.velocity, trial, o.obstacles, walls_only, active=snapshot.active,
                                      radius=snapshot.radius + self.E + o.buffer, speed_limit=full)
-            scale = np.where(np.linalg.norm(got - trial, axis=-1) < 1e-6, frac, scale)
+            return np.linalg.norm(got - trial, axis=-1) < 1e-6
+
+        scale = np.zeros(snapshot.heading.shape)
+        for frac in (0.1, 0.25, 0.5, 0.75, 1.0):
+            scale = np.where(accepted(control * np.array([frac, 1.0])), frac, scale)
+        # a car whose every speed is refused has drifted into the padding around an obstacle, where ORCA
+        # accepts only velocities that do not close in: it backs out for BACK_STEPS steps (measured: cars
+        # that stopped instead stood 14.1 from an obstacle for the last 400 steps of an episode)
+        if self.backing is None or self.backing.shape != scale.shape:
+            self.backing, self.back = np.zeros(scale.shape, int), np.zeros(control.shape)
+        stuck = (scale == 0) & (np.abs(control[..., 0]) > 1e-9)
+        self.backing = np.where(stuck, 0, self.backing)
+        v = -np.sign(control[..., 0]) * ESCAPE * self.turn_speed
+        # the first accepted of: wheels turned the other way (the axis goes on turning the way it wanted),
+        # the same way (back along the arc it came in on), straight
+        for steer in (-control[..., 1], control[..., 1], np.zeros_like(scale)):
+            new = stuck & (self.backing == 0)
+            if not np.any(new):
+                break
+            ok = new & accepted(np.stack([v, steer], axis=-1))
+            self.back = np.where(ok[..., None], np.stack([v, steer], axis=-1), self.back)
+            self.backing = np.where(ok, BACK_STEPS, self.backing)
+        if np.any(self.backing > 0):
+            free = (self.backing > 0) & accepted(self.back)
+            control = np.where(free[..., None], self.back, control)
+            scale = np.where(free, 1.0, scale)
+            self.backing = np.where(free, self.backing - 1, 0)
         return control * np.stack([scale, np.ones_like(scale)], axis=-1)
