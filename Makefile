@@ -128,10 +128,10 @@ $(DATA)/car/expert.h5: $(DATA)/maps/test.h5 $(DATA)/car/routers.h5 ## Four exper
 $(DATA)/car/expert.png: $(DATA)/maps/test.h5 $(DATA)/car/routers.h5 $(DATA)/car/expert.h5 ## The car episodes drawn, and one animated
 	$(GNNNAV) render --config $(CAR_CONFIG) --maps $< --routers $(word 2,$^) --rollouts $(word 3,$^) --out $@ --gif $(@:.png=.gif)
 
-# The generalization benchmark: every set of GEN_CONFIG's maps.sets is a family the checkpoint never saw.
+# The generalization benchmark: every set of GEN_CONFIG's maps.sets is a family none of whose instances the checkpoint saw.
 GEN_CONFIG ?= configs/generalize.yaml
 GEN_DATA ?= $(DATA)/generalize
-GEN_CHECKPOINT ?= $(SHIPPED)
+GEN_CHECKPOINT ?= models/point-general.pt
 
 generalize: | $(STAMP) ## GEN_CHECKPOINT (default: the shipped model) vs the expert, same instances, on the families of GEN_CONFIG
 	$(MAKE) $(GEN_DATA)/report/report.md FAMILIES="$$($(GNNNAV) maps sets --names --config $(GEN_CONFIG))"
@@ -150,6 +150,28 @@ $(GEN_DATA)/eval/%/metrics.json: $(GEN_CHECKPOINT) $(GEN_DATA)/maps/%.h5 $(GEN_D
 $(GEN_DATA)/report/report.md: $(foreach f,$(FAMILIES),$(GEN_DATA)/eval/$(f)/metrics.json)
 	$(GNNNAV) report --config $(GEN_CONFIG) --generalization --title "gnnnav generalization benchmark" \
 	  $(foreach f,$(FAMILIES),--eval $(f)=$(GEN_DATA)/eval/$(f)) --out $(@D)
+
+# Fine-tuning for the generalization benchmark: FT_FROM's weights, trained on the merged sets of FT_CONFIG.
+FT_CONFIG ?= configs/finetune.yaml
+FT_DATA ?= $(DATA)/finetune
+FT_FROM ?= $(SHIPPED)
+
+finetune: $(FT_DATA)/model/checkpoint.pt ## Fine-tune FT_FROM on FT_CONFIG's mix of sizes and kinds (resumes); then `make generalize GEN_CHECKPOINT=$(FT_DATA)/model/checkpoint.pt`
+	@echo "model: $(FT_DATA)/model/ (checkpoint.pt: the last round, best.pt: the best in-loop validation)"
+
+$(FT_DATA)/maps/%.h5: $(FT_CONFIG) | $(STAMP)
+	$(GNNNAV) maps generate --config $(FT_CONFIG) --set $* --out $@
+
+$(FT_DATA)/mix.h5: | $(STAMP)
+	$(MAKE) $(foreach s,$(shell $(GNNNAV) maps sets --names --config $(FT_CONFIG)),$(FT_DATA)/maps/$(s).h5)
+	$(GNNNAV) maps merge $(foreach s,$(shell $(GNNNAV) maps sets --names --config $(FT_CONFIG)),$(FT_DATA)/maps/$(s).h5) --out $@
+
+$(FT_DATA)/routers.h5: $(FT_DATA)/mix.h5
+	$(GNNNAV) routers build --config $(FT_CONFIG) --maps $< --out $@
+
+$(FT_DATA)/model/checkpoint.pt: $(FT_DATA)/mix.h5 $(FT_DATA)/routers.h5 | $(FT_FROM)
+	test -f $@ || $(GNNNAV) dagger --config $(FT_CONFIG) --maps $< --routers $(word 2,$^) --from $(FT_FROM) --out $(@D)
+	$(GNNNAV) dagger --config $(FT_CONFIG) --maps $< --routers $(word 2,$^) --out $(@D)
 
 test: $(STAMP) ## Run the whole test suite, slow tests included (what CI runs)
 	$(PY) -m pytest -q -m "slow or not slow"
@@ -171,4 +193,4 @@ $(DATA)/scale/scale.json: configs/scale.yaml $(SHIPPED) | $(STAMP)
 clean: ## Remove pipeline artefacts under DATA (keeps .venv)
 	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics $(DATA)/model $(DATA)/eval $(DATA)/report
 
-.PHONY: help install all paper paper-resume generalize test test-fast bench scale clean
+.PHONY: help install all paper paper-resume generalize finetune test test-fast bench scale clean

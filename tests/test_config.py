@@ -15,6 +15,8 @@ def test_defaults_load_and_shipped_configs_are_valid():
         c = load_config(name)
         assert c.robot.clearance == c.robot.radius + c.robot.margin
         assert {"train", "test", "irregular"} <= set(c.maps.sets)
+    for name in ("configs/generalize.yaml", "configs/finetune.yaml", "configs/scale.yaml"):
+        assert load_config(name).maps.sets  # valid, and with their named map sets
     paper = load_config("configs/paper.yaml")
     assert paper.maps.sets["train"].count == 500 and paper.maps.sets["test"].count == 500
     assert (paper.scenario.comm_range, paper.scenario.sensing_range, paper.scenario.horizon_train, paper.scenario.comm_interval) == (700, 80, 500, 20)

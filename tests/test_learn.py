@@ -158,6 +158,9 @@ def test_dagger_from_a_checkpoint_starts_round_0_from_its_weights(small, tmp_pat
     assert b[0] < a[0] - 0.5 * (a[0] - a[-1])
     ck = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
     assert ck["start_from"].endswith("checkpoint.pt") and len(ck["start_from_sha256"]) == 64
+    from stages.evaluate.inspect import summarize_checkpoint
+
+    assert ("started from", f"checkpoint.pt (sha256 {ck['start_from_sha256'][:12]})") in summarize_checkpoint(tmp_path / "b" / "checkpoint.pt")
     assert any("starts from the weights of" in s for s in said)
     with pytest.raises(GnnnavError, match="already holds a run"):
         dagger(c, ms, gs, plans, tmp_path / "b", 0, quiet, said.append, start_from=tmp_path / "a" / "checkpoint.pt")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 
@@ -109,6 +110,8 @@ def summarize_checkpoint(path) -> list[tuple[str, str]]:
                            + (f" at {', '.join(map(str, lc['dagger_robots']))} robots" if lc.get("dagger_robots") else "")
                            + (", parked robots kept" if lc.get("dagger_keep_parked") else "") + "), "
                            f"{lc.get('pretrain_epochs', lc['epochs'])} pre-training epochs, then {lc['epochs']} per round")]
+    if ck.get("start_from"):
+        rows.append(("started from", f"{Path(ck['start_from']).name} (sha256 {str(ck.get('start_from_sha256', ''))[:12]})"))
     if "val_success_rate" in ck:
         se = f" ± {ck['val_success_rate_se']:.2f}" if "val_success_rate_se" in ck else ""
         rows.append(("validation", f"SR {ck['val_success_rate']:.2f}{se} / RR {ck['val_reach_rate']:.2f}"))

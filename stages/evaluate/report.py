@@ -133,7 +133,7 @@ def markdown(summaries: dict[str, dict], title: str, notes: list[str], images: l
     out = [f"# {title}", ""]
     out += [f"* {n}" for n in notes] + [""]
     if generalization:
-        out += ["## Generalization (families the model was not trained on)", "",
+        out += ["## Generalization (benchmark families; none of their instances was in training)", "",
                 "Same instances for the GNN and the expert. Goal: gap (expert SR − GNN SR) ≤ 0.10 at 5 robots, "
                 "≤ 0.20 at 15.", "", generalization_table(summaries), "", "![generalization.png](generalization.png)", ""]
     out += ["Definitions (section VII): SR = episodes where every robot ended within d_s/8 of a target without any "
