@@ -133,7 +133,7 @@ GEN_CONFIG ?= configs/generalize.yaml
 GEN_DATA ?= $(DATA)/generalize
 GEN_CHECKPOINT ?= models/point-general.pt
 
-generalize: | $(STAMP) ## GEN_CHECKPOINT (default: the shipped model) vs the expert, same instances, on the families of GEN_CONFIG
+generalize: | $(STAMP) ## GEN_CHECKPOINT (default: models/point-general.pt) vs the expert, same instances, on the families of GEN_CONFIG
 	$(MAKE) $(GEN_DATA)/report/report.md FAMILIES="$$($(GNNNAV) maps sets --names --config $(GEN_CONFIG))"
 	@cat $(GEN_DATA)/report/report.md | sed -n '/^## Generalization/,/^!\[/p'
 	@echo "report: $(GEN_DATA)/report/report.md"
