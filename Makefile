@@ -162,9 +162,9 @@ finetune: $(FT_DATA)/model/checkpoint.pt ## Fine-tune FT_FROM on FT_CONFIG's mix
 $(FT_DATA)/maps/%.h5: $(FT_CONFIG) | $(STAMP)
 	$(GNNNAV) maps generate --config $(FT_CONFIG) --set $* --out $@
 
-$(FT_DATA)/mix.h5: | $(STAMP)
-	$(MAKE) $(foreach s,$(shell $(GNNNAV) maps sets --names --config $(FT_CONFIG)),$(FT_DATA)/maps/$(s).h5)
-	$(GNNNAV) maps merge $(foreach s,$(shell $(GNNNAV) maps sets --names --config $(FT_CONFIG)),$(FT_DATA)/maps/$(s).h5) --out $@
+$(FT_DATA)/mix.h5: $(FT_CONFIG) | $(STAMP)
+	files="$$(for s in $$($(GNNNAV) maps sets --names --config $(FT_CONFIG)); do echo $(FT_DATA)/maps/$$s.h5; done)"; \
+	  $(MAKE) $$files && $(GNNNAV) maps merge $$files --out $@
 
 $(FT_DATA)/routers.h5: $(FT_DATA)/mix.h5
 	$(GNNNAV) routers build --config $(FT_CONFIG) --maps $< --out $@

@@ -335,6 +335,8 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
             first[b, i] = f
             if pass_radius > 0 and passed[b, i] >= 0:
                 # progress along the path is kept: a passed node further on from f sends it on past that node
+                # (f, the kept first router, can lag behind it: the loop below may pass several nodes in one
+                # step, and a step whose waypoint is the target leaves first where it was)
                 v = f
                 for _ in range(PASS_WALK):
                     if v < 0:

@@ -145,6 +145,7 @@ class CarOrcaModulator(Modulator):
         if self.sense is None or self.sense.shape != th.shape:
             self.sense, self.turning = np.ones(th.shape), np.zeros(th.shape, bool)
             self.left, self.alpha = np.zeros(th.shape, int), np.zeros(th.shape)
+            self.backing, self.back = np.zeros(th.shape, int), np.zeros(th.shape + (2,))
         alpha = _wrap(np.arctan2(preferred[..., 1], preferred[..., 0]) - th)
         wants = (np.abs(alpha) > self.turn_angle) & (np.abs(alpha) < np.pi - self.turn_angle)
         wants &= np.linalg.norm(preferred, axis=-1) > 1e-9
@@ -197,8 +198,6 @@ class CarOrcaModulator(Modulator):
         # a car whose every speed is refused has drifted into the padding around an obstacle, where ORCA
         # accepts only velocities that do not close in: it backs out for BACK_STEPS steps (measured: cars
         # that stopped instead stood 14.1 from an obstacle for the last 400 steps of an episode)
-        if self.backing is None or self.backing.shape != scale.shape:
-            self.backing, self.back = np.zeros(scale.shape, int), np.zeros(control.shape)
         stuck = (scale == 0) & (np.abs(control[..., 0]) > 1e-9)
         self.backing = np.where(stuck, 0, self.backing)
         v = -np.sign(control[..., 0]) * ESCAPE * self.turn_speed
@@ -208,8 +207,9 @@ class CarOrcaModulator(Modulator):
             new = stuck & (self.backing == 0)
             if not np.any(new):
                 break
-            ok = new & accepted(np.stack([v, steer], axis=-1))
-            self.back = np.where(ok[..., None], np.stack([v, steer], axis=-1), self.back)
+            trial = np.stack([v, steer], axis=-1)
+            ok = new & accepted(trial)
+            self.back = np.where(ok[..., None], trial, self.back)
             self.backing = np.where(ok, BACK_STEPS, self.backing)
         if np.any(self.backing > 0):
             free = (self.backing > 0) & accepted(self.back)
