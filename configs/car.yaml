@@ -17,6 +17,7 @@ sim:
   modulator: car-orca
 capt:
   pass_radius: 15.0      # a route node this close counts as passed: a car turning at a corner is not sent back to it
+  park_radius: 5.0       # a car this close to its assigned target stops: it cannot drive onto a point off its axis, and circled it
 scenario:
   comm_range: 700.0
   sensing_range: 80.0

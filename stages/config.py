@@ -46,6 +46,7 @@ class CarConfig:
     track_error: float = 2.0  # E: the holonomic velocity ORCA picks must be trackable within E
     lookahead: float = 4.0  # steps ahead on the holonomic reference the tracking controller aims at
     turn_angle: float = 0.8  # rad: a preferred velocity further than this off the axis (ahead or behind) starts a turn
+    manoeuvre_depth: int = 4  # arcs a stuck car's manoeuvre search chains (stages/sim/manoeuvre.py); 0: no search
 
     @property
     def circumscribed(self) -> float:
@@ -192,6 +193,7 @@ class CaptConfig:
     via_hold: float = 10.0  # keep the current router while its path is at most this much longer
     handoff_after: int = 20  # stalled steps before swapping targets with a parked robot in the way (0: off)
     pass_radius: float = 0.0  # a path node this close counts as passed, and the route is kept (cars: configs/car.yaml; 0: off)
+    park_radius: float = 0.0  # a robot this close to its assigned target stops there (cars: configs/car.yaml; 0: off)
 
 
 @dataclass
@@ -465,7 +467,8 @@ RANGES = {
     CarConfig: {"length": _POSITIVE, "width": _POSITIVE, "wheelbase": _POSITIVE,
                 "max_steer": (lambda v: 0 < v < 1.5, "a steering limit in (0, 1.5) rad"), "reverse_speed": _FRACTION,
                 "track_error": _POSITIVE, "lookahead": (lambda v: v >= 1, "1 or more (steps)"),
-                "turn_angle": (lambda v: 0 < v < 1.5, "an angle in (0, 1.5) rad")},
+                "turn_angle": (lambda v: 0 < v < 1.5, "an angle in (0, 1.5) rad"),
+                "manoeuvre_depth": (lambda v: 0 <= v <= 6, "0 to 6 (arcs)")},
     ScenarioConfig: {"comm_range": _NONNEG, "sensing_range": _POSITIVE, "horizon_train": _COUNT, "horizon_eval": _COUNT,
                        "comm_interval": _COUNT},
     GridConfig: {"cell": _POSITIVE, "block_prob": _FRACTION, "min_fill": _FRACTION, "max_fill": _FRACTION, "wall_prob": _FRACTION},
@@ -482,7 +485,8 @@ RANGES = {
     SimConfig: {"speed": _POSITIVE, "dt": _POSITIVE, "batch": _COUNT, "deadlock_window": _COUNT, "max_steps": _COUNT},
     OrcaConfig: {"buffer": _NONNEG, "time_horizon": _POSITIVE, "time_horizon_obst": _POSITIVE, "max_neighbors": _NONNEG},
     CaptConfig: {"lookahead": _COUNT, "reassign_every": _COUNT, "square_weight": _NONNEG, "switch_margin": _NONNEG,
-                   "via_hold": _NONNEG, "handoff_after": _NONNEG, "pass_radius": _NONNEG},
+                   "via_hold": _NONNEG, "handoff_after": _NONNEG, "pass_radius": _NONNEG,
+                   "park_radius": _NONNEG},
     RolloutConfig: {"robots": _COUNT, "episodes": _COUNT, "horizon": _COUNT, "seed": _SEED},
     LearnConfig: {"robots": _COUNT, "hidden": _COUNT, "layers": _COUNT, "head_layers": _COUNT, "passes": _COUNT,
                     "warmup_passes": _NONNEG, "position_scale": _POSITIVE, "sense_range": _NONNEG, "pretrain_envs": _COUNT,

@@ -10,6 +10,14 @@ the redesign; ``tests/test_golden.py`` compares.
 
 Record anew (only when a behaviour change is intended and explained in the commit):
 ``python -m tests.golden --write``.
+
+The GNN's artefacts (its rollouts, DAgger's learner rounds and checkpoint, the evaluation) depend on
+torch's float rounding, which differs between CPUs (measured: an AMD EPYC machine differs from the
+one the digests were recorded on in 10 of them, at the same torch 2.13.0; the expert's, the maps'
+and the routers' do not). ``tests/fixtures/golden-cpus.json`` holds those parts as recorded on
+other CPUs; a run matches when its digests equal golden.json's except for parts that all equal one
+such recording. ``python -m tests.golden --write-cpu`` adds this machine's (only where golden.json
+itself still matches the rest).
 """
 
 from __future__ import annotations
@@ -23,6 +31,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "fixtures" / "golden.json"
+GOLDEN_CPUS = ROOT / "tests" / "fixtures" / "golden-cpus.json"
+TORCH_PARTS = ("gnn", "dagger/", "eval/gnn", "eval/metrics")  # the artefacts torch's rounding reaches
 CHECKPOINT = ROOT / "models" / "point-paper.pt"
 STAMP = {"config_sha256", "inputs", "gnnnav_version"}
 # Root attributes added since the digests were recorded (an evaluation's run id) are new information too.
@@ -155,6 +165,32 @@ def differences(got: dict, want: dict) -> list[str]:
     return bad
 
 
+def _digest_of(got: dict, part: str):
+    name, _, key = part.partition(":")
+    return got.get(name, {}).get(key) if key else got.get(name)
+
+
+def cpu_name() -> str:
+    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    import platform
+
+    return platform.processor() or platform.machine()
+
+
+def mismatches(got: dict) -> list[str]:
+    """``differences`` from golden.json, less the torch-dependent parts that all match one CPU's
+    recording in golden-cpus.json (module docstring)."""
+    diff = differences(got, json.loads(GOLDEN.read_text()))
+    if not diff:
+        return []
+    for rec in json.loads(GOLDEN_CPUS.read_text()) if GOLDEN_CPUS.exists() else []:
+        if all(d.startswith(TORCH_PARTS) and d in rec["digests"] and rec["digests"][d] == _digest_of(got, d) for d in diff):
+            return []
+    return diff
+
+
 if __name__ == "__main__":
     import tempfile
 
@@ -163,6 +199,14 @@ if __name__ == "__main__":
     if "--write" in sys.argv:
         GOLDEN.write_text(json.dumps(digests, indent=1, sort_keys=True) + "\n")
         print(f"wrote {GOLDEN}")
-    else:
+    elif "--write-cpu" in sys.argv:
         diff = differences(digests, json.loads(GOLDEN.read_text()))
+        if not diff or not all(d.startswith(TORCH_PARTS) for d in diff):
+            sys.exit("nothing to record: " + ("identical" if not diff else "parts beside the GNN's differ: " + ", ".join(diff)))
+        recs = json.loads(GOLDEN_CPUS.read_text()) if GOLDEN_CPUS.exists() else []
+        recs.append({"cpu": cpu_name(), "digests": {d: _digest_of(digests, d) for d in diff}})
+        GOLDEN_CPUS.write_text(json.dumps(recs, indent=1, sort_keys=True) + "\n")
+        print(f"wrote {GOLDEN_CPUS}: {len(diff)} parts for {cpu_name()}")
+    else:
+        diff = mismatches(digests)
         print("identical" if not diff else "differ: " + ", ".join(diff))

@@ -70,8 +70,9 @@ def test_rectangle_overlaps_match_shapely():
     assert min(agree.values()) > 40  # both outcomes were tried
 
 
-def _drive(config, m, starts, targets, headings, steps=200):
-    """Cars driving straight for their targets (preferred velocity toward them) through the car modulator."""
+def _drive(config, m, starts, targets, headings, steps=200, park=0.0):
+    """Cars driving straight for their targets (preferred velocity toward them, 0 within ``park``, as
+    the expert's capt.park_radius) through the car modulator."""
     from stages.sim.car import CarRobot
     from stages.sim.modulators import modulator_for
     from stages.sim.modulators.base import Snapshot
@@ -86,6 +87,7 @@ def _drive(config, m, starts, targets, headings, steps=200):
         x = car.position(state)
         pref = targets[None] - x
         pref *= np.minimum(1.0, config.sim.speed / np.maximum(np.linalg.norm(pref, axis=-1, keepdims=True), 1e-9))
+        pref[np.linalg.norm(targets[None] - x, axis=-1) < park] = 0.0
         snap = Snapshot(x, vel, car.heading(state), np.full((1, len(starts)), car.footprint_radius), np.ones((1, len(starts)), bool))
         v = mod.modulate(snap, pref)
         state = car.step(state, v, config.sim.dt)
@@ -161,3 +163,69 @@ def test_a_car_inside_a_walls_padding_backs_out_instead_of_stopping():
     end, worst = _drive(c, room([]), start, goal, np.array([1.2]), steps=400)
     assert worst.tolist() == [0, 0]
     assert np.linalg.norm(end[0] - goal[0]) < 10
+
+
+def _pose_clear(segs, ring_of, x, y, th, margin=0.0):
+    """The default 20 x 12 rectangle at (x, y, th) clears every edge by ``margin``."""
+    from stages.sim.manoeuvre import rect_free
+
+    return rect_free(x, y, th, 10.0, 6.0, margin, segs, ring_of, np.zeros((0, 3)), 0.0)
+
+
+def test_a_manoeuvre_turns_a_car_nosing_into_a_wall_along_it_without_touching():
+    """A car 15 from a wall, facing it, wants to drive along it: the search finds arcs that leave it
+    facing along the wall (within ALIGNED) and clear of ORCA's padding, and every step of them keeps
+    its rectangle off the wall."""
+    from stages.sim.collisions import _segments
+    from stages.sim.manoeuvre import PRIMITIVES, _arc, clearance, plan
+    from stages.sim.modulators.car import ALIGNED, ARC_STEPS
+
+    c = car_config()
+    segs, ring_of, _ = _segments([room([])])
+    x, y, th, want, pad = 285.0, 150.0, 0.0, np.pi / 2, 14.16
+    seq, done = plan(x, y, th, want, segs, ring_of, np.zeros((0, 3)), 10.0, 6.0, 1.0, 2.0, c.car.wheelbase, c.car.max_steer,
+                     1.5, ARC_STEPS, 4, ALIGNED, pad)
+    assert done and (seq >= 0).sum() >= 1
+    for k in seq[seq >= 0]:
+        for _ in range(ARC_STEPS):
+            x, y, th = _arc(x, y, th, PRIMITIVES[k, 0] * 1.5, PRIMITIVES[k, 1] * c.car.max_steer, c.car.wheelbase)
+            assert _pose_clear(segs, ring_of, x, y, th)
+    assert abs((th - want + np.pi) % (2 * np.pi) - np.pi) <= ALIGNED and clearance(x, y, segs) >= pad
+
+
+def test_a_boxed_in_car_gets_no_manoeuvre_that_touches():
+    """A car in a pocket barely larger than itself: every arc meets a wall, so the plan is empty."""
+    from stages.sim.collisions import _segments
+    from stages.sim.manoeuvre import plan
+
+    c = car_config()
+    pocket = room([box_ring(0, 0, 300, 138), box_ring(0, 162, 300, 300), box_ring(0, 138, 138, 162), box_ring(162, 138, 300, 162)])
+    segs, ring_of, _ = _segments([pocket])
+    seq, done = plan(150.0, 150.0, 0.0, np.pi / 2, segs, ring_of, np.zeros((0, 3)), 10.0, 6.0, 1.0, 2.0, c.car.wheelbase,
+                     c.car.max_steer, 1.5, 6, 4, 0.3, 14.16)
+    assert not done and (seq < 0).all()
+
+
+def test_a_car_swinging_its_corner_into_a_neighbour_is_halted():
+    """Side by side 13 apart: full lock toward the neighbour swings the rectangle into it (halted), full
+    lock away does not, and a car far off is never halted."""
+    from stages.sim.manoeuvre import closing_in
+
+    c = car_config()
+    x = np.array([[[100.0, 100.0], [100.0, 113.5], [300.0, 300.0]]])
+    heading = np.zeros((1, 3))
+    active = np.ones((1, 3), bool)
+    toward = np.array([[[3.0, 0.6], [0.0, 0.0], [3.0, 0.6]]])
+    away = np.array([[[3.0, -0.6], [0.0, 0.0], [3.0, -0.6]]])
+    assert closing_in(x, heading, toward, active, 10.0, 6.0, 1.0, c.car.wheelbase).tolist() == [[True, False, False]]
+    assert closing_in(x, heading, away, active, 10.0, 6.0, 1.0, c.car.wheelbase).tolist() == [[False, False, False]]
+
+
+def test_a_car_whose_target_is_inside_its_turning_circle_reaches_it_and_stops():
+    """The target 12 to the car's left, inside the full-lock circle (radius 21.6), which no forward arc
+    reaches: the car gets there by turning legs, and stops within the park radius."""
+    c = car_config()
+    goal = np.array([[150.0, 162.0]])
+    end, worst = _drive(c, room([]), np.array([[150.0, 150.0]]), goal, np.array([0.0]), steps=300, park=5.0)
+    assert worst.tolist() == [0, 0]
+    assert np.linalg.norm(end[0] - goal[0]) < 5

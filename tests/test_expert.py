@@ -264,3 +264,65 @@ def test_with_pass_radius_a_robot_keeps_its_route(scene):
         if tried >= 5:
             return
     pytest.fail(f"only {tried} moves changed a fresh expert's first router")
+
+
+def test_with_park_radius_a_robot_near_its_target_stops(scene):
+    """capt.park_radius (cars): a robot that close to its assigned target gets u = 0, its waypoint (the
+    label) still the target; without it, it keeps driving onto the point."""
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
+    from shapely.geometry import Point
+
+    x, t = instance(scene, 2, 0)
+    space, _ = configuration_space(m.width, m.height, m.obstacles, cfg)
+    ways = [np.array([np.cos(a), np.sin(a)]) for a in np.linspace(0, 2 * np.pi, 16, endpoint=False)]
+    x = np.stack([next(t[k] + d * w for w in ways if space.contains(Point(t[k] + d * w))) for k, d in ((0, 3.0), (1, 8.0))])
+    parked = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed, park_radius=5.0))
+    u, a = parked.controls(x[None])
+    near = np.linalg.norm(t[a[0]] - x, axis=1) < 5
+    assert near.tolist() == [True, False]
+    assert np.allclose(u[0, 0], 0) and np.linalg.norm(u[0, 1]) > 0
+    assert np.allclose(parked.waypoints[0, 0], t[a[0, 0]])
+    u0, _ = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed)).controls(x[None])
+    assert np.linalg.norm(u0[0, 0]) > 0
+
+
+def test_with_pass_radius_a_route_out_of_sight_is_chosen_afresh(scene):
+    """A robot moved to where none of its kept route's next nodes is in sight keeps heading for the
+    hidden one for HIDDEN_STEPS - 1 steps (a turning car regains sight), then takes the route a fresh
+    expert takes from there."""
+    from shapely.geometry import Point
+
+    from stages.policies.expert import HIDDEN_STEPS
+
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
+    params = CaptParams(speed=cfg.sim.speed, pass_radius=1.0)
+    space, _ = configuration_space(m.width, m.height, m.obstacles, cfg)
+    rng = np.random.default_rng(1)
+    checked = 0
+    for seed in range(60):
+        x, t = instance(scene, 1, seed)
+        for _ in range(30):
+            y = x[0] + rng.uniform(-80, 80, 2)
+            if not space.contains(Point(y)):
+                continue
+            probe = ExpertBatch([plan], t[None], params)
+            probe.controls(x[None])
+            probe.controls(y[None, None])
+            if probe.hidden[0, 0] != 1:
+                continue  # y sees some node of the route
+            hidden = probe.waypoints[0, 0].copy()
+            for _ in range(HIDDEN_STEPS - 2):
+                probe.controls(y[None, None])
+                assert np.allclose(probe.waypoints[0, 0], hidden)
+            fresh = ExpertBatch([plan], t[None], params)
+            fresh.controls(y[None, None])
+            probe.controls(y[None, None])
+            probe.controls(y[None, None])
+            assert probe.hidden[0, 0] == 0 and np.allclose(probe.waypoints[0, 0], fresh.waypoints[0, 0])
+            checked += 1
+            break
+        if checked >= 3:
+            break
+    assert checked >= 3

@@ -30,7 +30,12 @@ Choices where the paper is silent (all in the ``capt`` config section):
   in sight. A car backing off a route corner it must turn at would otherwise be sent back to the
   corner (the leg after it is hidden from there) and undo its turn. With it the route is also
   kept while the assignment holds (no re-choice of the first router each step): a turning car
-  swung between two routes;
+  swung between two routes. A kept route none of whose next nodes (nor the target after them) has
+  been in sight for HIDDEN_STEPS steps is chosen afresh: a car that swung wide past a node was sent
+  into the obstacle between;
+* ``park_radius`` (an extension for cars, 0 disables it): a robot that close to its assigned
+  target stops (u = 0; the waypoint, the label, stays the target). A car cannot drive onto a point
+  off its axis: it circled its target within a few units, on it and off it again;
 * ``handoff_after`` (an extension, 0 disables it): a robot whose cost-to-go has
   not dropped for that many steps while a robot parked on its target sits
   within a few radii swaps targets with it. A parked robot in a one-robot-wide
@@ -56,6 +61,7 @@ from stages.geometry.visibility import segment_free_grid, visibility_matrix
 from stages.scenes.plan import MapPlan
 
 BIG = 1e12  # finite stand-in for "no path" in the assignment
+HIDDEN_STEPS = 10  # steps a kept route's next node may be out of sight before the route is chosen afresh (cars)
 PASS_WALK = 64  # path nodes searched ahead of the first router for the passed one (cars, pass_radius > 0)
 
 
@@ -72,6 +78,7 @@ class CaptParams:
     radius: float = 10.0
     reach: float = 10.0
     pass_radius: float = 0.0
+    park_radius: float = 0.0
     # A robot on a target keeps it and the others share the free ones (the learner's labeller with
     # learn.dagger_keep_parked): the Hungarian method would otherwise shift a chain of parked robots
     # on toward a far free target (with square_weight, several short moves beat one long one), a
@@ -82,7 +89,8 @@ class CaptParams:
     def from_config(config) -> "CaptParams":
         e = config.capt
         return CaptParams(config.step_length, e.direct_edges, e.lookahead, e.reassign_every, e.square_weight, e.switch_margin,
-                          e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance, e.pass_radius)
+                          e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance, e.pass_radius,
+                          park_radius=e.park_radius)
 
 
 class ExpertBatch:
@@ -125,6 +133,7 @@ class ExpertBatch:
         self.started = np.zeros(B, bool)
         self.first = np.full((B, N), -2, np.int64)
         self.passed = np.full((B, N), -3, np.int64)  # the last path node counted as passed (pass_radius)
+        self.hidden = np.zeros((B, N), np.int64)  # steps the kept route's next node has been out of sight (pass_radius)
         self.waypoints = None
         self.best_togo = np.full((B, N), np.inf)
         self.stalled = np.zeros((B, N), np.int64)
@@ -178,9 +187,11 @@ class ExpertBatch:
         self.passed[~keep] = -3
         _batch_waypoints(np.ascontiguousarray(x, np.float64), self.targets, self.assignment, keep, cost, via, self.first,
                          self.nodes, self.node_off, self.edges, self.edge_off, self.grids(), self.to_target, self.next_hop,
-                         p.lookahead, p.via_hold, p.pass_radius, self.passed, active, self.waypoints)
+                         p.lookahead, p.via_hold, p.pass_radius, self.passed, self.hidden, active, self.waypoints)
         self.steps += 1
         u = clip_norm(self.waypoints - x, p.speed)
+        if p.park_radius > 0:
+            u[np.linalg.norm(np.take_along_axis(self.targets, self.assignment[..., None], axis=1) - x, axis=-1) < p.park_radius] = 0.0
         u[~active] = 0.0
         return u, self.assignment.copy()
 
@@ -305,9 +316,25 @@ def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, grids,
                         via[b, i, j] = a
 
 
+@nb.njit(cache=True, inline="always")
+def _out_of_sight(b, i, g, point, kept, first, passed, hidden, waypoints):
+    """The kept route's next node (or the target after it) is out of sight. After HIDDEN_STEPS steps
+    in a row (a car swung wide past it) the route is chosen afresh, from ``g``, the first router of
+    the best path from here (-1: the target), as the disk expert's is every step; before, the
+    waypoint is still the hidden one, ``kept`` (a turning car loses and regains sight of the next leg)."""
+    hidden[b, i] += 1
+    if hidden[b, i] >= HIDDEN_STEPS:
+        hidden[b, i] = 0
+        passed[b, i] = -3
+        first[b, i] = g
+        waypoints[b, i, 0], waypoints[b, i, 1] = point[0], point[1]
+    else:
+        waypoints[b, i, 0], waypoints[b, i, 1] = kept[0], kept[1]
+
+
 @nb.njit(cache=True)
 def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off, edges, edge_off, grids, to_target, next_hop,
-                     lookahead, via_hold, pass_radius, passed, active, waypoints):
+                     lookahead, via_hold, pass_radius, passed, hidden, active, waypoints):
     """Next position on each robot's assigned path (Algorithm 2, line 12), with via hold and lookahead."""
     B, N = x.shape[0], x.shape[1]
     cx = np.empty(lookahead + 1)
@@ -354,7 +381,12 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
             if f == -2:
                 continue
             if f == -1:
-                waypoints[b, i, 0], waypoints[b, i, 1] = targets[b, j, 0], targets[b, j, 1]
+                tx, ty = targets[b, j, 0], targets[b, j, 1]
+                if pass_radius > 0 and via[b, i, j] >= 0 and not segment_free_grid(px, py, tx, ty, e, meta, st, it):
+                    _out_of_sight(b, i, via[b, i, j], nodes[o + via[b, i, j]], targets[b, j], first, passed, hidden, waypoints)
+                else:
+                    hidden[b, i] = 0
+                    waypoints[b, i, 0], waypoints[b, i, 1] = tx, ty
                 continue
             cx[0], cy[0], cid[0] = nodes[o + f, 0], nodes[o + f, 1], f
             n = 1
@@ -374,6 +406,11 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
             # see: it lies on the path, so heading there never lengthens it.
             while k > 0 and not segment_free_grid(px, py, cx[k], cy[k], e, meta, st, it):
                 k -= 1
+            if pass_radius > 0 and k == 0 and via[b, i, j] != -2 and not segment_free_grid(px, py, cx[0], cy[0], e, meta, st, it):
+                g = via[b, i, j]
+                _out_of_sight(b, i, g, targets[b, j] if g == -1 else nodes[o + g], nodes[o + f], first, passed, hidden, waypoints)
+                continue
+            hidden[b, i] = 0
             waypoints[b, i, 0], waypoints[b, i, 1] = cx[k], cy[k]
             if pass_radius > 0 and k > 0:
                 # once a node past a corner has been in sight, the corner counts as passed: a car backing

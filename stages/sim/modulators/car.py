@@ -19,14 +19,21 @@ Where this simplifies the paper's method (measured in the README, *Car-like robo
 * the error bound assumes u is held over the horizon from the car's current heading, at the
   car's current speed taken as zero (a car at speed tracks better than from rest).
 
-Added to it (``modulate``, ``safe``):
+Added to it (``modulate``, ``safe``, ``manoeuvres``):
 
 * a K-turn when the preferred velocity is more than ``car.turn_angle`` off the axis: full lock
   along the way the centre then moves, legs reversing when blocked;
 * the velocity the car's centre actually gets is checked against ORCA's obstacle constraints
   and its speed scaled down until they accept it: a car moves along its axis, not along u;
 * a car refused every speed (it drifted into the padding around an obstacle) backs out for a few
-  steps instead of standing there for good.
+  steps instead of standing there for good;
+* a turn's leg that stops turning the axis toward the wanted direction reverses (a target inside the
+  full-lock circle is never faced by driving on);
+* a car that stays near one point searches a short manoeuvre of arcs on its exact rectangle
+  (``stages.sim.manoeuvre``, ``car.manoeuvre_depth``) and drives it;
+* last, a car whose next step would bring its rectangle within MARGIN of another car's, as that one
+  stands now, is held (``manoeuvre.closing_in``): ORCA plans disks, and a turning rectangle can swing
+  a corner into a neighbour.
 
 Shapes: B environments, N cars each; positions, velocities (B, N, 2); headings (B, N);
 controls (B, N, 2) = v, delta.
@@ -39,7 +46,9 @@ import functools
 
 import numpy as np
 
+from stages.sim import manoeuvre
 from stages.sim.car import CarRobot, slip
+from stages.sim.collisions import _segments
 from stages.sim.modulators.base import Modulator, Snapshot
 from stages.sim.modulators.orca import OrcaModulator, compute_velocities
 
@@ -48,6 +57,12 @@ SPEEDS = 61
 ESCAPE = 0.5  # fraction of the turn speed a car refused every speed backs out at
 BACK_STEPS = 8  # and for that many steps
 HOLD = 8  # steps a turn manoeuvre goes on after its reason went away
+STUCK_STEPS, STUCK_RADIUS = 30, 6.0  # a car that stayed this many steps within this radius of one point searches a manoeuvre
+LEG_PATIENCE = 20  # steps a turn's leg goes on without turning the axis closer to the wanted direction
+ARC_STEPS = 6  # steps of one arc of a manoeuvre, driven at the reverse top speed either way
+MARGIN = 1.0  # the rectangle grown by this much must clear obstacles along a manoeuvre, and the other cars' rectangles
+WAIT = 10  # steps a manoeuvre waits for a car in its way before it is dropped
+ALIGNED = 0.3  # rad: a manoeuvre is done when the car faces within this of where it wants to go
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -104,8 +119,12 @@ class CarOrcaModulator(Modulator):
 
     name = "car-orca"
 
-    def __init__(self, orca: OrcaModulator, car: CarRobot, track_error: float, steps_ahead: float, turn_angle: float):
+    def __init__(self, orca: OrcaModulator, car: CarRobot, track_error: float, steps_ahead: float, turn_angle: float,
+                 edges: tuple | None = None, manoeuvre_depth: int = 0):
+        """``edges``: ``stages.sim.collisions._segments`` of the environments' maps, for the manoeuvre
+        search of ``manoeuvre_depth`` arcs (0 or no edges: no search)."""
         self.orca, self.car, self.E, self.ahead = orca, car, track_error, steps_ahead
+        self.edges, self.depth = edges, manoeuvre_depth if edges is not None else 0
         p = orca.params
         self.dt = p.time_step
         self.limits = trackable_speeds(car, track_error, p.time_horizon, steps_ahead, p.time_step)
@@ -115,12 +134,14 @@ class CarOrcaModulator(Modulator):
         # per car: +1 forward, -1 reverse leg of a turn; turning; steps the turn goes on; its last angle
         self.sense, self.turning, self.left, self.alpha = None, None, None, None
         self.backing, self.back = None, None  # per car: steps left backing out of an obstacle's padding, and how
+        # per car: where it has stayed near and for how long; its manoeuvre's controls, the next one, steps it waited
+        self.anchor, self.still, self.queue, self.qpos, self.qlen, self.wait = (None,) * 6
 
     @staticmethod
     def for_maps(config, maps) -> "CarOrcaModulator":
         c = config.car
         return CarOrcaModulator(OrcaModulator.for_maps(config, maps), CarRobot.from_config(config), c.track_error, c.lookahead,
-                                c.turn_angle)
+                                c.turn_angle, _segments(maps), c.manoeuvre_depth)
 
     def speed_limit(self, angle: np.ndarray) -> np.ndarray:
         """Trackable top speed at ``angle`` (radians, any) between a velocity and the heading: the
@@ -146,6 +167,10 @@ class CarOrcaModulator(Modulator):
             self.sense, self.turning = np.ones(th.shape), np.zeros(th.shape, bool)
             self.left, self.alpha = np.zeros(th.shape, int), np.zeros(th.shape)
             self.backing, self.back = np.zeros(th.shape, int), np.zeros(th.shape + (2,))
+            self.anchor, self.still = snapshot.position.copy(), np.zeros(th.shape, int)
+            self.best, self.since = np.zeros(th.shape), np.zeros(th.shape, int)
+            self.queue = np.zeros(th.shape + (max(self.depth, 1) * ARC_STEPS, 2))
+            self.qpos, self.qlen, self.wait = np.zeros(th.shape, int), np.zeros(th.shape, int), np.zeros(th.shape, int)
         alpha = _wrap(np.arctan2(preferred[..., 1], preferred[..., 0]) - th)
         wants = (np.abs(alpha) > self.turn_angle) & (np.abs(alpha) < np.pi - self.turn_angle)
         wants &= np.linalg.norm(preferred, axis=-1) > 1e-9
@@ -157,6 +182,15 @@ class CarOrcaModulator(Modulator):
         alpha = np.where(wants, alpha, self.alpha)
         # a turn starts forward when the wanted direction is ahead of the axis, in reverse when behind
         self.sense = np.where(turning & ~self.turning, np.where(np.abs(alpha) < np.pi / 2, 1.0, -1.0), self.sense)
+        # a leg that has not brought the axis closer to the wanted direction for LEG_PATIENCE steps reverses:
+        # a target inside the full-lock circle is never faced by driving on (measured: cars circling one)
+        fresh = turning & ~self.turning
+        closer = np.abs(alpha) < self.best - 0.05
+        self.best = np.where(fresh | closer, np.abs(alpha), self.best)
+        self.since = np.where(fresh | closer, 0, self.since + 1)
+        circling = turning & (self.since >= LEG_PATIENCE)
+        self.sense = np.where(circling, -self.sense, self.sense)
+        self.since = np.where(circling, 0, self.since)
         self.turning = turning
         # forward with the wheels toward the wanted direction, or reverse with them away: both turn the axis
         # toward it. A turning car asks ORCA for the velocity that full lock gives its centre: along
@@ -172,7 +206,62 @@ class CarOrcaModulator(Modulator):
         control = self.safe(snapshot, control)
         blocked = turning & (np.abs(control[..., 0]) < 0.05 * self.turn_speed)
         self.sense = np.where(blocked, -self.sense, self.sense)  # the next leg of a K-turn
-        return np.where(snapshot.active[..., None], control, 0.0)
+        if self.depth:
+            control = self.manoeuvres(snapshot, preferred, control)
+        control = np.where(snapshot.active[..., None], control, 0.0)
+        car = self.car
+        halt = manoeuvre.closing_in(snapshot.position, th, control, snapshot.active, car.length / 2, car.width / 2, MARGIN, car.wheelbase)
+        control[..., 0] = np.where(halt, 0.0, control[..., 0])
+        return control
+
+    def _others(self, snapshot: Snapshot, b: int, i: int) -> np.ndarray:
+        """(M, 3) poses of the cars car i of environment b senses (within ORCA's neighbour distance)."""
+        p = snapshot.position[b]
+        near = np.linalg.norm(p - p[i], axis=-1) <= self.orca.params.neighbor_dist
+        near[i] = False
+        near &= snapshot.active[b]
+        return np.ascontiguousarray(np.concatenate([p[near], snapshot.heading[b, near, None]], axis=-1))
+
+    def _edges(self, b: int) -> tuple:
+        segs, ring_of, off = self.edges
+        return segs[off[b]:off[b + 1]], ring_of[off[b]:off[b + 1]]
+
+    def manoeuvres(self, snapshot: Snapshot, preferred: np.ndarray, control: np.ndarray) -> np.ndarray:
+        """``control`` where no manoeuvre runs. A car that stayed STUCK_STEPS within STUCK_RADIUS of one
+        point while it wants to move searches one (``stages.sim.manoeuvre.plan``); a car with one
+        drives its next step if its rectangle then clears obstacles and the other cars as they
+        stand now, else waits, and drops it after WAIT steps."""
+        pos, th = snapshot.position, snapshot.heading
+        moved = np.linalg.norm(pos - self.anchor, axis=-1) > STUCK_RADIUS
+        self.anchor = np.where(moved[..., None], pos, self.anchor)
+        self.still = np.where(moved, 0, self.still + 1)
+        wants = snapshot.active & (np.linalg.norm(preferred, axis=-1) > 1e-9)
+        car, hl, hw = self.car, self.car.length / 2, self.car.width / 2
+        pad = float(snapshot.radius.max()) + self.E + self.orca.buffer
+        for b, i in zip(*np.nonzero(wants & (self.still >= STUCK_STEPS) & (self.qpos >= self.qlen))):
+            segs, ring_of = self._edges(b)
+            want = np.arctan2(preferred[b, i, 1], preferred[b, i, 0])
+            seq, _ = manoeuvre.plan(pos[b, i, 0], pos[b, i, 1], th[b, i], want, segs, ring_of, self._others(snapshot, b, i), hl, hw,
+                                    MARGIN, 2 * MARGIN, car.wheelbase, car.max_steer, car.reverse_speed, ARC_STEPS, self.depth,
+                                    ALIGNED, pad)
+            arcs = manoeuvre.PRIMITIVES[seq[seq >= 0]] * np.array([car.reverse_speed, car.max_steer])
+            self.queue[b, i, :len(arcs) * ARC_STEPS] = np.repeat(arcs, ARC_STEPS, axis=0)
+            self.qpos[b, i], self.qlen[b, i], self.wait[b, i], self.still[b, i] = 0, len(arcs) * ARC_STEPS, 0, 0
+        for b, i in zip(*np.nonzero(snapshot.active & (self.qpos < self.qlen))):
+            segs, ring_of = self._edges(b)
+            c = self.queue[b, i, self.qpos[b, i]]
+            x, y, t = manoeuvre._arc(pos[b, i, 0], pos[b, i, 1], th[b, i], c[0], c[1], car.wheelbase)
+            if manoeuvre.rect_free(x, y, t, hl, hw, 0.0, segs, ring_of, self._others(snapshot, b, i), MARGIN):
+                control[b, i], self.qpos[b, i], self.wait[b, i] = c, self.qpos[b, i] + 1, 0
+            else:
+                control[b, i] = 0.0
+                self.wait[b, i] += 1
+                if self.wait[b, i] > WAIT:
+                    self.qlen[b, i] = self.qpos[b, i]
+            # the turn and backing rules start afresh after a manoeuvre
+            self.left[b, i], self.turning[b, i], self.backing[b, i], self.sense[b, i] = 0, False, 0, 1.0
+            self.anchor[b, i], self.still[b, i] = pos[b, i], 0
+        return control
 
     def safe(self, snapshot: Snapshot, control: np.ndarray) -> np.ndarray:
         """``control`` with its speed scaled to the largest of 1, 3/4, 1/2, 1/4, 1/10 (else 0) at which the
