@@ -135,7 +135,7 @@ def merge(
 @handle_errors
 def report(
     evals: list[str] = typer.Option(..., "--eval", help="LABEL=DIR of a gnnnav evaluate folder (repeatable); "
-                                    "labels seen / unseen / irregular sit beside the paper's Tables III / IV / V."),
+                                    "labels seen / unseen / irregular sit beside the paper's Tables III / IV / V; cars (and disks) make Fig. 7."),
     out: Path = typer.Option(..., "--out", help="Report folder: report.md, metrics.png, GIFs."),
     sweep: Optional[list[Path]] = typer.Option(None, "--sweep", help="A gnnnav evaluate --sweep folder, or evaluate folders "
                                                "that differ only in --comm-range (repeatable): SR vs d_l."),

@@ -154,6 +154,19 @@ def test_report_tables_put_the_paper_beside_ours():
     assert "[f.gif: open in the viewer](f.html)" in md
 
 
+def test_report_fig7_puts_cars_beside_disks_and_marks_the_paper():
+    from stages.evaluate.report import PAPER_CAR_SR, fig7_plot, markdown
+
+    res = compare(hand_runs())
+    cars = {"policies": {p: {"5": s[2]} for p, s in res.items()}, "episodes_per_count": 3}
+    disks = {"policies": {"gnn": {"5": dict(res["gnn"][2], success_rate=1.0, success_rate_se=0.0)}, "expert": {"5": res["expert"][2]}}}
+    md = markdown({"cars": cars, "disks": disks}, "t", [], [])
+    assert "## Fig. 7: car-like robots" in md and f"SR {PAPER_CAR_SR}" in md and "![fig7.png](fig7.png)" in md
+    assert "| 5 | 0.333 ± 0.333 | " in md and "| 1.000 ± 0.000 |" in md  # cars' GNN SR, then the disks' beside it
+    assert "Fig. 7" not in markdown({"unseen": cars}, "t", [], [])
+    assert fig7_plot(cars, None)[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_cli_sweep_runs_the_configured_scenarios(invoke, tmp_path):
     """evaluate.* supplies robots, episodes, seed and the d_l values; report reads the sweep folder."""
     two_maps_and_a_checkpoint(invoke, tmp_path)

@@ -37,6 +37,9 @@ PAPER["partial-analytic"] = ("Table II: partial-analytic mode (ORCA)", {
 TABLE_II = ("end-to-end", "partial-analytic")
 # `make all` also evaluates the shipped paper-scale model on its (small) test set.
 PAPER["shipped-unseen"] = ("models/point-paper.pt on the unseen regular maps (paper: Table IV)", PAPER["unseen"][1])
+# Fig. 7 (section VII-D): car-like robots, trained and tested with cars on regular maps. The paper gives one
+# number, SR 0.856 (abstract); the per-count values are only plotted. Report labels: cars, and disks beside them.
+PAPER_CAR_SR = 0.856
 KEYS = {"SR": "success_rate", "RR": "reach_rate", "TO": "trajectory_optimality"}
 POLICY_NAMES = {"gnn": "GNN (ours)", "expert": "expert (centralized)", "greedy": "greedy (no comm.)"}
 
@@ -116,6 +119,44 @@ def generalization_plot(summaries: dict[str, dict], dpi: int = 100) -> bytes:
     return _png(fig, dpi)
 
 
+def fig7_table(cars: dict, disks: dict | None) -> str:
+    """Markdown: per robot count, the cars' GNN and expert SR and GNN TO, the disks' GNN SR and TO beside."""
+    c = cars["policies"]
+    d = disks["policies"] if disks else {}
+    rows = ["| robots | cars: GNN SR | cars: expert SR | cars: GNN TO | disks: GNN SR | disks: expert SR | disks: GNN TO |",
+            "|---|---|---|---|---|---|---|"]
+    for n in sorted(c.get("gnn", {}), key=int):
+        g, e = c["gnn"][n], c.get("expert", {}).get(n, {})
+        dg, de = d.get("gnn", {}).get(n, {}), d.get("expert", {}).get(n, {})
+        rows.append(f"| {n} | {_cell(g, 'success_rate')} | {_cell(e, 'success_rate')} | {_fmt(g.get('trajectory_optimality'))} | "
+                    f"{_cell(dg, 'success_rate') if dg else '–'} | {_cell(de, 'success_rate') if de else '–'} | "
+                    f"{_fmt(dg.get('trajectory_optimality')) if dg else '–'} |")
+    return "\n".join(rows)
+
+
+def fig7_plot(cars: dict, disks: dict | None, dpi: int = 100) -> bytes:
+    """Fig. 7: SR and TO of the GNN against the robot count, cars and disks, the paper's 0.856 marked."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    for label, s, color in (("cars", cars, "tab:red"), ("disks", disks, "tab:blue")):
+        if not s:
+            continue
+        for name, ls in (("gnn", "-"), ("expert", ":")):
+            rows = s["policies"].get(name, {})
+            ns = sorted(int(n) for n in rows)
+            axes[0].plot(ns, [rows[str(n)]["success_rate"] for n in ns], marker="o", ls=ls, color=color,
+                         label=f"{label} · {POLICY_NAMES[name]}")
+            if name == "gnn":
+                axes[1].plot(ns, [rows[str(n)]["trajectory_optimality"] for n in ns], marker="o", color=color, label=f"{label} · GNN")
+    axes[0].axhline(PAPER_CAR_SR, color="0.4", ls="--", lw=1, label=f"paper, cars: SR {PAPER_CAR_SR}")
+    for ax, name in zip(axes, ("SR", "TO")):
+        ax.set_xlabel("robots")
+        ax.set_title(f"{name} (Fig. 7)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    return _png(fig, dpi)
+
+
 def kinds_table(kinds: dict[int, dict[str, int]]) -> str:
     """Markdown: the GNN's failed episodes per robot count, by kind (``stages.evaluate.failures``)."""
     from stages.evaluate.failures import KINDS
@@ -140,6 +181,11 @@ def markdown(summaries: dict[str, dict], title: str, notes: list[str], images: l
             "collision, ÷ episodes; RR = fraction of robots within d_s/8 of a target at the end, over collision-free "
             "episodes; TO = mean path length ÷ the expert's, over episodes both solved. Paper numbers: GNN trained on "
             "5 robots, partial-analytic mode.", ""]
+    if "cars" in summaries:
+        out += ["## Fig. 7: car-like robots (section VII-D)", "",
+                f"The GNN trained and tested with cars (`cars`), disks beside them (`disks`), on regular maps. The paper "
+                f"reports SR {PAPER_CAR_SR} for cars (its per-count values are only plotted).", "",
+                fig7_table(summaries["cars"], summaries.get("disks")), "", "![fig7.png](fig7.png)", ""]
     for scenario, s in summaries.items():
         caption = PAPER[scenario][0] if scenario in PAPER else scenario
         eps = s.get("episodes_per_count")
@@ -232,7 +278,8 @@ def evaluated_nm(summary: dict) -> str:
 
 def build(summaries: dict[str, dict], dirs: dict, swept: list[dict], title: str, gifs: bool,
           generalization: bool = False) -> dict[str, bytes]:
-    """Every file of a report folder by name: report.md, metrics.png, sweep.png (with ``swept``),
+    """Every file of a report folder by name: report.md, metrics.png, sweep.png (with ``swept``), fig7.png
+    (with a ``cars`` label, and ``disks`` beside it),
     generalization.png (with ``generalization``) and, with ``gifs``, one GNN success and one failure per
     scenario (``dirs``: label -> evaluation folder), the failure with a viewer page beside it (the GNN and
     the expert on that instance)."""
@@ -248,6 +295,8 @@ def build(summaries: dict[str, dict], dirs: dict, swept: list[dict], title: str,
         files["generalization.png"] = generalization_plot(summaries)
     if swept:
         files["sweep.png"] = sweep_plot(swept)
+    if "cars" in summaries:
+        files["fig7.png"] = fig7_plot(summaries["cars"], summaries.get("disks"))
     images, pages, kinds = ["metrics.png"], {}, {}
     notes = [f"`{label}`: {dirs[label]} (maps {summaries[label].get('paths', {}).get('maps', '?')}, "
              f"checkpoint {summaries[label].get('paths', {}).get('checkpoint', '?')})" for label in summaries]
