@@ -217,8 +217,14 @@ def test_a_car_swinging_its_corner_into_a_neighbour_is_halted():
     active = np.ones((1, 3), bool)
     toward = np.array([[[3.0, 0.6], [0.0, 0.0], [3.0, 0.6]]])
     away = np.array([[[3.0, -0.6], [0.0, 0.0], [3.0, -0.6]]])
-    assert closing_in(x, heading, toward, active, 10.0, 6.0, 1.0, c.car.wheelbase).tolist() == [[True, False, False]]
-    assert closing_in(x, heading, away, active, 10.0, 6.0, 1.0, c.car.wheelbase).tolist() == [[False, False, False]]
+    still = np.zeros((1, 3))
+    assert closing_in(x, heading, toward, active, still, 10.0, 6.0, 1.0, c.car.wheelbase).tolist() == [[True, False, False]]
+    assert closing_in(x, heading, away, active, still, 10.0, 6.0, 1.0, c.car.wheelbase).tolist() == [[False, False, False]]
+    # 16 apart (4 between the rectangles): swinging toward is allowed while the neighbour stands, not while
+    # it may close in by its step of 3 at the same time
+    x[0, 1, 1] = 116.0
+    assert not closing_in(x, heading, toward, active, still, 10.0, 6.0, 1.0, c.car.wheelbase)[0, 0]
+    assert closing_in(x, heading, toward, active, np.array([[0.0, 3.0, 0.0]]), 10.0, 6.0, 1.0, c.car.wheelbase)[0, 0]
 
 
 def test_a_car_whose_target_is_inside_its_turning_circle_reaches_it_and_stops():
@@ -229,3 +235,14 @@ def test_a_car_whose_target_is_inside_its_turning_circle_reaches_it_and_stops():
     end, worst = _drive(c, room([]), np.array([[150.0, 150.0]]), goal, np.array([0.0]), steps=300, park=5.0)
     assert worst.tolist() == [0, 0]
     assert np.linalg.norm(end[0] - goal[0]) < 5
+
+
+def test_a_parked_car_holds_still_while_another_passes_by():
+    """A car on its target (no preferred velocity) is not pushed off it by ORCA's reciprocity: the car
+    passing 30 from it does the avoiding, and neither touches."""
+    c = car_config()
+    starts = np.array([[150.0, 150.0], [40.0, 125.0]])
+    goals = np.array([[150.0, 150.0], [260.0, 125.0]])
+    end, worst = _drive(c, room([]), starts, goals, np.array([0.0, 0.0]), steps=150, park=5.0)
+    assert worst.tolist() == [0, 0]
+    assert np.allclose(end[0], starts[0]) and end[1, 0] > 200

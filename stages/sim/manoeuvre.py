@@ -129,14 +129,14 @@ def plan(x, y, th, want, segs, ring_of, others, hl, hw, margin, other_margin, wh
 
 
 @nb.njit(cache=True)
-def closing_in(x, heading, control, active, hl, hw, margin, wheelbase):
-    """(B, N) the car's control would bring its rectangle within ``margin`` of another car's, as that
-    car stands now: from outside it, or closer to that car's centre, or within half the margin. ORCA plans cars as disks whose velocity a
+def closing_in(x, heading, control, active, speed, hl, hw, margin, wheelbase):
+    """(B, N) the car's control would bring its rectangle within ``margin`` + that car's ``speed`` (its
+    step, the most it can close in at the same time) of another car's, as that car stands now: from
+    outside that, or closer to that car's centre, or within half the margin. ORCA plans cars as disks whose velocity a
     car does not follow exactly, so two cars turning or backing next to each other can close in.
-    Shapes: x (B, N, 2), heading (B, N), control (B, N, 2) = v, delta, active (B, N)."""
+    Shapes: x (B, N, 2), heading (B, N), control (B, N, 2) = v, delta, active, speed (B, N)."""
     B, N = heading.shape
     out = np.zeros((B, N), np.bool_)
-    reach = 2 * np.hypot(hl, hw) + margin
     for b in range(B):
         for i in range(N):
             if not active[b, i] or control[b, i, 0] == 0.0:
@@ -145,17 +145,19 @@ def closing_in(x, heading, control, active, hl, hw, margin, wheelbase):
             for j in range(N):
                 if j == i or not active[b, j]:
                     continue
+                gap = margin + speed[b, j]
+                reach = 2 * np.hypot(hl, hw) + gap
                 dx0, dy0 = x[b, j, 0] - x[b, i, 0], x[b, j, 1] - x[b, i, 1]
                 dx1, dy1 = x[b, j, 0] - px, x[b, j, 1] - py
                 d1 = dx1 * dx1 + dy1 * dy1
-                if d1 >= reach * reach or not rects_overlap(px, py, pt, x[b, j, 0], x[b, j, 1], heading[b, j], hl, hw, -margin):
+                if d1 >= reach * reach or not rects_overlap(px, py, pt, x[b, j, 0], x[b, j, 1], heading[b, j], hl, hw, -gap):
                     continue
                 # within the margin: allowed only to a car already there whose centre draws away and whose
                 # rectangle keeps half the margin (a turning rectangle can swing a corner in while its centre
                 # draws away, and the other car moves in the same step: measured, two cars reversing side by
                 # side overlapped by 0.007 square units with no gap kept)
                 if (d1 < dx0 * dx0 + dy0 * dy0 or rects_overlap(px, py, pt, x[b, j, 0], x[b, j, 1], heading[b, j], hl, hw, -margin / 2)
-                        or not rects_overlap(x[b, i, 0], x[b, i, 1], heading[b, i], x[b, j, 0], x[b, j, 1], heading[b, j], hl, hw, -margin)):
+                        or not rects_overlap(x[b, i, 0], x[b, i, 1], heading[b, i], x[b, j, 0], x[b, j, 1], heading[b, j], hl, hw, -gap)):
                     out[b, i] = True
                     break
     return out

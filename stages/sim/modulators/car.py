@@ -31,9 +31,11 @@ Added to it (``modulate``, ``safe``, ``manoeuvres``):
   full-lock circle is never faced by driving on);
 * a car that stays near one point searches a short manoeuvre of arcs on its exact rectangle
   (``stages.sim.manoeuvre``, ``car.manoeuvre_depth``) and drives it;
-* last, a car whose next step would bring its rectangle within MARGIN of another car's, as that one
-  stands now, is held (``manoeuvre.closing_in``): ORCA plans disks, and a turning rectangle can swing
-  a corner into a neighbour.
+* a parked car (no preferred velocity) holds still instead of making way as ORCA's reciprocity
+  would have it: pushed off its target, a car needs a manoeuvre to get back;
+* last, a car whose next step would bring its rectangle within MARGIN + one top-speed step of another
+  car's, as that one stands now, is held (``manoeuvre.closing_in``): ORCA plans disks, a turning
+  rectangle can swing a corner into a neighbour, and both cars decide in the same step.
 
 Shapes: B environments, N cars each; positions, velocities (B, N, 2); headings (B, N);
 controls (B, N, 2) = v, delta.
@@ -208,9 +210,16 @@ class CarOrcaModulator(Modulator):
         self.sense = np.where(blocked, -self.sense, self.sense)  # the next leg of a K-turn
         if self.depth:
             control = self.manoeuvres(snapshot, preferred, control)
-        control = np.where(snapshot.active[..., None], control, 0.0)
+        # a parked car (no preferred velocity) holds still: pushed off its target by ORCA's reciprocity, a
+        # car needs a manoeuvre to get back (measured: two cars deadlocked beside each other that way)
+        parked = np.linalg.norm(preferred, axis=-1) <= 1e-9
+        control = np.where(snapshot.active[..., None] & ~parked[..., None], control, 0.0)
         car = self.car
-        halt = manoeuvre.closing_in(snapshot.position, th, control, snapshot.active, car.length / 2, car.width / 2, MARGIN, car.wheelbase)
+        # the most another car can close in by in this same step: its top speed (a bicycle has no acceleration
+        # bound, and a car held one step starts again the next: two cars halted head-on both drove on, measured)
+        step = np.where(snapshot.active, car.max_speed * self.dt, 0.0)
+        halt = manoeuvre.closing_in(snapshot.position, th, control, snapshot.active, step, car.length / 2, car.width / 2, MARGIN,
+                                    car.wheelbase)
         control[..., 0] = np.where(halt, 0.0, control[..., 0])
         return control
 
