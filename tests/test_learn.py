@@ -558,3 +558,23 @@ def test_validation_runs_at_learn_val_robots(monkeypatch):
     for val_robots, want in ((0, c.learn.robots), (15, 15)):
         c.learn.val_robots = val_robots
         assert V.validate(c, [], {}, None, None)["val_success_rate"] == 1.0 and seen[-1] == want
+
+
+def test_with_park_radius_the_gnn_stops_a_robot_whose_waypoint_is_on_the_target_it_is_at(small):
+    """capt.park_radius reaches the GNN too: a robot within it of a target, its output on that target,
+    gets u = 0; one whose output points elsewhere, or with park_radius 0, drives on."""
+    from stages.policies.gnn import GNNPolicy
+
+    c, ms, gs, plans = small
+    c = copy.deepcopy(c)
+    m = ms[0]
+    x = np.array([[[100.0, 100.0], [300.0, 300.0]]])
+    targets = np.array([[[103.0, 100.0], [500.0, 300.0]]])
+    for park, want in ((5.0, [True, False]), (0.0, [False, False])):
+        c.capt.park_radius = park
+        ctl = GNNPolicy(new_model(c)).controller(c, [plans[m.map_id]], targets, [gs[m.map_id]])
+        ctl.communicate(x)
+        ctl.hold = np.array([[[103.0, 100.0], [400.0, 300.0]]])  # the outputs: on robot 0's target, off robot 1's
+        ctl.steps = 1
+        u, _ = ctl.controls(x, np.ones(1, bool))
+        assert (np.linalg.norm(u[0], axis=-1) == 0).tolist() == want

@@ -34,6 +34,7 @@ class GNNController:
         self.L = config.label_reach
         self.speed = config.step_length
         self.tol = config.reach_tolerance
+        self.park = config.capt.park_radius
         B, N = targets.shape[:2]
         self.routers = [gnn_routers(p, g, model.relays) for p, g in zip(plans, graphs)]
         self.target_router = [comm_edges(p, t, config.scenario.comm_range, r) for p, t, (r, _) in zip(plans, targets, self.routers)]
@@ -86,7 +87,13 @@ class GNNController:
         self.steps += 1
         u = clip_norm(self.hold - x, self.speed)
         u[~active] = 0.0
-        nearest = np.linalg.norm(x[:, :, None] - self.targets[:, None], axis=-1).argmin(axis=2)
+        d = np.linalg.norm(x[:, :, None] - self.targets[:, None], axis=-1)
+        nearest = d.argmin(axis=2)
+        if self.park > 0:
+            # capt.park_radius, as the expert: a robot this close to a target its waypoint is on stops there
+            # (a car cannot drive onto a point off its axis); its own position and output, and a target it senses
+            t = np.take_along_axis(self.targets, nearest[..., None], axis=1)
+            u[(d.min(axis=2) < self.park) & (np.linalg.norm(self.hold - t, axis=-1) < self.tol)] = 0.0
         return u, nearest
 
 
