@@ -128,6 +128,35 @@ $(DATA)/car/expert.h5: $(DATA)/maps/test.h5 $(DATA)/car/routers.h5 ## Four exper
 $(DATA)/car/expert.png: $(DATA)/maps/test.h5 $(DATA)/car/routers.h5 $(DATA)/car/expert.h5 ## The car episodes drawn, and one animated
 	$(GNNNAV) render --config $(CAR_CONFIG) --maps $< --routers $(word 2,$^) --rollouts $(word 3,$^) --out $@ --gif $(@:.png=.gif)
 
+# Fig. 7 at the paper's scale: the GNN trained on cars (CAR_CONFIG's train maps, 5 cars), evaluated with cars on the
+# test maps, the shipped disk model beside it on the same maps (routers at the disk's clearance). Resumes.
+CAR_DATA ?= $(DATA)/car-paper
+DISK_CONFIG ?= configs/paper.yaml
+
+car-paper: $(CAR_DATA)/report/report.md ## Fig. 7: train the car GNN (CAR_CONFIG), evaluate cars and disks on the test maps, report under CAR_DATA
+
+$(CAR_DATA)/maps/%.h5: $(CAR_CONFIG) | $(STAMP)
+	$(GNNNAV) maps generate --config $(CAR_CONFIG) --set $* --out $@
+
+$(CAR_DATA)/routers/%.h5: $(CAR_DATA)/maps/%.h5
+	$(GNNNAV) routers build --config $(CAR_CONFIG) --maps $< --out $@
+
+$(CAR_DATA)/disk-routers/%.h5: $(CAR_DATA)/maps/%.h5 $(DISK_CONFIG)
+	$(GNNNAV) routers build --config $(DISK_CONFIG) --maps $< --out $@
+
+$(CAR_DATA)/model/best.pt: $(CAR_DATA)/maps/train.h5 $(CAR_DATA)/routers/train.h5
+	$(GNNNAV) dagger --config $(CAR_CONFIG) --maps $< --routers $(word 2,$^) --out $(@D)
+
+$(CAR_DATA)/eval/cars/metrics.json: $(CAR_DATA)/model/best.pt $(CAR_DATA)/maps/test.h5 $(CAR_DATA)/routers/test.h5
+	$(GNNNAV) evaluate --config $(CAR_CONFIG) --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --out $(@D)
+
+$(CAR_DATA)/eval/disks/metrics.json: $(SHIPPED) $(CAR_DATA)/maps/test.h5 $(CAR_DATA)/disk-routers/test.h5
+	$(GNNNAV) evaluate --config $(DISK_CONFIG) --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --horizon 600 --out $(@D)
+
+$(CAR_DATA)/report/report.md: $(CAR_DATA)/eval/cars/metrics.json $(CAR_DATA)/eval/disks/metrics.json
+	$(GNNNAV) report --config $(CAR_CONFIG) --eval cars=$(CAR_DATA)/eval/cars --eval disks=$(CAR_DATA)/eval/disks --title "Car-like robots (Fig. 7)" \
+	  --out $(@D)
+
 # The generalization benchmark: every set of GEN_CONFIG's maps.sets is a family none of whose instances the checkpoint saw.
 GEN_CONFIG ?= configs/generalize.yaml
 GEN_DATA ?= $(DATA)/generalize
@@ -193,4 +222,4 @@ $(DATA)/scale/scale.json: configs/scale.yaml $(SHIPPED) | $(STAMP)
 clean: ## Remove pipeline artefacts under DATA (keeps .venv)
 	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics $(DATA)/model $(DATA)/eval $(DATA)/report
 
-.PHONY: help install all paper paper-resume generalize finetune test test-fast bench scale clean
+.PHONY: help install all paper paper-resume car-paper generalize finetune test test-fast bench scale clean
