@@ -236,13 +236,3 @@ def test_a_car_whose_target_is_inside_its_turning_circle_reaches_it_and_stops():
     assert worst.tolist() == [0, 0]
     assert np.linalg.norm(end[0] - goal[0]) < 5
 
-
-def test_a_parked_car_holds_still_while_another_passes_by():
-    """A car on its target (no preferred velocity) is not pushed off it by ORCA's reciprocity: the car
-    passing 30 from it does the avoiding, and neither touches."""
-    c = car_config()
-    starts = np.array([[150.0, 150.0], [40.0, 125.0]])
-    goals = np.array([[150.0, 150.0], [260.0, 125.0]])
-    end, worst = _drive(c, room([]), starts, goals, np.array([0.0, 0.0]), steps=150, park=5.0)
-    assert worst.tolist() == [0, 0]
-    assert np.allclose(end[0], starts[0]) and end[1, 0] > 200

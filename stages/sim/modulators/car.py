@@ -31,8 +31,6 @@ Added to it (``modulate``, ``safe``, ``manoeuvres``):
   full-lock circle is never faced by driving on);
 * a car that stays near one point searches a short manoeuvre of arcs on its exact rectangle
   (``stages.sim.manoeuvre``, ``car.manoeuvre_depth``) and drives it;
-* a parked car (no preferred velocity) holds still instead of making way as ORCA's reciprocity
-  would have it: pushed off its target, a car needs a manoeuvre to get back;
 * last, a car whose next step would bring its rectangle within MARGIN + one top-speed step of another
   car's, as that one stands now, is held (``manoeuvre.closing_in``): ORCA plans disks, a turning
   rectangle can swing a corner into a neighbour, and both cars decide in the same step.
@@ -210,10 +208,7 @@ class CarOrcaModulator(Modulator):
         self.sense = np.where(blocked, -self.sense, self.sense)  # the next leg of a K-turn
         if self.depth:
             control = self.manoeuvres(snapshot, preferred, control)
-        # a parked car (no preferred velocity) holds still: pushed off its target by ORCA's reciprocity, a
-        # car needs a manoeuvre to get back (measured: two cars deadlocked beside each other that way)
-        parked = np.linalg.norm(preferred, axis=-1) <= 1e-9
-        control = np.where(snapshot.active[..., None] & ~parked[..., None], control, 0.0)
+        control = np.where(snapshot.active[..., None], control, 0.0)
         car = self.car
         # the most another car can close in by in this same step: its top speed (a bicycle has no acceleration
         # bound, and a car held one step starts again the next: two cars halted head-on both drove on, measured)
