@@ -45,10 +45,14 @@ learn:
   loss: ce               # which sender is the waypoint, cross-entropy; the robot drives to the argmax
   augment: true          # every episode in one of the 8 symmetries of the square, drawn per step
   pretrain_envs: 1500    # D; the paper's 500 (more expert data beat DAgger rounds here: README, The learner)
-  dagger_envs: 10        # D'
-  rounds: 0              # I; round 0 only (configs/paper.yaml adds six learner-driven rounds at 15 robots)
-  gamma: 0.94
-  epochs: 5              # E
+  dagger_envs: 300       # D': new environments per round, all driven by the GNN alone (gamma 0)
+  dagger_policy: learner # rounds > 0: the GNN drives, a memoryless expert labels (as configs/paper.yaml)
+  dagger_robots: [15]    # ... at 15 cars, where its failures are
+  dagger_keep_parked: true
+  dagger_lr: 0.0002
+  rounds: 2              # I; 15-car validation SR 0.41, 0.47 after rounds 1, 2; test SR at 5 cars 0.80 -> 0.86 (models/car-paper/)
+  gamma: 0.0
+  epochs: 2              # E
   pretrain_epochs: 60    # round 0: the expert data alone, trained to convergence (the paper uses E)
   lr: 0.001
   batch: 2
