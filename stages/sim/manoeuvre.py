@@ -72,11 +72,15 @@ def clearance(x, y, segs):
 
 
 @nb.njit(cache=True)
-def _cost(x, y, th, want, pad, segs):
-    """How far a pose is from done: its heading's angle to ``want``, plus the depth it is inside the
-    padding ``pad`` around obstacles (per 5 units, one radian)."""
-    err = abs((th - want + np.pi) % (2 * np.pi) - np.pi)
-    return err + max(0.0, pad - clearance(x, y, segs)) / 5.0
+def _cost(err, clear, pad):
+    """How far a pose is from done: its heading's angle ``err`` to where the car wants to go, plus the
+    depth its clearance ``clear`` is inside the padding ``pad`` around obstacles (per 5 units, one radian)."""
+    return err + max(0.0, pad - clear) / 5.0
+
+
+@nb.njit(cache=True)
+def _angle_to(th, want):
+    return abs((th - want + np.pi) % (2 * np.pi) - np.pi)
 
 
 @nb.njit(cache=True)
@@ -88,7 +92,7 @@ def plan(x, y, th, want, segs, ring_of, others, hl, hw, margin, other_margin, wh
     lowest-cost pose reached; an empty plan where nothing beats staying."""
     P = len(PRIMITIVES)
     best = np.full(depth, -1)
-    best_cost = _cost(x, y, th, want, pad, segs)
+    best_cost = _cost(_angle_to(th, want), clearance(x, y, segs), pad)
     best_done, best_len = False, 0
     seq = np.zeros(depth, np.int64)
     poses = np.zeros((depth + 1, 3))
@@ -112,9 +116,9 @@ def plan(x, y, th, want, segs, ring_of, others, hl, hw, margin, other_margin, wh
         if not ok:
             continue
         n = level + 1
-        cost = _cost(px, py, pt, want, pad, segs)
-        err = abs((pt - want + np.pi) % (2 * np.pi) - np.pi)
-        done = err <= aligned and clearance(px, py, segs) >= pad
+        err, clear = _angle_to(pt, want), clearance(px, py, segs)
+        cost = _cost(err, clear, pad)
+        done = err <= aligned and clear >= pad
         better = (done and (not best_done or n < best_len or (n == best_len and cost < best_cost))) or (
             not done and not best_done and cost < best_cost - 1e-9)
         if better:

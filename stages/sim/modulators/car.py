@@ -134,6 +134,7 @@ class CarOrcaModulator(Modulator):
         # per car: +1 forward, -1 reverse leg of a turn; turning; steps the turn goes on; its last angle
         self.sense, self.turning, self.left, self.alpha = None, None, None, None
         self.backing, self.back = None, None  # per car: steps left backing out of an obstacle's padding, and how
+        self.best, self.since = None, None  # per car: the turn leg's smallest |angle| to the wanted direction, steps since
         # per car: where it has stayed near and for how long; its manoeuvre's controls, the next one, steps it waited
         self.anchor, self.still, self.queue, self.qpos, self.qlen, self.wait = (None,) * 6
 
