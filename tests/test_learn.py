@@ -169,6 +169,24 @@ def test_dagger_from_a_checkpoint_starts_round_0_from_its_weights(small, tmp_pat
         dagger(c, ms, gs, plans, tmp_path / "c", 0, quiet, said.append, start_from=tmp_path / "a" / "checkpoint.pt")
 
 
+def test_dagger_from_a_checkpoint_with_no_pretraining_keeps_its_weights_through_round_0(small, tmp_path):
+    # More DAgger rounds for a finished model whose run folder is gone: round 0 only rebuilds the aggregate.
+    c, ms, gs, plans = small
+    quiet = lambda it, n, d: it
+    c = copy.deepcopy(c)
+    dagger(c, ms, gs, plans, tmp_path / "a", 0, quiet, lambda s: None)
+    c.learn.pretrain_epochs = 0
+    said = []
+    dagger(c, ms, gs, plans, tmp_path / "b", 0, quiet, said.append, start_from=tmp_path / "a" / "checkpoint.pt")
+    a, b = (load_checkpoint(tmp_path / d / "checkpoint.pt") for d in "ab")
+    policy = a.get("ema_state_dict", a["state_dict"])
+    assert all(torch.equal(b["state_dict"][k], policy[k]) for k in policy)
+    assert any("not trained (0 epochs)" in s for s in said)
+    dagger(c, ms, gs, plans, tmp_path / "b", 1, quiet, said.append)  # and the run goes on
+    log = read_log(tmp_path / "b" / "train_log.jsonl")
+    assert log[0]["epoch_losses"] == [] and log[0]["loss"] is None and len(log[1]["epoch_losses"]) == c.learn.epochs
+
+
 def test_dagger_resumes_after_a_stop_between_dataset_append_and_checkpoint(small, tmp_path):
     from stages.artefacts import dataset_rounds, sha256_json, write_dataset
 

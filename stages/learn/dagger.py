@@ -256,7 +256,7 @@ class _Run:
         extra = ({"maps_sha256": self.maps_sha} | self.started_from
                  | ({"ema_state_dict": policy.state_dict()} if policy is not model else {}))
         line = {"round": r, "beta": beta, "new_episodes": len(new), "dataset_episodes": len(self.data), "rollout_success_rate": sr,
-                "epoch_losses": losses, "loss": losses[-1], "seconds_rollout": t1 - t0, "seconds_train": t2 - t1,
+                "epoch_losses": losses, "loss": losses[-1] if losses else None, "seconds_rollout": t1 - t0, "seconds_train": t2 - t1,
                 **val, "seconds_validation": t3 - t2}
         # best.pt before the checkpoint: a run stopped between the two redoes this round and decides the same.
         if val and better(val, self.log):
@@ -268,6 +268,7 @@ class _Run:
         write_log(self.log_path, self.log)
         shown = (f", GNN alone SR {val['val_success_rate']:.2f} ± {val['val_success_rate_se']:.2f} RR {val['val_reach_rate']:.2f}"
                  f" ({lc.val_episodes} episodes, {lc.val_robots or lc.robots} robots)") if val else ""
-        self.say(f"round {r}: beta {beta:.3f}, {len(self.data)} episodes, loss {losses[-1]:.4f}, rollout SR {sr:.2f}{shown}, "
+        trained = f"loss {losses[-1]:.4f}" if losses else "not trained (0 epochs)"
+        self.say(f"round {r}: beta {beta:.3f}, {len(self.data)} episodes, {trained}, rollout SR {sr:.2f}{shown}, "
                  f"{t1 - t0:.0f}s rollout + {t2 - t1:.0f}s training")
         plot_log(self.log_path, self.out_dir / "loss.png")
