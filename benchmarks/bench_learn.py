@@ -6,6 +6,9 @@
 * inference: one communication round of `GNNController` (communication graph
   from positions with visibility tests, one GNN round) for 5, 15, 100, 1000
   robots, and the same amortized over the H0 steps it serves;
+* `--route`: the route field's cost (``learn.route_passes``): training samples/s and inference ms per
+  communication round with it (configs/finetune-route.yaml's 64 exchanges) against without, on the
+  same expert data and weights, alternating in one process, on 700 x 700 grid scenes and mazes;
 * `--compare [CONFIG]`: the training path before the learn-speed change (kept
   below, only for this) against `train_epochs`, epochs alternating in one
   process on the same data, weights and order, with the `learn` settings of
@@ -13,7 +16,7 @@
   losses, and the float32 noise floor of those losses: the old path again
   with its hidden states rounded off by about one ulp (training amplifies
   rounding: a ReLU or max that flips moves Adam's step for that weight).
-Usage: python benchmarks/bench_learn.py [--compare [CONFIG]]
+Usage: python benchmarks/bench_learn.py [--compare [CONFIG] | --route]
 """
 
 import copy
@@ -38,8 +41,8 @@ from stages.scenes.maps import generate
 from stages.scenes.routers import build
 
 
-def expert_data(cfg, episodes: int) -> list[dict]:
-    maps = generate(cfg, "grid", 4, 5)
+def expert_data(cfg, episodes: int, kind: str = "grid") -> list[dict]:
+    maps = generate(cfg, kind, 4, 5)
     graphs = {m.map_id: build(m, cfg) for m in maps}
     plans = {m.map_id: plan_map(m, graphs[m.map_id], cfg.robot.radius, cfg.orca.buffer) for m in maps}
     eps = RO.run(cfg, maps, graphs, 5, list(range(episodes)), 0, cfg.scenario.horizon_train, ExpertPolicy())
@@ -206,6 +209,51 @@ def compare(path: str, epochs: int = 6, episodes: int = 48):
               f"epoch 1 {after_first[name]:.1e}, after epoch {epochs} {last:.1e}")
 
 
+def route_cost(rounds: int = 4, episodes: int = 16):
+    """Route field on against off, same data, weights and batches, alternating which goes first."""
+    cfg = load_config("configs/finetune-route.yaml")
+    torch.set_num_threads(int(os.environ.get("THREADS", cfg.learn.threads)))
+    print(f"route field: {cfg.learn.route_passes} exchanges per round against none; torch threads {torch.get_num_threads()}")
+    for kind in ("grid", "maze"):
+        cfg.scenario.horizon_train = 500 if kind == "grid" else 1500
+        data = expert_data(cfg, episodes, kind)
+        models = {}
+        for passes in (0, cfg.learn.route_passes):
+            c = copy.deepcopy(cfg)
+            c.learn.route_passes, c.learn.route_prior = passes, cfg.learn.route_prior if passes else 0.0
+            models[passes] = new_model(c)
+        for m in models.values():  # warm-up on throwaway copies: first calls allocate and dispatch slowly
+            w = copy.deepcopy(m)
+            train_epochs(w, torch.optim.Adam(w.parameters(), lr=cfg.learn.lr), data[:2], cfg, 1, np.random.default_rng(0))
+        seconds = dict.fromkeys(models, 0.0)
+        for r in range(rounds):
+            for passes in list(models)[:: 1 if r % 2 == 0 else -1]:
+                m = models[passes]
+                opt = torch.optim.Adam(m.parameters(), lr=cfg.learn.lr)
+                t = time.perf_counter()
+                train_epochs(m, opt, data, cfg, 1, np.random.default_rng(r))
+                seconds[passes] += time.perf_counter() - t
+        off, on = seconds.values()
+        m0 = generate(cfg, kind, 1, 11)[0]
+        g = build(m0, cfg)
+        plan = plan_map(m0, g, cfg.robot.radius, cfg.orca.buffer)
+        space, _ = configuration_space(m0.width, m0.height, m0.obstacles, cfg)
+        rng = np.random.default_rng(0)
+        x, tg = pack_points(space, 15, 22, rng)[None], pack_points(space, 15, 22, rng)[None]
+        infer = dict.fromkeys(models, 0.0)
+        for r in range(2 * rounds):
+            for passes in list(models)[:: 1 if r % 2 == 0 else -1]:
+                ctl = GNNController(models[passes].eval(), cfg, [plan], tg, [g])
+                ctl.communicate(x)
+                t = time.perf_counter()
+                for _ in range(20):
+                    ctl.communicate(x)
+                infer[passes] += (time.perf_counter() - t) / 20 / (2 * rounds)
+        i_off, i_on = infer.values()
+        print(f"  {kind} {m0.width:g}x{m0.height:g}: training {on / off:.2f}x the time without ({rounds} epochs of {len(data)} "
+              f"environments each); inference, 15 robots: {i_on * 1e3:.2f} against {i_off * 1e3:.2f} ms per round ({i_on / i_off:.2f}x)")
+
+
 def main():
     cfg = load_config("configs/default.yaml")
     torch.set_num_threads(int(os.environ.get("THREADS", cfg.learn.threads)))
@@ -248,7 +296,9 @@ def main():
 
 
 if __name__ == "__main__":
-    if "--compare" in sys.argv:
+    if "--route" in sys.argv:
+        route_cost()
+    elif "--compare" in sys.argv:
         rest = sys.argv[sys.argv.index("--compare") + 1:]
         compare(rest[0] if rest else "configs/default.yaml")
     else:

@@ -223,6 +223,8 @@ class LearnConfig:
     position_scale: float = 100.0  # relative positions enter the blocks divided by this
     sense_range: float = 80.0  # robots also hear targets they sense within this range (d_s); 0: Eq. 2 only
     relays: bool = False  # the routers' polyline vertices join the GNN as relay routers (stages/nn/graphs.py)
+    route_passes: int = 0  # > 0: routers and targets also relay a distance to the nearest free target, this many exchanges per round (stages/nn/model.py)
+    route_prior: float = 0.0  # with route_passes: the initial weight (learned) on a sender's route excess in a travelling robot's logit; <= 0
     pretrain_envs: int = 500  # D
     dagger_envs: int = 10  # D'
     rounds: int = 100  # I
@@ -255,6 +257,10 @@ class LearnConfig:
             bad.append(("dagger_robots", "robot counts of 1 or more"))
         if self.loss == "ce" and self.head != "pointer":
             bad.append(("loss", "mse with head mlp (ce names a sender: it needs head pointer)"))
+        if self.route_passes and self.head != "pointer":
+            bad.append(("route_passes", "0 with head mlp (the route distances score senders: they need head pointer)"))
+        if not self.route_prior <= 0.0 or (self.route_prior and not self.route_passes):
+            bad.append(("route_prior", "a number <= 0, and 0 unless route_passes > 0 (it weighs the route field)"))
         return bad
 
 
@@ -489,7 +495,7 @@ RANGES = {
                    "park_radius": _NONNEG},
     RolloutConfig: {"robots": _COUNT, "episodes": _COUNT, "horizon": _COUNT, "seed": _SEED},
     LearnConfig: {"robots": _COUNT, "hidden": _COUNT, "layers": _COUNT, "head_layers": _COUNT, "passes": _COUNT,
-                    "warmup_passes": _NONNEG, "position_scale": _POSITIVE, "sense_range": _NONNEG, "pretrain_envs": _COUNT,
+                    "warmup_passes": _NONNEG, "route_passes": _NONNEG, "position_scale": _POSITIVE, "sense_range": _NONNEG, "pretrain_envs": _COUNT,
                     "dagger_envs": _NONNEG, "rounds": _NONNEG, "epochs": _NONNEG, "pretrain_epochs": _NONNEG, "lr": _POSITIVE,
                     "batch": _COUNT, "threads": _COUNT, "ema_decay": (lambda v: 0 <= v < 1, "a number in [0, 1)"),
                     "val_episodes": _NONNEG, "val_robots": _NONNEG, "seed": _SEED},

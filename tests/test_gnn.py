@@ -4,7 +4,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from stages.nn.graphs import edges_of, node_types
-from stages.nn.model import EntityConv, NavGNN, PointerHead, SumMax, label_to_displacement, waypoint_label  # noqa: E402
+from stages.nn.model import (EntityConv, NavGNN, PointerHead, RoundGraphs, SumMax, distance_field,  # noqa: E402
+                             label_to_displacement, route_inputs, waypoint_label, widen_route_inputs)
 
 
 def graph(N, M, rng):
@@ -185,6 +186,86 @@ def test_pointer_head_names_a_sender_exactly():
     out = head(torch.zeros(4, 2), pos, types, torch.tensor([True, False, False, False]), edges, 70.0).detach().numpy()
     back = label_to_displacement(out[:1].astype(np.float64), 60.0)[0]
     assert np.allclose(back, [7.0, 4.0], atol=1e-3)
+
+
+def test_route_field_on_a_hand_built_line():
+    """Target 0 (free) - router 1 - router 2 - target 3 (occupied), robot 4 hearing routers 1 and 2 and itself:
+    distances 0 / 10 / 30 / 60, and the way through router 2 is 20 longer than through router 1."""
+    free = np.array([True, False, False, False, False])
+    robot = np.array([False, False, False, False, True])
+    pos = np.array([[0, 0], [10, 0], [30, 0], [60, 0], [20, 5]], np.float64)
+    src = np.array([0, 1, 1, 2, 2, 3, 1, 2, 4])
+    dst = np.array([1, 0, 2, 1, 3, 2, 4, 4, 4])
+    rel = (pos[src] - pos[dst]).T
+    mesh = slice(0, 6)
+    assert np.allclose(distance_field(free, src[mesh], dst[mesh], np.hypot(*rel[:, mesh]), 8), [0, 10, 30, 60, np.inf])
+    # One exchange reaches router 1 only: farther nodes do not know a way yet.
+    assert np.allclose(distance_field(free, src[mesh], dst[mesh], np.hypot(*rel[:, mesh]), 1), [0, 10, np.inf, np.inf, np.inf])
+    into = np.flatnonzero(robot[dst])
+    excess, known = route_inputs(free, robot, src, dst, rel, into, 8, 10.0)
+    assert np.allclose(excess, [0.0, 2.0, 0.0]) and np.array_equal(known, [1.0, 1.0, 0.0])  # the self edge knows nothing
+
+
+def test_widened_weights_give_the_same_policy():
+    """``--from`` a checkpoint without the route field: zero columns for its inputs reproduce that policy exactly."""
+    rng = np.random.default_rng(3)
+    N, M = 3, 7
+    pos, types, router_edges, rr, tr = graph(N, M, rng)
+    torch.manual_seed(0)
+    old = NavGNN(hidden=16, layers=2, head="pointer", choice="hard")
+    new = NavGNN(hidden=16, layers=2, head="pointer", choice="hard", route_passes=16)
+    new.load_state_dict(widen_route_inputs(old.state_dict(), new))
+    assert np.array_equal(run(old, N, M, pos, types, router_edges, rr, tr), run(new, N, M, pos, types, router_edges, rr, tr))
+
+
+@pytest.mark.parametrize("free_target, way", [(0, 0), (1, 1)])
+def test_a_head_that_trusts_the_route_field_takes_the_way_to_the_free_target(free_target, way):
+    """Targets at x = 0 and x = 60, routers at 10 and 30 between them, robot 0 at (20, 5) hearing both routers;
+    robot 1 parks on the other target. Scoring only the route inputs, the robot names the router on the way
+    to the free one."""
+    head = PointerHead(hidden=2, head_layers=1, reach=60.0, choice="hard", route_passes=8)
+    with torch.no_grad():
+        head.score[0].weight.zero_()
+        head.score[0].weight[0, -2:] = torch.tensor([-50.0, 50.0])  # [excess, known]
+        head.score[0].bias.zero_()
+        head.free[0].weight.zero_()
+        head.free[0].bias.copy_(torch.tensor([-50.0, 0.0, 0.0]))
+    targets = np.array([[0, 0], [60, 0]], np.float32)
+    robots = np.array([[20, 5], targets[1 - free_target]], np.float32)
+    pos = torch.from_numpy(np.concatenate([robots, [[10, 0], [30, 0]], targets]).astype(np.float32))
+    types = torch.from_numpy(node_types(2, 2, np.array([False, True]), np.arange(2) != free_target))
+    edges = torch.from_numpy(edges_of(2, 2, np.array([[0, 1]]), np.array([[True, True], [False, True]]),
+                                      np.array([[True, False], [False, True]])))
+    out = head(torch.zeros(6, 2), pos, types, torch.tensor([True, True, False, False, False, False]), edges, 10.0)
+    back = label_to_displacement(out[:1].detach().numpy().astype(np.float64), 60.0)[0]
+    assert np.allclose(back, pos[2 + way].numpy() - robots[0], atol=1e-3)
+
+
+def test_the_route_prior_steers_travelling_robots_only():
+    """The fixture above with N_p zeroed: a route prior alone sends robot 0 toward the free target and leaves
+    the logits of robot 1, parked on the other target, as they were."""
+    targets = np.array([[0, 0], [60, 0]], np.float32)
+    pos = torch.from_numpy(np.concatenate([[[20, 5], [60, 0]], [[10, 0], [30, 0]], targets]).astype(np.float32))
+    types = torch.from_numpy(node_types(2, 2, np.array([False, True]), np.array([False, True])))
+    edges = torch.from_numpy(edges_of(2, 2, np.array([[0, 1]]), np.array([[True, True], [False, True]]),
+                                      np.array([[True, False], [False, True]])))
+    is_robot = torch.tensor([True, True, False, False, False, False])
+    logits = []
+    for prior in (0.0, -50.0):
+        head = PointerHead(hidden=2, head_layers=1, reach=60.0, choice="hard", route_passes=8, route_prior=prior)
+        with torch.no_grad():
+            for p in head.parameters():
+                p.zero_()
+            head.route_prior.fill_(prior)
+            head.free[0].bias.copy_(torch.tensor([-50.0, 0.0, 0.0]))
+        g = RoundGraphs.build(pos[None].numpy(), types[None].numpy(), is_robot.numpy(), edges.numpy(), 10.0, 8)
+        logits.append((head.scores(torch.zeros(6, 2), g)[0].detach(), g.head_dst))
+        out = head(torch.zeros(6, 2), pos, types, is_robot, edges, 10.0)
+    back = label_to_displacement(out[:1].detach().numpy().astype(np.float64), 60.0)[0]
+    assert np.allclose(back, [-10.0, -5.0], atol=1e-3)  # router 1, on the way to the free target at x = 0
+    (plain, dst), (steered, _) = logits
+    parked = dst == 1
+    assert torch.equal(plain[parked], steered[parked]) and not torch.equal(plain[~parked], steered[~parked])
 
 
 def test_sensed_targets_add_target_to_robot_edges_only():

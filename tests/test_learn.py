@@ -187,6 +187,25 @@ def test_dagger_from_a_checkpoint_with_no_pretraining_keeps_its_weights_through_
     assert log[0]["epoch_losses"] == [] and log[0]["loss"] is None and len(log[1]["epoch_losses"]) == c.learn.epochs
 
 
+def test_dagger_from_a_checkpoint_without_the_route_field_widens_its_head_and_trains_it(small, tmp_path):
+    c, ms, gs, plans = small
+    quiet = lambda it, n, d: it
+    c = copy.deepcopy(c)
+    dagger(c, ms, gs, plans, tmp_path / "a", 0, quiet, lambda s: None)
+    c.learn.route_passes, c.learn.route_prior, c.learn.pretrain_epochs = 16, -2.0, 0
+    dagger(c, ms, gs, plans, tmp_path / "b", 0, quiet, lambda s: None, start_from=tmp_path / "a" / "checkpoint.pt")
+    a, b = (load_checkpoint(tmp_path / d / "checkpoint.pt") for d in "ab")
+    old, new = a.get("ema_state_dict", a["state_dict"]), b["state_dict"]
+    key = "head.score.0.weight"
+    assert torch.equal(new[key][:, :-2], old[key]) and not new[key][:, -2:].any()
+    assert float(new["head.route_prior"]) == -2.0
+    assert all(torch.equal(new[k], old[k]) for k in old if k != key)
+    c.learn.pretrain_epochs = 1
+    dagger(c, ms, gs, plans, tmp_path / "c", 0, quiet, lambda s: None, start_from=tmp_path / "a" / "checkpoint.pt")
+    trained = load_checkpoint(tmp_path / "c" / "checkpoint.pt")["state_dict"][key][:, -2:]
+    assert trained.any() and bool(torch.isfinite(trained).all())  # the route inputs get gradient
+
+
 def test_dagger_resumes_after_a_stop_between_dataset_append_and_checkpoint(small, tmp_path):
     from stages.artefacts import dataset_rounds, sha256_json, write_dataset
 

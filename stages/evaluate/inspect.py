@@ -103,7 +103,8 @@ def summarize_checkpoint(path) -> list[tuple[str, str]]:
             ("round", f"{ck['round']} (beta {ck.get('beta', float('nan')):.3f})"),
             ("network", f"hidden {lc['hidden']}, layers {lc['layers']}, head {lc['head']}, aggregate {lc['aggregate']}, "
                         f"passes {lc['passes']}, {sum(p.numel() for p in model.parameters())} parameters"),
-            ("graph and loss", f"sense_range {lc['sense_range']:g}, relays {'on' if lc['relays'] else 'off'}, loss {lc['loss']}"),
+            ("graph and loss", f"sense_range {lc['sense_range']:g}, relays {'on' if lc['relays'] else 'off'}, "
+                                f"route field {lc['route_passes'] or 'off'}, loss {lc['loss']}"),
             ("policy weights", "moving average (ema_decay {})".format(lc.get("ema_decay")) if "ema_state_dict" in ck else "raw"),
             ("trained on", f"{', '.join(map(str, lc.get('robot_mix') or [lc['robots']]))} robots, D = {lc['pretrain_envs']}, "
                            f"D' = {lc['dagger_envs']} ({lc.get('dagger_policy', 'blend')}"

@@ -33,6 +33,7 @@ from stages.learn.dataset import dataset_attrs, dataset_episode
 from stages.learn.log import plot_log, read_log, write_log
 from stages.learn.train import new_model, train_epochs
 from stages.learn.validate import better, validate
+from stages.nn.model import widen_route_inputs
 from stages.policies.expert import ExpertPolicy
 from stages.policies.gnn import GNNPolicy
 from stages.policies.learner import LearnerPolicy
@@ -166,7 +167,7 @@ class _Run:
         """Both the weights and their average start as ``path``'s policy weights (its average where it kept
         one); the optimizer starts afresh."""
         ck = load_checkpoint(path)
-        weights = ck.get("ema_state_dict", ck["state_dict"])
+        weights = widen_route_inputs(ck.get("ema_state_dict", ck["state_dict"]), self.model)
         try:
             self.model.load_state_dict(weights)
         except RuntimeError as e:

@@ -47,6 +47,18 @@ Two heads produce that waypoint (``learn.head``):
              messages and missed targets by ~13 px against a reach tolerance of 10.
 Both only read the robot's own state and its incoming edges (decentralized).
 
+The route field (``learn.route_passes`` > 0; our extension for large scenes, the generalization
+issue): every round, routers and targets also relay one number, their distance to the nearest free
+target along the communication edges, by up to that many Bellman-Ford exchanges (``distance_field``;
+a free target starts at 0, a node hears its neighbours' numbers and keeps min(d + edge length)).
+A robot then scores each sender s it hears with two more inputs to N_p: how much longer the way to
+a free target through s is than through its best sender, divided by ``position_scale`` and clipped
+at ``ROUTE_CAP``, and whether s knows a way at all. Why: the learned states carry "which way is a
+free target" over the 6-10 hops of a 700 x 700 scene, and mazes and 2100 x 2100 scenes need 20-40
+(robots there wander into dead ends). The number is computed afresh each round from the targets'
+current occupancy, so it holds no history, and it travels only over the edges above: a robot still
+decides from what it received and its own sensing.
+
 How the pointer is trained and read (``learn.loss``): ``mse`` is Eq. 3 on the soft
 choice's waypoint; ``ce`` is a cross-entropy over which sender (or the free point) is
 the expert's waypoint, with the free point regressed where no sender is
@@ -103,7 +115,8 @@ class RoundGraphs:
     the other 6 (one product applies either block's weights and bias). counts (R, V, 2) incoming edges per sender kind.
     The head, all rounds at once on the states stacked to (R V, H): robot_rows (R Vr,) the robots'
     rows; the edges into robots: head_src (P,) rows of R V, head_dst (P,) rows of R Vr (robots),
-    head_rel (P, 2) x(s) - x(d), head_x (P, 5) as edge_x; robot_reached (R Vr,) the robots' I_reach.
+    head_rel (P, 2) x(s) - x(d), head_x (P, 5) as edge_x (P, 7 with route passes: the route field's
+    [excess / scale, known] appended); robot_reached (R Vr,) the robots' I_reach.
     """
 
     n_nodes: int
@@ -122,7 +135,7 @@ class RoundGraphs:
     robot_reached: torch.Tensor
 
     @classmethod
-    def build(cls, pos, types, is_robot, edges, scale: float) -> RoundGraphs:
+    def build(cls, pos, types, is_robot, edges, scale: float, route_passes: int = 0) -> RoundGraphs:
         """Shapes: pos (R, V, 2), types (R, V, 3), is_robot (V,), edges (2, E) rows r V + v (node v of round r);
         numpy arrays or CPU tensors. The index arithmetic on a batch's ~20k edges runs in numpy, on
         feature-major (F, E) arrays: numpy (and torch's index_select) are ~10x slower on rows of 2 to 12 numbers."""
@@ -141,14 +154,70 @@ class RoundGraphs:
         sizes = per_kind.sum(axis=1).tolist()
         by_kind = np.stack([kd == 0, kd == 1]).astype(np.float32)[:, None] * x.take(order, axis=1)[None]  # (2, 6, E)
         into_robot = np.flatnonzero(robot[dst])
+        head_x = x[:5].take(into_robot, axis=1)
+        if route_passes:
+            head_x = np.concatenate([head_x, route_inputs(types.reshape(R * V, 3)[:, 2] < 0, robot, src, dst, rel,
+                                                          into_robot, route_passes, scale)])
         t = torch.from_numpy
         return cls(
             V, R, t(2 * s + kd).split(sizes), t(2 * d + kd).split(sizes), t(d).split(sizes), per_kind[:, 0].tolist(),
             t(by_kind.reshape(12, -1)).T.split(sizes),
             t(np.bincount(2 * dst + kind, minlength=2 * R * V).reshape(R, V, 2).astype(np.float32)),
             t(np.flatnonzero(robot)), t(src[into_robot]), t((np.cumsum(robot) - 1)[dst[into_robot]]),
-            t(rel.take(into_robot, axis=1).T), t(x[:5].take(into_robot, axis=1).T),
+            t(rel.take(into_robot, axis=1).T), t(np.ascontiguousarray(head_x.T)),
             t(types.reshape(R * V, 3)[robot, 0] > 0))
+
+
+ROUTE_CAP = 10.0  # route excess enters N_p in units of position_scale up to this: farther off the way is simply "off the way"
+
+
+def distance_field(free: np.ndarray, src: np.ndarray, dst: np.ndarray, length: np.ndarray, passes: int) -> np.ndarray:
+    """Each node's distance to the nearest free target along the edges src -> dst, after up to ``passes``
+    Bellman-Ford exchanges (inf where none reached it). Stops early once nothing changes, which is the
+    same result. Shapes: free (V,) bool, src/dst/length (E,) -> (V,) float64."""
+    d = torch.from_numpy(np.where(free, 0.0, np.inf))
+    s, t, w = torch.from_numpy(src), torch.from_numpy(dst), torch.from_numpy(length.astype(np.float64))
+    for _ in range(passes):
+        new = d.scatter_reduce(0, t, d.index_select(0, s) + w, "amin", include_self=True)
+        if torch.equal(new, d):
+            break
+        d = new
+    return d.numpy()
+
+
+def route_inputs(free, robot, src, dst, rel, into_robot, passes: int, scale: float) -> np.ndarray:
+    """The route field's two head inputs per edge into a robot (module docstring): [excess / scale clipped at
+    ROUTE_CAP, known]; ROUTE_CAP and 0 where the sender knows no way, 0 and 0 on the robot's own edge.
+
+    Shapes: free (V,) free targets, robot (V,), src/dst (E,) edges, rel (2, E) x(s) - x(d), into_robot (P,)
+    indices of the edges into robots -> (2, P) float32.
+    """
+    length = np.hypot(rel[0], rel[1])
+    mesh = ~robot[src] & ~robot[dst]
+    d = distance_field(free, src[mesh], dst[mesh], length[mesh], passes)
+    s, r = src[into_robot], dst[into_robot]
+    via = np.where(robot[s], np.inf, length[into_robot] + d[s])
+    best = np.full(len(robot), np.inf)
+    np.minimum.at(best, r, via)
+    known = np.isfinite(via)
+    with np.errstate(invalid="ignore"):  # inf - inf where the robot knows no way at all: masked below
+        excess = np.where(known, np.minimum((via - best[r]) / scale, ROUTE_CAP), np.where(robot[s], 0.0, ROUTE_CAP))
+    return np.stack([excess, known]).astype(np.float32)
+
+
+def widen_route_inputs(weights: dict, model: NavGNN) -> dict:
+    """A checkpoint's weights without the route field for ``model``, which has it: N_p's first Linear gets zero
+    columns for the two route inputs and the route prior its initial value (``learn.route_prior``), so with a
+    prior of 0 the policy starts exactly as the checkpoint's (``gnnnav dagger --from``). Other weights are
+    returned unchanged."""
+    key = "head.score.0.weight"
+    if key not in weights or not model.route_passes or model.head_kind != "pointer":
+        return weights
+    w, want = weights[key], model.head.score[0].weight.shape[1]
+    if w.shape[1] != want - 2:
+        return weights
+    return dict(weights, **{key: torch.cat([w, torch.zeros(w.shape[0], 2, dtype=w.dtype)], dim=1),
+                            "head.route_prior": model.head.route_prior.detach().clone()})
 
 
 @dataclass
@@ -277,10 +346,15 @@ class EntityConv(nn.Module):
 class PointerHead(nn.Module):
     """N_u as a soft pointer over a robot's senders plus one free point (see the module docstring)."""
 
-    def __init__(self, hidden: int, head_layers: int, reach: float, choice: str = "soft", stay_radius: float = 0.0):
+    def __init__(self, hidden: int, head_layers: int, reach: float, choice: str = "soft", stay_radius: float = 0.0,
+                 route_passes: int = 0, route_prior: float = 0.0):
         super().__init__()
         self.hidden, self.reach, self.choice, self.stay_radius = hidden, reach, choice, stay_radius
-        self.score = mlp([2 * hidden + 5] + [hidden] * (head_layers - 1) + [1], None)  # N_p
+        self.route_passes = route_passes
+        if route_passes:
+            # A travelling robot's logit for sender s gains route_prior x (s's route excess): a learned weight.
+            self.route_prior = nn.Parameter(torch.tensor(float(route_prior)))
+        self.score = mlp([2 * hidden + 5 + 2 * (route_passes > 0)] + [hidden] * (head_layers - 1) + [1], None)  # N_p
         self.free = mlp([hidden] + [hidden] * (head_layers - 1) + [3], None)  # N_u: free logit, free point
 
     def scores(self, h, g: RoundGraphs):
@@ -294,6 +368,9 @@ class PointerHead(nn.Module):
         w, b = self.score[0].weight, self.score[0].bias
         z = torch.addmm(b, g.head_x, w[:, 2 * H:].T).add_(F.linear(robots, w[:, :H]).index_select(0, dst))
         logit = self.score[1:](z.add_(F.linear(h, w[:, H:2 * H]).index_select(0, g.head_src)))[:, 0]
+        if self.route_passes:
+            travelling = ~g.robot_reached.index_select(0, dst)
+            logit = logit + torch.where(travelling, g.head_x[:, 5], 0.0) * self.route_prior
         if self.choice == "hard":
             logit = logit.masked_fill(self.blocked(g), -torch.inf)
         return logit, self.free(robots)
@@ -347,11 +424,12 @@ class PointerHead(nn.Module):
 
     def forward(self, h, pos, types, is_robot, edge_index, scale: float):
         """Shapes: h (V, H), pos (V, 2) -> (V, 2) label-space outputs (zero on non-robot rows)."""
-        g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale)
+        g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes)
         return torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, self.point(h, g))
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(hidden={self.hidden}, reach={self.reach:g}, choice={self.choice})"
+        route = f", route_passes={self.route_passes}, route_prior={float(self.route_prior):.3g}" if self.route_passes else ""
+        return f"{type(self).__name__}(hidden={self.hidden}, reach={self.reach:g}, choice={self.choice}{route})"
 
 
 class NavGNN(nn.Module):
@@ -359,15 +437,17 @@ class NavGNN(nn.Module):
 
     def __init__(self, hidden: int = 64, layers: int = 2, head_layers: int = 2, passes: int = 1, position_scale: float = 100.0,
                  sense_range: float = 0.0, warmup_passes: int = 1, head: str = "mlp", reach: float = 60.0,
-                 aggregate: str = "sum", choice: str = "soft", stay_radius: float = 0.0, relays: bool = False):
+                 aggregate: str = "sum", choice: str = "soft", stay_radius: float = 0.0, relays: bool = False,
+                 route_passes: int = 0, route_prior: float = 0.0):
         super().__init__()
         self.relays = relays  # which router nodes the policy's graph has (stages.nn.graphs.gnn_routers)
+        self.route_passes = route_passes  # the route field's exchanges per round (module docstring)
         self.hidden, self.passes, self.position_scale, self.sense_range = hidden, passes, position_scale, sense_range
         self.warmup_passes = warmup_passes  # exchanges before the first move (round 0)
         self.head_kind = head
         self.conv = EntityConv(hidden, layers, aggregate)
         if head == "pointer":
-            self.head = PointerHead(hidden, head_layers, reach, choice, stay_radius)
+            self.head = PointerHead(hidden, head_layers, reach, choice, stay_radius, route_passes, route_prior)
         else:
             self.head = mlp([hidden] + [hidden] * (head_layers - 1) + [2], None)  # N_u
 
@@ -396,7 +476,7 @@ class NavGNN(nn.Module):
 
     def step(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None):
         """One communication round: new hidden states and every node's N_u output (zero on non-robot rows)."""
-        g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale)
+        g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes)
         h, out = self.unroll(h, g, passes)
         return h, torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, out[0])
 
@@ -444,7 +524,8 @@ def model_from_checkpoint(ck: dict, where: str = "checkpoint") -> NavGNN:
         reach = c["sim"]["speed"] * c["sim"]["dt"] * c["scenario"]["comm_interval"]  # label_reach of that config
         model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"],
                        lc["warmup_passes"], lc["head"], reach, lc["aggregate"], CHOICE[lc["loss"]],
-                       c["scenario"]["sensing_range"] / 8, lc["relays"])  # reach_tolerance of that config
+                       c["scenario"]["sensing_range"] / 8, lc["relays"], lc["route_passes"],
+                       lc["route_prior"])  # reach_tolerance of that config
         model.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))  # the policy: averaged weights where trained so
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         what = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
