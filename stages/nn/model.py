@@ -53,9 +53,13 @@ target along the communication edges, by up to that many Bellman-Ford exchanges 
 a free target starts at 0, a node hears its neighbours' numbers and keeps min(d + edge length)).
 A robot then scores each sender s it hears with two more inputs to N_p: how much longer the way to
 a free target through s is than through its best sender, divided by ``position_scale`` and clipped
-at ``ROUTE_CAP``, and whether s knows a way at all. Why: the learned states carry "which way is a
-free target" over the 6-10 hops of a 700 x 700 scene, and mazes and 2100 x 2100 scenes need 20-40
-(robots there wander into dead ends). The number is computed afresh each round from the targets'
+at ``ROUTE_CAP``, and whether s knows a way at all; a travelling robot's logit for s also gains
+``learn.route_prior`` (a learned scalar, configured start) times that excess. The prior is there
+because the inputs alone were barely used: the expert's waypoint is the field's best sender in only
+58-77% of training rows, yet the field is what lost robots lack in closed loop (README, Route
+field). Why the field: the learned states carry "which way is a free target" over the 6-10 hops
+of a 700 x 700 scene, and mazes and 2100 x 2100 scenes need 20-40 (robots there wander into dead
+ends). The number is computed afresh each round from the targets'
 current occupancy, so it holds no history, and it travels only over the edges above: a robot still
 decides from what it received and its own sensing.
 
