@@ -209,6 +209,17 @@ def compare(path: str, epochs: int = 6, episodes: int = 48):
               f"epoch 1 {after_first[name]:.1e}, after epoch {epochs} {last:.1e}")
 
 
+def inference_scene(c, kind: str, n: int):
+    """One map of ``kind`` (seed 11) with n robots and n targets packed into it: (map, graph, plan, x, targets)."""
+    m = generate(c, kind, 1, 11)[0]
+    g = build(m, c)
+    plan = plan_map(m, g, c.robot.radius, c.orca.buffer)
+    space, _ = configuration_space(m.width, m.height, m.obstacles, c)
+    rng = np.random.default_rng(0)
+    x = pack_points(space, n, 22, rng)[None]
+    return m, g, plan, x, pack_points(space, n, 22, rng)[None]
+
+
 def route_cost(rounds: int = 4, episodes: int = 16):
     """Route field on against off, same data, weights and batches, alternating which goes first."""
     cfg = load_config("configs/finetune-route.yaml")
@@ -234,12 +245,7 @@ def route_cost(rounds: int = 4, episodes: int = 16):
                 train_epochs(m, opt, data, cfg, 1, np.random.default_rng(r))
                 seconds[passes] += time.perf_counter() - t
         off, on = seconds.values()
-        m0 = generate(cfg, kind, 1, 11)[0]
-        g = build(m0, cfg)
-        plan = plan_map(m0, g, cfg.robot.radius, cfg.orca.buffer)
-        space, _ = configuration_space(m0.width, m0.height, m0.obstacles, cfg)
-        rng = np.random.default_rng(0)
-        x, tg = pack_points(space, 15, 22, rng)[None], pack_points(space, 15, 22, rng)[None]
+        m0, g, plan, x, tg = inference_scene(cfg, kind, 15)
         infer = dict.fromkeys(models, 0.0)
         for r in range(2 * rounds):
             for passes in list(models)[:: 1 if r % 2 == 0 else -1]:
@@ -277,13 +283,7 @@ def main():
         if big:
             c.maps.width = c.maps.height = 2400.0
         c.maps.max_robots = n
-        m = generate(c, "grid", 1, 11)[0]
-        g = build(m, c)
-        plan = plan_map(m, g, c.robot.radius, c.orca.buffer)
-        space, _ = configuration_space(m.width, m.height, m.obstacles, c)
-        rng = np.random.default_rng(0)
-        x = pack_points(space, n, 22, rng)[None]
-        tg = pack_points(space, n, 22, rng)[None]
+        m, g, plan, x, tg = inference_scene(c, "grid", n)
         ctl = GNNController(model, c, [plan], tg, [g])
         ctl.communicate(x)
         reps = 20 if n <= 100 else 3

@@ -218,11 +218,21 @@ def test_widened_weights_give_the_same_policy():
     assert np.array_equal(run(old, N, M, pos, types, router_edges, rr, tr), run(new, N, M, pos, types, router_edges, rr, tr))
 
 
+def two_targets(free_target: int):
+    """Targets at x = 0 and x = 60, routers at 10 and 30 between them; robot 0 at (20, 5) hears both routers,
+    robot 1 parks on the other target. -> pos, types, edges, is_robot (tensors)."""
+    targets = np.array([[0, 0], [60, 0]], np.float32)
+    robots = np.array([[20, 5], targets[1 - free_target]], np.float32)
+    pos = torch.from_numpy(np.concatenate([robots, [[10, 0], [30, 0]], targets]).astype(np.float32))
+    types = torch.from_numpy(node_types(2, 2, np.array([False, True]), np.arange(2) != free_target))
+    edges = torch.from_numpy(edges_of(2, 2, np.array([[0, 1]]), np.array([[True, True], [False, True]]),
+                                      np.array([[True, False], [False, True]])))
+    return pos, types, edges, torch.tensor([True, True, False, False, False, False])
+
+
 @pytest.mark.parametrize("free_target, way", [(0, 0), (1, 1)])
 def test_a_head_that_trusts_the_route_field_takes_the_way_to_the_free_target(free_target, way):
-    """Targets at x = 0 and x = 60, routers at 10 and 30 between them, robot 0 at (20, 5) hearing both routers;
-    robot 1 parks on the other target. Scoring only the route inputs, the robot names the router on the way
-    to the free one."""
+    """``two_targets``: scoring only the route inputs, robot 0 names the router on the way to the free target."""
     head = PointerHead(hidden=2, head_layers=1, reach=60.0, choice="hard", route_passes=8)
     with torch.no_grad():
         head.score[0].weight.zero_()
@@ -230,26 +240,16 @@ def test_a_head_that_trusts_the_route_field_takes_the_way_to_the_free_target(fre
         head.score[0].bias.zero_()
         head.free[0].weight.zero_()
         head.free[0].bias.copy_(torch.tensor([-50.0, 0.0, 0.0]))
-    targets = np.array([[0, 0], [60, 0]], np.float32)
-    robots = np.array([[20, 5], targets[1 - free_target]], np.float32)
-    pos = torch.from_numpy(np.concatenate([robots, [[10, 0], [30, 0]], targets]).astype(np.float32))
-    types = torch.from_numpy(node_types(2, 2, np.array([False, True]), np.arange(2) != free_target))
-    edges = torch.from_numpy(edges_of(2, 2, np.array([[0, 1]]), np.array([[True, True], [False, True]]),
-                                      np.array([[True, False], [False, True]])))
-    out = head(torch.zeros(6, 2), pos, types, torch.tensor([True, True, False, False, False, False]), edges, 10.0)
+    pos, types, edges, is_robot = two_targets(free_target)
+    out = head(torch.zeros(6, 2), pos, types, is_robot, edges, 10.0)
     back = label_to_displacement(out[:1].detach().numpy().astype(np.float64), 60.0)[0]
-    assert np.allclose(back, pos[2 + way].numpy() - robots[0], atol=1e-3)
+    assert np.allclose(back, (pos[2 + way] - pos[0]).numpy(), atol=1e-3)
 
 
 def test_the_route_prior_steers_travelling_robots_only():
-    """The fixture above with N_p zeroed: a route prior alone sends robot 0 toward the free target and leaves
+    """``two_targets`` with N_p zeroed: a route prior alone sends robot 0 toward the free target and leaves
     the logits of robot 1, parked on the other target, as they were."""
-    targets = np.array([[0, 0], [60, 0]], np.float32)
-    pos = torch.from_numpy(np.concatenate([[[20, 5], [60, 0]], [[10, 0], [30, 0]], targets]).astype(np.float32))
-    types = torch.from_numpy(node_types(2, 2, np.array([False, True]), np.array([False, True])))
-    edges = torch.from_numpy(edges_of(2, 2, np.array([[0, 1]]), np.array([[True, True], [False, True]]),
-                                      np.array([[True, False], [False, True]])))
-    is_robot = torch.tensor([True, True, False, False, False, False])
+    pos, types, edges, is_robot = two_targets(0)
     logits = []
     for prior in (0.0, -50.0):
         head = PointerHead(hidden=2, head_layers=1, reach=60.0, choice="hard", route_passes=8, route_prior=prior)

@@ -197,7 +197,7 @@ def route_inputs(free, robot, src, dst, rel, into_robot, passes: int, scale: flo
     indices of the edges into robots -> (2, P) float32.
     """
     length = np.hypot(rel[0], rel[1])
-    mesh = ~robot[src] & ~robot[dst]
+    mesh = ~robot[src] & ~robot[dst] & (src != dst)  # a node's own edge adds nothing to a minimum: left out of every exchange
     d = distance_field(free, src[mesh], dst[mesh], length[mesh], passes)
     s, r = src[into_robot], dst[into_robot]
     via = np.where(robot[s], np.inf, length[into_robot] + d[s])
