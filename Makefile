@@ -160,9 +160,9 @@ $(CAR_DATA)/report/report.md: $(CAR_DATA)/eval/cars/metrics.json $(CAR_DATA)/eva
 # The generalization benchmark: every set of GEN_CONFIG's maps.sets is a family none of whose instances the checkpoint saw.
 GEN_CONFIG ?= configs/generalize.yaml
 GEN_DATA ?= $(DATA)/generalize
-GEN_CHECKPOINT ?= models/point-route.pt
+GEN_CHECKPOINT ?= models/point-assign.pt
 
-generalize: | $(STAMP) ## GEN_CHECKPOINT (default: models/point-route.pt) vs the expert, same instances, on the families of GEN_CONFIG
+generalize: | $(STAMP) ## GEN_CHECKPOINT (default: models/point-assign.pt) vs the expert, same instances, on the families of GEN_CONFIG
 	$(MAKE) $(GEN_DATA)/report/report.md FAMILIES="$$($(GNNNAV) maps sets --names --config $(GEN_CONFIG))"
 	@cat $(GEN_DATA)/report/report.md | sed -n '/^## Generalization/,/^!\[/p'
 	@echo "report: $(GEN_DATA)/report/report.md"

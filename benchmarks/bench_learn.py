@@ -6,9 +6,10 @@
 * inference: one communication round of `GNNController` (communication graph
   from positions with visibility tests, one GNN round) for 5, 15, 100, 1000
   robots, and the same amortized over the H0 steps it serves;
-* `--route`: the route field's cost (``learn.route_passes``): training samples/s and inference ms per
-  communication round with it (configs/finetune-route.yaml's 64 exchanges) against without, on the
-  same expert data and weights, alternating in one process, on 700 x 700 grid scenes and mazes;
+* `--route`: the route field's cost (``learn.route_passes``, ``learn.route_target``): training time and
+  inference ms per communication round with it (configs/finetune-route.yaml's 64 exchanges), toward the
+  nearest and toward the assigned free target, against without, on the same expert data and weights,
+  rotating in one process, on 700 x 700 grid scenes and mazes;
 * `--compare [CONFIG]`: the training path before the learn-speed change (kept
   below, only for this) against `train_epochs`, epochs alternating in one
   process on the same data, weights and order, with the `learn` settings of
@@ -221,43 +222,48 @@ def inference_scene(c, kind: str, n: int):
 
 
 def route_cost(rounds: int = 4, episodes: int = 16):
-    """Route field on against off, same data, weights and batches, alternating which goes first."""
+    """Route field off, to the nearest free target, and to the assigned one: same data, weights and batches,
+    rotating which goes first."""
     cfg = load_config("configs/finetune-route.yaml")
     torch.set_num_threads(int(os.environ.get("THREADS", cfg.learn.threads)))
     print(f"route field: {cfg.learn.route_passes} exchanges per round against none; torch threads {torch.get_num_threads()}")
+    variants = {"off": (0, "nearest"), "nearest": (cfg.learn.route_passes, "nearest"),
+                "assigned": (cfg.learn.route_passes, "assigned")}
     for kind in ("grid", "maze"):
         cfg.scenario.horizon_train = 500 if kind == "grid" else 1500
         data = expert_data(cfg, episodes, kind)
         models = {}
-        for passes in (0, cfg.learn.route_passes):
+        for name, (passes, target) in variants.items():
             c = copy.deepcopy(cfg)
-            c.learn.route_passes, c.learn.route_prior = passes, cfg.learn.route_prior if passes else 0.0
-            models[passes] = new_model(c)
+            c.learn.route_passes, c.learn.route_target = passes, target
+            c.learn.route_prior = cfg.learn.route_prior if passes else 0.0
+            models[name] = new_model(c)
         for m in models.values():  # warm-up on throwaway copies: first calls allocate and dispatch slowly
             w = copy.deepcopy(m)
             train_epochs(w, torch.optim.Adam(w.parameters(), lr=cfg.learn.lr), data[:2], cfg, 1, np.random.default_rng(0))
+        names = list(models)
         seconds = dict.fromkeys(models, 0.0)
         for r in range(rounds):
-            for passes in list(models)[:: 1 if r % 2 == 0 else -1]:
-                m = models[passes]
+            for name in names[r % 3:] + names[:r % 3]:
+                m = models[name]
                 opt = torch.optim.Adam(m.parameters(), lr=cfg.learn.lr)
                 t = time.perf_counter()
                 train_epochs(m, opt, data, cfg, 1, np.random.default_rng(r))
-                seconds[passes] += time.perf_counter() - t
-        off, on = seconds.values()
+                seconds[name] += time.perf_counter() - t
         m0, g, plan, x, tg = inference_scene(cfg, kind, 15)
         infer = dict.fromkeys(models, 0.0)
         for r in range(2 * rounds):
-            for passes in list(models)[:: 1 if r % 2 == 0 else -1]:
-                ctl = GNNController(models[passes].eval(), cfg, [plan], tg, [g])
+            for name in names[r % 3:] + names[:r % 3]:
+                ctl = GNNController(models[name].eval(), cfg, [plan], tg, [g])
                 ctl.communicate(x)
                 t = time.perf_counter()
                 for _ in range(20):
                     ctl.communicate(x)
-                infer[passes] += (time.perf_counter() - t) / 20 / (2 * rounds)
-        i_off, i_on = infer.values()
-        print(f"  {kind} {m0.width:g}x{m0.height:g}: training {on / off:.2f}x the time without ({rounds} epochs of {len(data)} "
-              f"environments each); inference, 15 robots: {i_on * 1e3:.2f} against {i_off * 1e3:.2f} ms per round ({i_on / i_off:.2f}x)")
+                infer[name] += (time.perf_counter() - t) / 20 / (2 * rounds)
+        print(f"  {kind} {m0.width:g}x{m0.height:g} ({rounds} epochs of {len(data)} environments; inference: one round, 15 robots):")
+        for name in ("nearest", "assigned"):
+            print(f"    {name:8s} training {seconds[name] / seconds['off']:.2f}x the time without the field; inference "
+                  f"{infer[name] * 1e3:.2f} against {infer['off'] * 1e3:.2f} ms per round ({infer[name] / infer['off']:.2f}x)")
 
 
 def main():

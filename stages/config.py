@@ -225,6 +225,7 @@ class LearnConfig:
     relays: bool = False  # the routers' polyline vertices join the GNN as relay routers (stages/nn/graphs.py)
     route_passes: int = 0  # > 0: routers and targets also relay a distance to the nearest free target, this many exchanges per round (stages/nn/model.py)
     route_prior: float = 0.0  # with route_passes: the initial weight (learned) on a sender's route excess in a travelling robot's logit; <= 0
+    route_target: Literal["nearest", "assigned"] = "nearest"  # with route_passes: a travelling robot's field leads to the nearest free target, or to the one the relayed assignment gives it
     pretrain_envs: int = 500  # D
     dagger_envs: int = 10  # D'
     rounds: int = 100  # I
@@ -261,6 +262,8 @@ class LearnConfig:
             bad.append(("route_passes", "0 with head mlp (the route distances score senders: they need head pointer)"))
         if not self.route_prior <= 0.0 or (self.route_prior and not self.route_passes):
             bad.append(("route_prior", "a number <= 0, and 0 unless route_passes > 0 (it weighs the route field)"))
+        if self.route_target != "nearest" and not self.route_passes:
+            bad.append(("route_target", "nearest unless route_passes > 0 (it chooses where the route field leads)"))
         return bad
 
 

@@ -15,7 +15,8 @@ def test_defaults_load_and_shipped_configs_are_valid():
         c = load_config(name)
         assert c.robot.clearance == c.robot.radius + c.robot.margin
         assert {"train", "test", "irregular"} <= set(c.maps.sets)
-    for name in ("configs/generalize.yaml", "configs/finetune.yaml", "configs/finetune-route.yaml", "configs/scale.yaml"):
+    for name in ("configs/generalize.yaml", "configs/finetune.yaml", "configs/finetune-route.yaml", "configs/finetune-assign.yaml",
+                 "configs/scale.yaml"):
         assert load_config(name).maps.sets  # valid, and with their named map sets
     paper = load_config("configs/paper.yaml")
     assert paper.maps.sets["train"].count == 500 and paper.maps.sets["test"].count == 500
@@ -48,6 +49,8 @@ def test_nested_values_are_typed(tmp_path):
         ("learn: {route_passes: 8, head: mlp, loss: mse}\n", "learn.route_passes: expected 0 with head mlp"),
         ("learn: {route_prior: -1}\n", "learn.route_prior: expected a number <= 0, and 0 unless route_passes > 0"),
         ("learn: {route_passes: 8, route_prior: 0.5}\n", "learn.route_prior: expected a number <= 0"),
+        ("learn: {route_target: assigned}\n", "learn.route_target: expected nearest unless route_passes > 0"),
+        ("learn: {route_passes: 8, route_target: farthest}\n", "learn.route_target"),
     ],
 )
 def test_bad_config_names_the_key(tmp_path, text, fragment):

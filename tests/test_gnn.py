@@ -4,8 +4,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from stages.nn.graphs import edges_of, node_types
-from stages.nn.model import (EntityConv, NavGNN, PointerHead, RoundGraphs, SumMax, distance_field,  # noqa: E402
-                             label_to_displacement, route_inputs, waypoint_label, widen_route_inputs)
+from stages.nn.model import (EntityConv, NavGNN, PointerHead, RoundGraphs, SumMax, assigned_targets,  # noqa: E402
+                             distance_field, label_to_displacement, route_inputs, waypoint_label, widen_route_inputs)
 
 
 def graph(N, M, rng):
@@ -266,6 +266,65 @@ def test_the_route_prior_steers_travelling_robots_only():
     (plain, dst), (steered, _) = logits
     parked = dst == 1
     assert torch.equal(plain[parked], steered[parked]) and not torch.equal(plain[~parked], steered[~parked])
+
+
+def corridor(copies: int = 1):
+    """A corridor on the x axis: targets at 0 and 100, routers at 20, 50 and 80 between them; robot 0 at 40
+    hears routers 20 and 50, robot 1 at 10 hears router 20 and the target at 0. Both travel, and both have
+    the target at 0 nearest; the least total route length sends robot 0 to 100 (10 + 60 < 40 + 90).
+    ``copies`` disjoint copies side by side (nodes of copy c offset by 7 c). -> free, robot, reached,
+    src, dst, rel (2, E), into_robot."""
+    x = np.array([40, 10, 20, 50, 80, 0, 100], np.float64)
+    pairs = [(5, 2), (2, 3), (3, 4), (4, 6)]
+    mesh = pairs + [(b, a) for a, b in pairs]
+    heard = [(2, 0), (3, 0), (2, 1), (5, 1), (0, 0), (1, 1)]  # sender -> robot, the robots' own edges too
+    src, dst = (np.array([e[k] + 7 * c for c in range(copies) for e in mesh + heard]) for k in (0, 1))
+    xs = np.tile(x, copies)
+    rel = np.stack([xs[src] - xs[dst], np.zeros(len(src))])
+    robot = np.tile(np.arange(7) < 2, copies)
+    free = np.tile(np.arange(7) >= 5, copies)
+    return free, robot, np.zeros(7 * copies, bool), src, dst, rel, np.flatnonzero(robot[dst])
+
+
+def test_the_assignment_sends_robots_to_different_targets_where_the_nearest_would_not():
+    """``corridor``: the nearest-target field leads both robots to x = 0; the assigned one leads robot 0
+    toward x = 100 (its router at 50 is on that way, the one at 20 is 40 longer) and robot 1 to x = 0."""
+    free, robot, reached, src, dst, rel, into = corridor()
+    length = np.abs(rel[0])
+    mesh = ~robot[src] & ~robot[dst] & (src != dst)
+    D, claim = assigned_targets(free, robot, reached, src, dst, length, mesh, into, 8)
+    assert np.allclose(D[2], [20, 80]) and claim.tolist() == [1, 0, -1, -1, -1, -1, -1]
+    near = route_inputs(free, robot, src, dst, rel, into, 8, 10.0)
+    assigned = route_inputs(free, robot, src, dst, rel, into, 8, 10.0, reached, "assigned")
+    r0 = [np.flatnonzero((dst[into] == 0) & (src[into] == s))[0] for s in (2, 3)]  # robot 0's edges from 20 and 50
+    assert np.allclose(near[0, r0], [0.0, 2.0]) and np.allclose(assigned[0, r0], [4.0, 0.0])
+    r1 = dst[into] == 1
+    assert np.array_equal(near[:, r1], assigned[:, r1])  # robot 1's assigned target is also its nearest
+
+
+def test_a_robot_on_a_target_keeps_the_nearest_field_and_leaves_the_assignment():
+    """``corridor`` with robot 1 counted as parked: robot 0 alone takes the nearer free target (x = 0)."""
+    free, robot, reached, src, dst, rel, into = corridor()
+    reached[1] = True
+    assigned = route_inputs(free, robot, src, dst, rel, into, 8, 10.0, reached, "assigned")
+    assert np.array_equal(assigned, route_inputs(free, robot, src, dst, rel, into, 8, 10.0))
+
+
+def test_each_environment_is_assigned_on_its_own():
+    """Two copies of ``corridor`` in one graph (a batch): each copy's inputs are those of the copy alone."""
+    one, two = (route_inputs(f, r, s, d, rel, into, 8, 10.0, re, "assigned")
+                for f, r, re, s, d, rel, into in (corridor(1), corridor(2)))
+    assert np.array_equal(two, np.concatenate([one, one], axis=1))
+
+
+def test_with_one_free_target_the_assigned_field_is_the_nearest_one():
+    """``two_targets`` stacked as two rounds of a training unroll: one free target, so the assignment
+    can only name it, and the head inputs match the nearest-target field's in both rounds."""
+    pos, types, edges, is_robot = two_targets(0)
+    both = np.concatenate([edges.numpy(), edges.numpy() + 6], axis=1)
+    near, assigned = (RoundGraphs.build(np.stack([pos.numpy()] * 2), np.stack([types.numpy()] * 2), is_robot.numpy(),
+                                        both, 10.0, 8, target).head_x for target in ("nearest", "assigned"))
+    assert near.shape[1] == 7 and torch.equal(near, assigned)
 
 
 def test_sensed_targets_add_target_to_robot_edges_only():

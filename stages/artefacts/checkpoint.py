@@ -16,7 +16,8 @@ from stages.artefacts.io import GNNNAV_VERSION, atomic_write_bytes
 from stages.config import translate_legacy
 from stages.errors import GnnnavError
 
-PREDATED = {"head": "mlp", "aggregate": "sum", "loss": "mse", "relays": False, "route_passes": 0, "route_prior": 0.0}  # learn keys that change the network, as checkpoints without them were built
+PREDATED = {"head": "mlp", "aggregate": "sum", "loss": "mse", "relays": False, "route_passes": 0, "route_prior": 0.0,
+            "route_target": "nearest"}  # learn keys that change the network, as checkpoints without them were built
 
 
 def save_checkpoint(path: Path, model, optimizer, config, dagger_round: int, beta: float, extra: dict | None = None) -> None:

@@ -99,12 +99,13 @@ def summarize_checkpoint(path) -> list[tuple[str, str]]:
 
     lc = checkpoint_config(ck)["learn"]
     model = model_from_checkpoint(ck, str(path))
+    route = f"{lc['route_passes']} to the {lc['route_target']} target" if lc["route_passes"] else "off"
     rows = [("kind", "GNN checkpoint (torch)"), ("gnnnav_version", str(ck.get("gnnnav_version", "(missing)"))),
             ("round", f"{ck['round']} (beta {ck.get('beta', float('nan')):.3f})"),
             ("network", f"hidden {lc['hidden']}, layers {lc['layers']}, head {lc['head']}, aggregate {lc['aggregate']}, "
                         f"passes {lc['passes']}, {sum(p.numel() for p in model.parameters())} parameters"),
             ("graph and loss", f"sense_range {lc['sense_range']:g}, relays {'on' if lc['relays'] else 'off'}, "
-                                f"route field {lc['route_passes'] or 'off'}, loss {lc['loss']}"),
+                                f"route field {route}, loss {lc['loss']}"),
             ("policy weights", "moving average (ema_decay {})".format(lc.get("ema_decay")) if "ema_state_dict" in ck else "raw"),
             ("trained on", f"{', '.join(map(str, lc.get('robot_mix') or [lc['robots']]))} robots, D = {lc['pretrain_envs']}, "
                            f"D' = {lc['dagger_envs']} ({lc.get('dagger_policy', 'blend')}"
