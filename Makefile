@@ -208,6 +208,9 @@ test: $(STAMP) ## Run the whole test suite, slow tests included (what CI runs)
 test-fast: $(STAMP) ## Tests without the slow marker
 	$(PY) -m pytest -q -m "not slow"
 
+lint: $(STAMP) ## pyflakes on the code, tests and benchmarks (unused names, undefined names)
+	$(PY) -m pyflakes stages gnnnav_cli tests benchmarks
+
 bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs RVO2; GNN training and inference; Dask 2 vs 1 worker
 	$(PY) benchmarks/bench_routers.py
 	$(PY) benchmarks/bench_expert.py
@@ -222,4 +225,4 @@ $(DATA)/scale/scale.json: configs/scale.yaml $(SHIPPED) | $(STAMP)
 clean: ## Remove pipeline artefacts under DATA (keeps .venv)
 	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics $(DATA)/model $(DATA)/eval $(DATA)/report
 
-.PHONY: help install all paper paper-resume car-paper generalize finetune test test-fast bench scale clean
+.PHONY: help install all paper paper-resume car-paper generalize finetune test test-fast lint bench scale clean
