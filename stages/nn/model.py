@@ -505,7 +505,7 @@ class PointerHead(nn.Module):
         return torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, self.point(h, g))
 
     def __repr__(self) -> str:
-        route = (f", route_passes={self.route_passes}, route_prior={float(self.route_prior):.3g}, "
+        route = (f", route_passes={self.route_passes}, route_prior={float(self.route_prior.detach()):.3g}, "
                  f"route_target={self.route_target}") if self.route_passes else ""
         return f"{type(self).__name__}(hidden={self.hidden}, reach={self.reach:g}, choice={self.choice}{route})"
 
