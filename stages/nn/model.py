@@ -270,7 +270,7 @@ def route_inputs(free, robot, src, dst, rel, into_robot, passes: int, scale: flo
     s, r = src[into_robot], dst[into_robot]
     if target == "assigned":
         D, claim = assigned_targets(free, robot, reached, src, dst, length, mesh, into_robot, passes)
-        ds = np.where(claim[r] >= 0, D[s, np.maximum(claim[r], 0)], D[s].min(axis=1))
+        ds = np.where(claim[r] >= 0, D[s, np.maximum(claim[r], 0)], D.min(axis=1)[s])
     else:
         ds = distance_field(free, src[mesh], dst[mesh], length[mesh], passes)[s]
     via = np.where(robot[s], np.inf, length[into_robot] + ds)
