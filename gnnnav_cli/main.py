@@ -128,6 +128,7 @@ def inspect(file: Path = typer.Argument(..., help="Any gnnnav artefact (.h5) or 
         inputs = prov.get("inputs") or {}
         rows = [("schema", f"{prov.get('schema')} v{prov.get('schema_version')}"),
                 ("gnnnav_version", prov.get("gnnnav_version", "(missing)")),
+                ("numpy_simd", prov.get("numpy_simd", "(not recorded)")),
                 ("config_sha256", prov.get("config_sha256", "(missing)")),
                 ("inputs", ", ".join(f"{k}={v[:12]}" for k, v in inputs.items()) if inputs else "(none)")] + rows
     typer.echo(f"{file}")

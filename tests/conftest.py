@@ -1,12 +1,14 @@
 from pathlib import Path
 
+# stages first, so that numpy is pinned here as in the CLI (stages/__init__.py)
+from stages.artefacts import MapData
+from stages.config import Config, MapSetConfig
+
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from gnnnav_cli.main import app
-from stages.artefacts import MapData
-from stages.config import Config, MapSetConfig
 
 FIXTURES = Path(__file__).parent / "fixtures"
 

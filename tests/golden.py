@@ -4,7 +4,7 @@ The architecture redesign (issue 9) must not change behaviour. ``build`` runs th
 commands of the pipeline on a tiny config through the CLI, ``digests`` reduces
 every artefact to sha256 digests of its content (datasets: dtype, shape and bytes;
 attributes: their values), leaving out the provenance stamp (``config_sha256``,
-``inputs``, ``gnnnav_version``), which legitimately changes when config sections
+``inputs``, ``gnnnav_version``, ``numpy_simd``), which legitimately changes when config sections
 move. ``tests/fixtures/golden.json`` holds the digests recorded on the code before
 the redesign; ``tests/test_golden.py`` compares.
 
@@ -34,7 +34,7 @@ GOLDEN = ROOT / "tests" / "fixtures" / "golden.json"
 GOLDEN_CPUS = ROOT / "tests" / "fixtures" / "golden-cpus.json"
 TORCH_PARTS = ("gnn", "dagger/", "eval/gnn", "eval/metrics")  # the artefacts torch's rounding reaches
 CHECKPOINT = ROOT / "models" / "point-paper.pt"
-STAMP = {"config_sha256", "inputs", "gnnnav_version"}
+STAMP = {"config_sha256", "inputs", "gnnnav_version", "numpy_simd"}
 # Root attributes added since the digests were recorded (an evaluation's run id) are new information too.
 NEW_ATTRS = {"run_id"}
 # So are episode members added since: a GNN episode's trace/ (what it heard and output, for the

@@ -1,4 +1,8 @@
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -23,6 +27,28 @@ def test_maps_round_trip_with_provenance(tmp_path):
         assert json.loads(f.attrs["inputs"]) == {"source": A.sha256_file(src)}
         assert f["maps/000000/obstacle_offsets"][()].tolist() == [0, 4, 8]
         assert f["maps/000000/obstacle_offsets"].dtype == np.int64
+        assert f.attrs["numpy_simd"] == A.io.numpy_simd()
+
+
+def _simd_of_a_fresh_process(env: dict) -> list[str]:
+    code = "import stages, numpy; from stages.artefacts.io import numpy_simd; print(numpy_simd())"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    return out.stdout.split()
+
+
+def test_numpy_is_pinned_to_its_avx2_kernels_unless_the_user_says_otherwise():
+    """Car episodes differ in their last bits between numpy's AVX2 and AVX-512 kernels (stages/__init__.py)."""
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    env = {k: v for k, v in os.environ.items() if k != "NPY_DISABLE_CPU_FEATURES"}
+    pinned = _simd_of_a_fresh_process(env)
+    assert not any(t.startswith(("X86_V4", "AVX512")) for t in pinned)
+    assert pinned == (["X86_V3"] if __cpu_features__.get("X86_V3") else ["baseline"])
+    native = _simd_of_a_fresh_process(env | {"NPY_DISABLE_CPU_FEATURES": ""})
+    assert set(pinned) <= set(native) or pinned == ["baseline"]
+    cpuinfo = Path("/proc/cpuinfo")  # this process is pinned too (tests/conftest.py): ask the CPU itself
+    if cpuinfo.exists():
+        assert ("X86_V4" in native) == ("avx512f" in cpuinfo.read_text().split())
 
 
 def test_foreign_maps_file_written_with_plain_h5py(tmp_path):

@@ -1,5 +1,6 @@
 """Failure model (README): outputs never replace inputs, resumable stages survive kill -9 (tests/test_learn.py)."""
 
+import h5py
 import pytest
 
 from stages.artefacts import write_maps
@@ -115,7 +116,15 @@ def test_rollouts_merge_refuses_shards_of_different_runs(files, invoke):
     r = invoke("rollouts", "merge", d / "s0.h5", d / "s1.h5", "--out", d / "s.h5")
     assert r.exit_code == 2 and "another run than" in r.output and "seed" in r.output and not (d / "s.h5").exists()
     assert shard(0, 1, "s1.h5").exit_code == 0
+    with h5py.File(d / "s1.h5", "r+") as f:  # that shard ran where numpy used other SIMD kernels
+        simd, f.attrs["numpy_simd"] = f.attrs["numpy_simd"], "X86_V3 X86_V4 AVX512_ICL-elsewhere"
+    r = invoke("rollouts", "merge", d / "s0.h5", d / "s1.h5", "--out", d / "s.h5")
+    assert r.exit_code == 2 and "numpy_simd" in r.output and not (d / "s.h5").exists()
+    with h5py.File(d / "s1.h5", "r+") as f:
+        f.attrs["numpy_simd"] = simd
     assert invoke("rollouts", "merge", d / "s0.h5", d / "s1.h5", "--out", d / "s.h5").exit_code == 0
+    with h5py.File(d / "s.h5", "r") as f:
+        assert f.attrs["numpy_simd"] == simd
 
 
 def test_bad_paths_and_seeds_and_the_unexpected_get_one_line(invoke, tmp_path, monkeypatch):

@@ -12,7 +12,7 @@ import io
 from dataclasses import asdict
 from pathlib import Path
 
-from stages.artefacts.io import GNNNAV_VERSION, atomic_write_bytes
+from stages.artefacts.io import GNNNAV_VERSION, atomic_write_bytes, numpy_simd
 from stages.config import translate_legacy
 from stages.errors import GnnnavError
 
@@ -26,7 +26,8 @@ def save_checkpoint(path: Path, model, optimizer, config, dagger_round: int, bet
     buf = io.BytesIO()
     torch.save({
         "state_dict": model.state_dict(), "optimizer": optimizer.state_dict(), "round": dagger_round, "beta": beta,
-        "config": asdict(config), "gnnnav_version": GNNNAV_VERSION, **(extra or {}),
+        "config": asdict(config), "gnnnav_version": GNNNAV_VERSION,
+        "numpy_simd": numpy_simd(), **(extra or {}),
     }, buf)
     atomic_write_bytes(path, buf.getvalue())
 

@@ -1,9 +1,9 @@
 """Artefact plumbing shared by every schema: atomic writes, provenance, schema checks.
 
 Every artefact file is HDF5 with root attributes ``schema``, ``schema_version``,
-``config_sha256``, ``inputs`` (JSON: input name -> sha256 of that file) and
-``gnnnav_version``. Writes go to a temporary file in the target folder and are
-renamed into place, so a crash or a bad input never leaves a half-written file.
+``config_sha256``, ``inputs`` (JSON: input name -> sha256 of that file), ``gnnnav_version``
+and ``numpy_simd`` (numpy's SIMD dispatch). Writes go to a temporary file in the target folder
+and are renamed into place, so a crash or a bad input never leaves a half-written file.
 The layouts are documented in the module of each schema.
 """
 
@@ -39,6 +39,15 @@ try:
     GNNNAV_VERSION = _pkg_version("gnnnav")
 except Exception:  # running from a source tree that was never installed
     GNNNAV_VERSION = "0+unknown"
+
+
+def numpy_simd() -> str:
+    """numpy's SIMD dispatch targets in force in this process, e.g. ``X86_V3`` (``stages/__init__.py``
+    pins it): float64 exp, log, tan, ... differ in the last bit between targets, so artefacts are
+    identical across machines only under the same one."""
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+
+    return " ".join(t for t in __cpu_dispatch__ if __cpu_features__.get(t)) or "baseline"
 
 
 @dataclass(frozen=True)
@@ -233,6 +242,7 @@ def atomic_h5(path: str | os.PathLike, schema: Schema, config_sha256: str, input
         hashes = dict(input_sha256 or {}) | {k: sha256_file(v) for k, v in inputs.items()}
         f.attrs["inputs"] = json.dumps(hashes, sort_keys=True)
         f.attrs["gnnnav_version"] = GNNNAV_VERSION
+        f.attrs["numpy_simd"] = numpy_simd()
         yield f
 
 

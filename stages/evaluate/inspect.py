@@ -101,6 +101,7 @@ def summarize_checkpoint(path) -> list[tuple[str, str]]:
     model = model_from_checkpoint(ck, str(path))
     route = f"{lc['route_passes']} to the {lc['route_target']} target" if lc["route_passes"] else "off"
     rows = [("kind", "GNN checkpoint (torch)"), ("gnnnav_version", str(ck.get("gnnnav_version", "(missing)"))),
+            ("numpy_simd", str(ck.get("numpy_simd", "(not recorded)"))),
             ("round", f"{ck['round']} (beta {ck.get('beta', float('nan')):.3f})"),
             ("network", f"hidden {lc['hidden']}, layers {lc['layers']}, head {lc['head']}, aggregate {lc['aggregate']}, "
                         f"passes {lc['passes']}, {sum(p.numel() for p in model.parameters())} parameters"),
