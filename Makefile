@@ -131,9 +131,10 @@ $(DATA)/car/expert.png: $(DATA)/maps/test.h5 $(DATA)/car/routers.h5 $(DATA)/car/
 # Fig. 7 at the paper's scale: the GNN trained on cars (CAR_CONFIG's train maps, 5 cars), evaluated with cars on the
 # test maps, the shipped disk model beside it on the same maps (routers at the disk's clearance). Resumes.
 CAR_DATA ?= $(DATA)/car-paper
+CAR_CHECKPOINT ?= $(CAR_DATA)/model/best.pt
 DISK_CONFIG ?= configs/paper.yaml
 
-car-paper: $(CAR_DATA)/report/report.md ## Fig. 7: train the car GNN (CAR_CONFIG), evaluate cars and disks on the test maps, report under CAR_DATA
+car-paper: $(CAR_DATA)/report/report.md ## Fig. 7: train the car GNN (CAR_CONFIG; or evaluate CAR_CHECKPOINT), evaluate cars and disks on the test maps, report under CAR_DATA
 
 $(CAR_DATA)/maps/%.h5: $(CAR_CONFIG) | $(STAMP)
 	$(GNNNAV) maps generate --config $(CAR_CONFIG) --set $* --out $@
@@ -147,7 +148,7 @@ $(CAR_DATA)/disk-routers/%.h5: $(CAR_DATA)/maps/%.h5 $(DISK_CONFIG)
 $(CAR_DATA)/model/best.pt: $(CAR_DATA)/maps/train.h5 $(CAR_DATA)/routers/train.h5
 	$(GNNNAV) dagger --config $(CAR_CONFIG) --maps $< --routers $(word 2,$^) --out $(@D)
 
-$(CAR_DATA)/eval/cars/metrics.json: $(CAR_DATA)/model/best.pt $(CAR_DATA)/maps/test.h5 $(CAR_DATA)/routers/test.h5
+$(CAR_DATA)/eval/cars/metrics.json: $(CAR_CHECKPOINT) $(CAR_DATA)/maps/test.h5 $(CAR_DATA)/routers/test.h5
 	$(GNNNAV) evaluate --config $(CAR_CONFIG) --checkpoint $< --maps $(word 2,$^) --routers $(word 3,$^) --out $(@D)
 
 $(CAR_DATA)/eval/disks/metrics.json: $(SHIPPED) $(CAR_DATA)/maps/test.h5 $(CAR_DATA)/disk-routers/test.h5

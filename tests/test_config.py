@@ -18,6 +18,10 @@ def test_defaults_load_and_shipped_configs_are_valid():
     for name in ("configs/generalize.yaml", "configs/finetune.yaml", "configs/finetune-route.yaml", "configs/finetune-assign.yaml",
                  "configs/scale.yaml"):
         assert load_config(name).maps.sets  # valid, and with their named map sets
+    car, ft = load_config("configs/car.yaml"), load_config("configs/finetune-car.yaml")
+    # the car fine-tune trains the very car of configs/car.yaml, on its training maps
+    assert (ft.robot, ft.car, ft.sim, ft.capt, ft.maps.sets["train"]) == (car.robot, car.car, car.sim, car.capt, car.maps.sets["train"])
+    assert ft.learn.route_target == "assigned"
     paper = load_config("configs/paper.yaml")
     assert paper.maps.sets["train"].count == 500 and paper.maps.sets["test"].count == 500
     assert (paper.scenario.comm_range, paper.scenario.sensing_range, paper.scenario.horizon_train, paper.scenario.comm_interval) == (700, 80, 500, 20)
