@@ -192,6 +192,7 @@ class CaptConfig:
     switch_margin: float = 0.05  # re-assign only when the optimum is this fraction better than the current
     via_hold: float = 10.0  # keep the current router while its path is at most this much longer
     handoff_after: int = 20  # stalled steps before swapping targets with a parked robot in the way (0: off)
+    handoff_cone: float = 180.0  # degrees: the parked robot must lie this close to the way to the stalled one's waypoint (180: anywhere)
     pass_radius: float = 0.0  # a path node this close counts as passed, and the route is kept (cars: configs/car.yaml; 0: off)
     park_radius: float = 0.0  # a robot this close to its assigned target stops there (cars: configs/car.yaml; 0: off)
 
@@ -494,7 +495,8 @@ RANGES = {
     SimConfig: {"speed": _POSITIVE, "dt": _POSITIVE, "batch": _COUNT, "deadlock_window": _COUNT, "max_steps": _COUNT},
     OrcaConfig: {"buffer": _NONNEG, "time_horizon": _POSITIVE, "time_horizon_obst": _POSITIVE, "max_neighbors": _NONNEG},
     CaptConfig: {"lookahead": _COUNT, "reassign_every": _COUNT, "square_weight": _NONNEG, "switch_margin": _NONNEG,
-                   "via_hold": _NONNEG, "handoff_after": _NONNEG, "pass_radius": _NONNEG,
+                   "via_hold": _NONNEG, "handoff_after": _NONNEG,
+                   "handoff_cone": (lambda v: 0 < v <= 180, "degrees in (0, 180]"), "pass_radius": _NONNEG,
                    "park_radius": _NONNEG},
     RolloutConfig: {"robots": _COUNT, "episodes": _COUNT, "horizon": _COUNT, "seed": _SEED},
     LearnConfig: {"robots": _COUNT, "hidden": _COUNT, "layers": _COUNT, "head_layers": _COUNT, "passes": _COUNT,

@@ -236,3 +236,25 @@ def test_a_car_whose_target_is_inside_its_turning_circle_reaches_it_and_stops():
     assert worst.tolist() == [0, 0]
     assert np.linalg.norm(end[0] - goal[0]) < 5
 
+
+
+
+def test_a_car_halted_by_its_swinging_nose_backs_out_with_its_wheels_straight():
+    """Two cars 22 apart, from a 15-car expert episode where both stood for 450 steps: the front one
+    wants a point behind it and to its left, the rear one wants the front one's place. Reversing at
+    full lock would swing the front car's nose toward the other, so it is halted; with the wheels
+    straight it backs away, and that is what it does. The rear one stays halted."""
+    from stages.config import load_config
+    from stages.sim.car import CarRobot
+    from stages.sim.modulators import modulator_for
+    from stages.sim.modulators.base import Snapshot
+
+    c = load_config("configs/car.yaml")
+    car, m = CarRobot.from_config(c), room([], 700.0, 700.0)
+    x = np.array([[[58.978, 337.839], [77.427, 325.626]]])
+    heading = np.array([[0.0880, 0.4844]])
+    preferred = np.array([[[-2.734, -1.235], [-2.768, 1.157]]])
+    snap = Snapshot(x, np.zeros((1, 2, 2)), heading, np.full((1, 2), car.footprint_radius), np.ones((1, 2), bool))
+    control = modulator_for(c, [m]).modulate(snap, preferred)[0]
+    assert control[0, 0] < -0.1 and control[0, 1] == 0.0  # backing, wheels straight
+    assert control[1, 0] == 0.0  # halted: it would close in on the first

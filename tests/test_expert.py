@@ -326,3 +326,23 @@ def test_with_pass_radius_a_route_out_of_sight_is_chosen_afresh(scene):
         if checked >= 3:
             break
     assert checked >= 3
+
+
+def test_a_stalled_robot_hands_off_only_to_a_parked_robot_in_its_way():
+    """capt.handoff_cone (cars: 60): a robot whose cost-to-go stalls swaps targets with a parked robot
+    within 4 radii; with the cone, only with one that lies toward its waypoint, not one behind it."""
+    from stages.config import Config
+    from tests.conftest import room
+
+    cfg = Config()
+    m = room([])
+    plan = plan_map(m, R.build(m, cfg), cfg.robot.radius, cfg.orca.buffer)
+
+    def hands_off(parked_at, cone):
+        t = np.array([parked_at, [250.0, 150.0]])
+        x = np.array([parked_at, [150.0, 150.0]])  # robot 1 heads east, for its target; it does not move
+        ex = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed, handoff_after=5, handoff_cone=cone))
+        return any(ex.controls(x[None])[1][0].tolist() == [1, 0] for _ in range(8))
+
+    assert hands_off([120.0, 150.0], 180.0) and not hands_off([120.0, 150.0], 60.0)  # parked behind it
+    assert hands_off([180.0, 150.0], 60.0)  # parked ahead, in its way

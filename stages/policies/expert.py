@@ -40,7 +40,11 @@ Choices where the paper is silent (all in the ``capt`` config section):
   not dropped for that many steps while a robot parked on its target sits
   within a few radii swaps targets with it. A parked robot in a one-robot-wide
   passage otherwise blocks the robot behind it for good (ORCA cannot pass it,
-  and Eq. 1 is indifferent to the swap, which costs the same).
+  and Eq. 1 is indifferent to the swap, which costs the same). ``handoff_cone`` (degrees; 180: anywhere)
+  asks the parked robot to lie that close to the direction of the stalled one's waypoint. A car
+  turning on the spot stalls beside parked cars that are not in its way: swapped with them, the
+  parked car had to leave and turn too, and a few cars passed the far targets round among themselves
+  (cars: 60, configs/car.yaml);
 
 Router-router edges are the routers file's polylines; their interior vertices
 join the graph as pass-through nodes, so each hop is a straight drivable segment.
@@ -84,13 +88,14 @@ class CaptParams:
     # on toward a far free target (with square_weight, several short moves beat one long one), a
     # label the GNN cannot follow: it never names an occupied target (PointerHead.blocked).
     keep_parked: bool = False
+    handoff_cone: float = 180.0  # degrees (capt.handoff_cone)
 
     @staticmethod
     def from_config(config) -> "CaptParams":
         e = config.capt
         return CaptParams(config.step_length, e.direct_edges, e.lookahead, e.reassign_every, e.square_weight, e.switch_margin,
                           e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance, e.pass_radius,
-                          park_radius=e.park_radius)
+                          park_radius=e.park_radius, handoff_cone=e.handoff_cone)
 
 
 class ExpertBatch:
@@ -216,7 +221,12 @@ class ExpertBatch:
             if parked[b, i]:
                 continue
             d = np.linalg.norm(x[b] - x[b, i], axis=1)
-            near = np.flatnonzero(parked[b] & (d < 4 * p.radius))
+            near = parked[b] & (d < 4 * p.radius)
+            if p.handoff_cone < 180.0 and self.waypoints is not None:
+                way, rel = self.waypoints[b, i] - x[b, i], x[b] - x[b, i]
+                cos = rel @ way / (np.linalg.norm(rel, axis=1) * np.linalg.norm(way) + 1e-9)
+                near &= cos > np.cos(np.radians(p.handoff_cone))
+            near = np.flatnonzero(near)
             if len(near) == 0:
                 continue
             k = near[np.argmin(d[near])]

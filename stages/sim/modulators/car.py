@@ -216,6 +216,15 @@ class CarOrcaModulator(Modulator):
         step = np.where(snapshot.active, car.max_speed * self.dt, 0.0)
         halt = manoeuvre.closing_in(snapshot.position, th, control, snapshot.active, step, car.length / 2, car.width / 2, MARGIN,
                                     car.wheelbase)
+        if np.any(halt):
+            # a halted car tries its wheels straight: full lock swung its nose into the neighbour while straight
+            # on (or back) moved it clear (measured: two cars 22 apart, each waiting for the other, for 450 steps)
+            straight = control.copy()
+            straight[..., 1] = 0.0
+            clear = halt & ~manoeuvre.closing_in(snapshot.position, th, straight, snapshot.active, step, car.length / 2,
+                                                 car.width / 2, MARGIN, car.wheelbase) & self._accepted(snapshot, straight)
+            control = np.where(clear[..., None], straight, control)
+            halt &= ~clear
         control[..., 0] = np.where(halt, 0.0, control[..., 0])
         return control
 
@@ -268,6 +277,17 @@ class CarOrcaModulator(Modulator):
             self.anchor[b, i], self.still[b, i] = pos[b, i], 0
         return control
 
+    def _accepted(self, snapshot: Snapshot, control: np.ndarray) -> np.ndarray:
+        """(B, N): the velocity each car's centre has under ``control`` is one ORCA's obstacle constraints
+        accept unchanged (the other cars left out, as in ``safe``)."""
+        o = self.orca
+        state = np.concatenate([snapshot.position, snapshot.heading[..., None]], axis=-1)
+        trial = self.car.velocity(state, control)
+        got = compute_velocities(snapshot.position, snapshot.velocity, trial, o.obstacles, dataclasses.replace(o.params, max_neighbors=0),
+                                 active=snapshot.active, radius=snapshot.radius + self.E + o.buffer,
+                                 speed_limit=np.full(snapshot.heading.shape, self.car.max_speed))
+        return np.linalg.norm(got - trial, axis=-1) < 1e-6
+
     def safe(self, snapshot: Snapshot, control: np.ndarray) -> np.ndarray:
         """``control`` with its speed scaled to the largest of 1, 3/4, 1/2, 1/4, 1/10 (else 0) at which the
         velocity the car's centre then has is one ORCA's obstacle constraints accept unchanged. A car
@@ -275,20 +295,9 @@ class CarOrcaModulator(Modulator):
         would add up and carry it into the padding around an obstacle (measured: a centre 6 units
         from one). Other cars are left out of this check: a car cannot step sideways, so two cars
         meeting head-on would both stop, while ORCA's reciprocity alone kept every pair apart."""
-        o = self.orca
-        state = np.concatenate([snapshot.position, snapshot.heading[..., None]], axis=-1)
-        full = np.full(snapshot.heading.shape, self.car.max_speed)
-        walls_only = dataclasses.replace(o.params, max_neighbors=0)
-
-        def accepted(c: np.ndarray) -> np.ndarray:
-            trial = self.car.velocity(state, c)
-            got = compute_velocities(snapshot.position, snapshot.velocity, trial, o.obstacles, walls_only, active=snapshot.active,
-                                     radius=snapshot.radius + self.E + o.buffer, speed_limit=full)
-            return np.linalg.norm(got - trial, axis=-1) < 1e-6
-
         scale = np.zeros(snapshot.heading.shape)
         for frac in (0.1, 0.25, 0.5, 0.75, 1.0):
-            scale = np.where(accepted(control * np.array([frac, 1.0])), frac, scale)
+            scale = np.where(self._accepted(snapshot, control * np.array([frac, 1.0])), frac, scale)
         # a car whose every speed is refused has drifted into the padding around an obstacle, where ORCA
         # accepts only velocities that do not close in: it backs out for BACK_STEPS steps (measured: cars
         # that stopped instead stood 14.1 from an obstacle for the last 400 steps of an episode)
@@ -302,11 +311,11 @@ class CarOrcaModulator(Modulator):
             if not np.any(new):
                 break
             trial = np.stack([v, steer], axis=-1)
-            ok = new & accepted(trial)
+            ok = new & self._accepted(snapshot, trial)
             self.back = np.where(ok[..., None], trial, self.back)
             self.backing = np.where(ok, BACK_STEPS, self.backing)
         if np.any(self.backing > 0):
-            free = (self.backing > 0) & accepted(self.back)
+            free = (self.backing > 0) & self._accepted(snapshot, self.back)
             control = np.where(free[..., None], self.back, control)
             scale = np.where(free, 1.0, scale)
             self.backing = np.where(free, self.backing - 1, 0)
