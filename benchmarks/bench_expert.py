@@ -18,6 +18,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 import time
 
+__import__("stages")  # before numpy: pins its kernels as the CLI does (stages/__init__.py)
 import numpy as np
 
 from stages.policies.expert import ExpertPolicy

@@ -25,6 +25,7 @@ import os
 import sys
 import time
 
+__import__("stages")  # before numpy: pins its kernels as the CLI does (stages/__init__.py)
 import numpy as np
 import torch
 

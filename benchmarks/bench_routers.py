@@ -12,6 +12,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import sys
 import time
 
+__import__("stages")  # before numpy: pins its kernels as the CLI does (stages/__init__.py)
 import numpy as np
 
 from stages.scenes import routers as R

@@ -27,6 +27,7 @@ import resource
 import time
 from pathlib import Path
 
+__import__("stages")  # before numpy: pins its kernels as the CLI does (stages/__init__.py)
 import numpy as np
 
 CONFIG = "configs/scale.yaml"
