@@ -129,6 +129,7 @@ class CarOrcaModulator(Modulator):
         self.dt = p.time_step
         self.limits = trackable_speeds(car, track_error, p.time_horizon, steps_ahead, p.time_step)
         self.turn_angle = turn_angle
+        self.walls_only = dataclasses.replace(p, max_neighbors=0)  # ORCA's obstacle constraints alone (_accepted)
         # a full-lock arc of length s leaves its tangent by about s^2 / (2 R): within E over ORCA's horizon
         self.turn_speed = min(car.max_speed, car.reverse_speed, np.sqrt(2 * car.turning_radius * track_error) / (p.time_horizon * self.dt))
         # per car: +1 forward, -1 reverse leg of a turn; turning; steps the turn goes on; its last angle
@@ -214,15 +215,18 @@ class CarOrcaModulator(Modulator):
         # the most another car can close in by in this same step: its top speed (a bicycle has no acceleration
         # bound, and a car held one step starts again the next: two cars halted head-on both drove on, measured)
         step = np.where(snapshot.active, car.max_speed * self.dt, 0.0)
-        halt = manoeuvre.closing_in(snapshot.position, th, control, snapshot.active, step, car.length / 2, car.width / 2, MARGIN,
-                                    car.wheelbase)
+
+        def closing_in(c: np.ndarray) -> np.ndarray:
+            return manoeuvre.closing_in(snapshot.position, th, c, snapshot.active, step, car.length / 2, car.width / 2, MARGIN,
+                                        car.wheelbase)
+
+        halt = closing_in(control)
         if np.any(halt):
             # a halted car tries its wheels straight: full lock swung its nose into the neighbour while straight
             # on (or back) moved it clear (measured: two cars 22 apart, each waiting for the other, for 450 steps)
             straight = control.copy()
             straight[..., 1] = 0.0
-            clear = halt & ~manoeuvre.closing_in(snapshot.position, th, straight, snapshot.active, step, car.length / 2,
-                                                 car.width / 2, MARGIN, car.wheelbase) & self._accepted(snapshot, straight)
+            clear = halt & ~closing_in(straight) & self._accepted(snapshot, straight)
             control = np.where(clear[..., None], straight, control)
             halt &= ~clear
         control[..., 0] = np.where(halt, 0.0, control[..., 0])
@@ -283,7 +287,7 @@ class CarOrcaModulator(Modulator):
         o = self.orca
         state = np.concatenate([snapshot.position, snapshot.heading[..., None]], axis=-1)
         trial = self.car.velocity(state, control)
-        got = compute_velocities(snapshot.position, snapshot.velocity, trial, o.obstacles, dataclasses.replace(o.params, max_neighbors=0),
+        got = compute_velocities(snapshot.position, snapshot.velocity, trial, o.obstacles, self.walls_only,
                                  active=snapshot.active, radius=snapshot.radius + self.E + o.buffer,
                                  speed_limit=np.full(snapshot.heading.shape, self.car.max_speed))
         return np.linalg.norm(got - trial, axis=-1) < 1e-6
