@@ -195,6 +195,7 @@ class CaptConfig:
     handoff_cone: float = 180.0  # degrees: the parked robot must lie this close to the way to the stalled one's waypoint (180: anywhere)
     pass_radius: float = 0.0  # a path node this close counts as passed, and the route is kept (cars: configs/car.yaml; 0: off)
     park_radius: float = 0.0  # a robot this close to its assigned target stops there (cars: configs/car.yaml; 0: off)
+    carry_costs: bool = False  # e_ij at most last step's plus the distance moved (cars: configs/car.yaml)
 
 
 @dataclass

@@ -287,42 +287,49 @@ def test_with_park_radius_a_robot_near_its_target_stops(scene):
     assert np.linalg.norm(u0[0, 0]) > 0
 
 
-def test_with_pass_radius_a_route_out_of_sight_is_chosen_afresh(scene):
-    """A robot moved to where none of its kept route's next nodes is in sight keeps heading for the
-    hidden one for HIDDEN_STEPS - 1 steps (a turning car regains sight), then takes the route a fresh
-    expert takes from there."""
+def hidden_routes(scene, params, tries=(60, 30)):
+    """Robots whose kept route (chosen at x) has no next node in sight from y, one step after a move to
+    y (a random point of the free space nearby): yields (expert, y, the hidden waypoint, free space, targets)."""
     from shapely.geometry import Point
-
-    from stages.policies.expert import HIDDEN_STEPS
 
     cfg, m, g = scene
     plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
-    params = CaptParams(speed=cfg.sim.speed, pass_radius=1.0)
     space, _ = configuration_space(m.width, m.height, m.obstacles, cfg)
     rng = np.random.default_rng(1)
-    checked = 0
-    for seed in range(60):
+    for seed in range(tries[0]):
         x, t = instance(scene, 1, seed)
-        for _ in range(30):
+        for _ in range(tries[1]):
             y = x[0] + rng.uniform(-80, 80, 2)
             if not space.contains(Point(y)):
                 continue
             probe = ExpertBatch([plan], t[None], params)
             probe.controls(x[None])
             probe.controls(y[None, None])
-            if probe.hidden[0, 0] != 1:
-                continue  # y sees some node of the route
-            hidden = probe.waypoints[0, 0].copy()
-            for _ in range(HIDDEN_STEPS - 2):
-                probe.controls(y[None, None])
-                assert np.allclose(probe.waypoints[0, 0], hidden)
-            fresh = ExpertBatch([plan], t[None], params)
-            fresh.controls(y[None, None])
+            if probe.hidden[0, 0] == 1:  # else y sees some node of the route
+                yield probe, y, probe.waypoints[0, 0].copy(), space, t
+                break
+
+
+def test_with_pass_radius_a_route_out_of_sight_is_chosen_afresh(scene):
+    """A robot moved to where none of its kept route's next nodes is in sight keeps heading for the
+    hidden one for HIDDEN_STEPS - 1 steps (a turning car regains sight), then takes the route a fresh
+    expert takes from there."""
+    from stages.policies.expert import HIDDEN_STEPS
+
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
+    params = CaptParams(speed=cfg.sim.speed, pass_radius=1.0)
+    checked = 0
+    for probe, y, hidden, _, t in hidden_routes(scene, params):
+        for _ in range(HIDDEN_STEPS - 2):
             probe.controls(y[None, None])
-            probe.controls(y[None, None])
-            assert probe.hidden[0, 0] == 0 and np.allclose(probe.waypoints[0, 0], fresh.waypoints[0, 0])
-            checked += 1
-            break
+            assert np.allclose(probe.waypoints[0, 0], hidden)
+        fresh = ExpertBatch([plan], t[None], params)
+        fresh.controls(y[None, None])
+        probe.controls(y[None, None])
+        probe.controls(y[None, None])
+        assert probe.hidden[0, 0] == 0 and np.allclose(probe.waypoints[0, 0], fresh.waypoints[0, 0])
+        checked += 1
         if checked >= 3:
             break
     assert checked >= 3
@@ -346,3 +353,99 @@ def test_a_stalled_robot_hands_off_only_to_a_parked_robot_in_its_way():
 
     assert hands_off([120.0, 150.0], 180.0) and not hands_off([120.0, 150.0], 60.0)  # parked behind it
     assert hands_off([180.0, 150.0], 60.0)  # parked ahead, in its way
+
+
+def test_a_route_out_of_sight_is_kept_while_the_robot_comes_nearer(scene):
+    """The count toward HIDDEN_STEPS starts afresh each time the robot has come CLOSER nearer to the
+    hidden node: a car turning toward the next leg is not sent back to the node before it."""
+    from shapely.geometry import Point
+
+    from stages.policies.expert import CLOSER, HIDDEN_STEPS
+
+    cfg, m, g = scene
+    checked = 0
+    for probe, y, hidden, space, _ in hidden_routes(scene, CaptParams(speed=cfg.sim.speed, pass_radius=1.0)):
+        way = (hidden - y) / np.linalg.norm(hidden - y)
+        steps = [y + k * 2 * CLOSER * way for k in range(1, 2 * HIDDEN_STEPS)]
+        if not all(space.contains(Point(z)) for z in steps):
+            continue
+        for z in steps:
+            probe.controls(z[None, None])
+            if probe.hidden[0, 0] == 0:
+                break  # in sight again
+            assert probe.hidden[0, 0] == 1 and np.allclose(probe.waypoints[0, 0], hidden)
+        else:
+            checked += 1
+        if checked >= 3:
+            break
+    assert checked >= 3
+
+
+def test_a_robot_in_the_margin_of_an_obstacle_plans_from_the_nearest_point_in_view(scene):
+    """A centre inside the grown obstacles sees no router (a car's rectangle may go nearer a wall than its
+    planning disk): the expert plans from INTO_VIEW past the nearest point of the visibility space, so the
+    robot is sent where a robot standing there would be, not left with u = 0 (a car was, for good)."""
+    from shapely.ops import nearest_points
+
+    from stages.policies.expert import INTO_VIEW
+
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
+    view = free_space(m.width, m.height, m.obstacles, cfg.robot.radius + cfg.orca.buffer - 0.05)
+    solid = shapely.union_all([shapely.Polygon(o) for o in m.obstacles])
+    x, t = instance(scene, 2, 0)
+    checked = 0
+    for o in m.obstacles:
+        ring = shapely.Polygon(o).buffer(cfg.robot.radius + cfg.orca.buffer - 3.0).exterior
+        for s in np.linspace(0, 1, 7, endpoint=False):
+            y = np.array(ring.interpolate(s, normalized=True).coords[0])
+            if not (0 < y[0] < m.width and 0 < y[1] < m.height) or solid.contains(shapely.Point(y)):
+                continue
+            x[0] = y
+            ex = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed))
+            if np.isfinite(ex.distances(x[None])[0][0, 0]).any():
+                continue  # y sees something after all
+            u, _ = ex.controls(x[None])
+            q = np.array(nearest_points(view.boundary, shapely.Point(y))[0].coords[0])
+            z = q + INTO_VIEW * (q - y) / np.linalg.norm(q - y)
+            assert view.contains(shapely.Point(z))
+            there = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed))
+            if not np.isfinite(there.distances(np.stack([z, x[1]])[None])[0][0, 0]).any():
+                continue  # z lies in a sliver of the visibility space between two obstacles' margins
+            there.controls(np.stack([z, x[1]])[None])
+            assert np.linalg.norm(u[0, 0]) > 0
+            assert np.allclose(ex.waypoints[0, 0], there.waypoints[0, 0])
+            checked += 1
+    assert checked >= 3
+
+
+def test_carry_costs_bounds_each_cost_by_the_last_plus_the_distance_moved(scene):
+    """capt.carry_costs (cars): e_ij after a move is min(fresh, last + |move|), a bound on the true
+    distance (back, then on along the old path). Where a router goes out of sight the fresh e_ij jumps
+    by more than the move; ``forget`` drops the bound with the rest of the episode's memory."""
+    from shapely.geometry import Point
+
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
+    space, _ = configuration_space(m.width, m.height, m.obstacles, cfg)
+    params = CaptParams(speed=cfg.sim.speed, carry_costs=True)
+    rng = np.random.default_rng(2)
+    jumps = 0
+    for seed in range(40):
+        x, t = instance(scene, 2, seed)
+        for _ in range(10):
+            y = x.copy()
+            y[0] += rng.uniform(-6, 6, 2)
+            if not space.contains(Point(y[0])):
+                continue
+            fresh = [ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed)).distances(z[None])[0][0] for z in (x, y)]
+            ex = ExpertBatch([plan], t[None], params)
+            ex.controls(x[None])
+            ex.controls(y[None])
+            bound = fresh[0] + np.linalg.norm(y - x, axis=1)[:, None]
+            assert np.allclose(ex.carried[1][0], np.minimum(fresh[1], bound))
+            jumps += int(np.any(fresh[1] > bound + 1.0))
+            ex.forget()
+            ex.controls(y[None])
+            assert np.allclose(ex.carried[1][0], fresh[1])
+    assert jumps >= 1

@@ -31,11 +31,17 @@ Choices where the paper is silent (all in the ``capt`` config section):
   corner (the leg after it is hidden from there) and undo its turn. With it the route is also
   kept while the assignment holds (no re-choice of the first router each step): a turning car
   swung between two routes. A kept route none of whose next nodes (nor the target after them) has
-  been in sight for HIDDEN_STEPS steps is chosen afresh: a car that swung wide past a node was sent
-  into the obstacle between;
+  been in sight for HIDDEN_STEPS steps without the car coming nearer to it is chosen afresh: a car
+  that swung wide past a node was sent into the obstacle between. A car whose centre strayed into an
+  obstacle's margin (it sees nothing from there) plans from just outside it (``_into_view``);
 * ``park_radius`` (an extension for cars, 0 disables it): a robot that close to its assigned
   target stops (u = 0; the waypoint, the label, stays the target). A car cannot drive onto a point
   off its axis: it circled its target within a few units, on it and off it again;
+* ``carry_costs`` (an extension for cars): each e_ij is at most the one of the step before plus the
+  distance the robot moved since (back to where it was, then on along that path: a bound on the
+  true distance). Routers are few, and one going out of sight a few units off a corner more than
+  doubled a car's e_ij (376 -> 814); two cars swapped targets every three steps that way and never
+  arrived. The bound is dropped with the rest of the episode's memory (``forget``);
 * ``handoff_after`` (an extension, 0 disables it): a robot whose cost-to-go has
   not dropped for that many steps while a robot parked on its target sits
   within a few radii swaps targets with it. A parked robot in a one-robot-wide
@@ -66,6 +72,8 @@ from stages.scenes.plan import MapPlan
 
 BIG = 1e12  # finite stand-in for "no path" in the assignment
 HIDDEN_STEPS = 10  # steps a kept route's next node may be out of sight before the route is chosen afresh (cars)
+INTO_VIEW = 1.0  # how far past the visibility space's boundary a blind car plans from (cars)
+CLOSER = 0.1  # what a car must gain on a hidden waypoint in a step for it to stay the waypoint (cars)
 PASS_WALK = 64  # path nodes searched ahead of the first router for the passed one (cars, pass_radius > 0)
 
 
@@ -89,13 +97,14 @@ class CaptParams:
     # label the GNN cannot follow: it never names an occupied target (PointerHead.blocked).
     keep_parked: bool = False
     handoff_cone: float = 180.0  # degrees (capt.handoff_cone)
+    carry_costs: bool = False
 
     @staticmethod
     def from_config(config) -> "CaptParams":
         e = config.capt
         return CaptParams(config.step_length, e.direct_edges, e.lookahead, e.reassign_every, e.square_weight, e.switch_margin,
                           e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance, e.pass_radius,
-                          park_radius=e.park_radius, handoff_cone=e.handoff_cone)
+                          park_radius=e.park_radius, handoff_cone=e.handoff_cone, carry_costs=e.carry_costs)
 
 
 class ExpertBatch:
@@ -139,10 +148,12 @@ class ExpertBatch:
         self.first = np.full((B, N), -2, np.int64)
         self.passed = np.full((B, N), -3, np.int64)  # the last path node counted as passed (pass_radius)
         self.hidden = np.zeros((B, N), np.int64)  # steps the kept route's next node has been out of sight (pass_radius)
+        self.closest = np.full((B, N), np.inf)  # how near the car was to that hidden node when the count last started
         self.waypoints = None
         self.best_togo = np.full((B, N), np.inf)
         self.stalled = np.zeros((B, N), np.int64)
         self.frozen_until = np.zeros(B, np.int64)  # a hand-off holds the assignment for a while
+        self.carried = None  # (positions, e_ij) of the last step (carry_costs)
         self.steps = 0
 
     def distances(self, x: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -171,6 +182,16 @@ class ExpertBatch:
         B, N = x.shape[:2]
         active = np.ones(B, np.bool_) if active is None else np.asarray(active, np.bool_)
         cost, via = self.distances(x, active)
+        seen = np.ascontiguousarray(x, np.float64)  # where each robot plans from
+        blind = active[:, None] & np.all(via == -2, axis=2)
+        if blind.any():
+            # a car's centre can stray into the margin around an obstacle, from where it sees no router:
+            # it plans from the nearest point in view (it kept heading for a hidden node far off, into the obstacle)
+            seen = seen.copy()
+            _into_view(seen, blind, self.edges, self.edge_off)
+            cost, via = self.distances(seen, active)
+        if p.carry_costs:
+            cost = self._carry(seen, cost, active)
         before = self.assignment.copy()
         rows = np.arange(N)
         todo = [b for b in np.flatnonzero(active)
@@ -190,15 +211,25 @@ class ExpertBatch:
             self.waypoints = np.array(x, np.float64)
         keep = (self.assignment == before) & (self.first >= 0)
         self.passed[~keep] = -3
-        _batch_waypoints(np.ascontiguousarray(x, np.float64), self.targets, self.assignment, keep, cost, via, self.first,
+        self.closest[~keep] = np.inf
+        _batch_waypoints(seen, self.targets, self.assignment, keep, cost, via, self.first,
                          self.nodes, self.node_off, self.edges, self.edge_off, self.grids(), self.to_target, self.next_hop,
-                         p.lookahead, p.via_hold, p.pass_radius, self.passed, self.hidden, active, self.waypoints)
+                         p.lookahead, p.via_hold, p.pass_radius, self.passed, self.hidden, self.closest, active, self.waypoints)
         self.steps += 1
         u = clip_norm(self.waypoints - x, p.speed)
         if p.park_radius > 0:
             u[np.linalg.norm(np.take_along_axis(self.targets, self.assignment[..., None], axis=1) - x, axis=-1) < p.park_radius] = 0.0
         u[~active] = 0.0
         return u, self.assignment.copy()
+
+    def _carry(self, x: np.ndarray, cost: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """e_ij bounded by the last step's plus the distance moved (``carry_costs``); inactive environments
+        keep what they had. Shapes: x (B, N, 2), cost (B, N, N)."""
+        if self.carried is not None:
+            last_x, last = self.carried
+            cost = np.where(active[:, None, None], np.minimum(cost, last + np.linalg.norm(x - last_x, axis=-1)[:, :, None]), cost)
+        self.carried = (x.copy(), cost)
+        return cost
 
     def grids(self) -> tuple:
         return self.grid_meta, self.grid_start, self.gs_off, self.grid_items, self.gi_off
@@ -326,15 +357,44 @@ def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, grids,
                         via[b, i, j] = a
 
 
+@nb.njit(cache=True)
+def _into_view(x, blind, edges, edge_off):
+    """Move each blind robot's position (in place) to INTO_VIEW past the nearest point of its environment's
+    visibility-space boundary: a centre inside the grown obstacles sees nothing, and the nearest boundary
+    point separates it from the free space."""
+    for b, i in zip(*np.nonzero(blind)):
+        px, py = x[b, i, 0], x[b, i, 1]
+        best, qx, qy = np.inf, px, py
+        for k in range(edge_off[b], edge_off[b + 1]):
+            ax, ay, bx, by = edges[k, 0], edges[k, 1], edges[k, 2], edges[k, 3]
+            dx, dy = bx - ax, by - ay
+            t = min(max(((px - ax) * dx + (py - ay) * dy) / max(dx * dx + dy * dy, 1e-12), 0.0), 1.0)
+            cx, cy = ax + t * dx, ay + t * dy
+            d = (px - cx) ** 2 + (py - cy) ** 2
+            if d < best:
+                best, qx, qy = d, cx, cy
+        d = np.sqrt(best)
+        if d > 0:
+            x[b, i, 0], x[b, i, 1] = qx + INTO_VIEW * (qx - px) / d, qy + INTO_VIEW * (qy - py) / d
+
+
 @nb.njit(cache=True, inline="always")
-def _out_of_sight(b, i, g, point, kept, first, passed, hidden, waypoints):
-    """The kept route's next node (or the target after it) is out of sight. After HIDDEN_STEPS steps
-    in a row (a car swung wide past it) the route is chosen afresh, from ``g``, the first router of
-    the best path from here (-1: the target), as the disk expert's is every step; before, the
-    waypoint is still the hidden one, ``kept`` (a turning car loses and regains sight of the next leg)."""
-    hidden[b, i] += 1
+def _out_of_sight(b, i, px, py, g, point, kept, first, passed, hidden, closest, waypoints):
+    """The kept route's next node (or the target after it), ``kept``, is out of sight, and stays the
+    waypoint while the car comes nearer to it: a car turning toward the next leg loses and regains sight
+    of it. After HIDDEN_STEPS steps in a row without coming nearer (a car that swung wide past a node
+    and was sent into the obstacle between) the route is chosen afresh, from ``g``, the first router
+    of the best path from here (-1: the target), as the disk expert's is every step."""
+    d = np.sqrt((px - kept[0]) ** 2 + (py - kept[1]) ** 2)
+    if closest[b, i] < np.inf and d < closest[b, i] - CLOSER:
+        hidden[b, i] = 1  # came nearer: the count starts afresh
+    else:
+        hidden[b, i] += 1
+    if closest[b, i] == np.inf or hidden[b, i] == 1:
+        closest[b, i] = d
     if hidden[b, i] >= HIDDEN_STEPS:
         hidden[b, i] = 0
+        closest[b, i] = np.inf
         passed[b, i] = -3
         first[b, i] = g
         waypoints[b, i, 0], waypoints[b, i, 1] = point[0], point[1]
@@ -344,7 +404,7 @@ def _out_of_sight(b, i, g, point, kept, first, passed, hidden, waypoints):
 
 @nb.njit(cache=True)
 def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off, edges, edge_off, grids, to_target, next_hop,
-                     lookahead, via_hold, pass_radius, passed, hidden, active, waypoints):
+                     lookahead, via_hold, pass_radius, passed, hidden, closest, active, waypoints):
     """Next position on each robot's assigned path (Algorithm 2, line 12), with via hold and lookahead."""
     B, N = x.shape[0], x.shape[1]
     cx = np.empty(lookahead + 1)
@@ -393,9 +453,11 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
             if f == -1:
                 tx, ty = targets[b, j, 0], targets[b, j, 1]
                 if pass_radius > 0 and via[b, i, j] >= 0 and not segment_free_grid(px, py, tx, ty, e, meta, st, it):
-                    _out_of_sight(b, i, via[b, i, j], nodes[o + via[b, i, j]], targets[b, j], first, passed, hidden, waypoints)
+                    _out_of_sight(b, i, px, py, via[b, i, j], nodes[o + via[b, i, j]], targets[b, j], first, passed, hidden, closest,
+                                  waypoints)
                 else:
                     hidden[b, i] = 0
+                    closest[b, i] = np.inf
                     waypoints[b, i, 0], waypoints[b, i, 1] = tx, ty
                 continue
             cx[0], cy[0], cid[0] = nodes[o + f, 0], nodes[o + f, 1], f
@@ -418,9 +480,11 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
                 k -= 1
             if pass_radius > 0 and k == 0 and via[b, i, j] != -2 and not segment_free_grid(px, py, cx[0], cy[0], e, meta, st, it):
                 g = via[b, i, j]
-                _out_of_sight(b, i, g, targets[b, j] if g == -1 else nodes[o + g], nodes[o + f], first, passed, hidden, waypoints)
+                _out_of_sight(b, i, px, py, g, targets[b, j] if g == -1 else nodes[o + g], nodes[o + f], first, passed, hidden,
+                              closest, waypoints)
                 continue
             hidden[b, i] = 0
+            closest[b, i] = np.inf
             waypoints[b, i, 0], waypoints[b, i, 1] = cx[k], cy[k]
             if pass_radius > 0 and k > 0:
                 # once a node past a corner has been in sight, the corner counts as passed: a car backing
