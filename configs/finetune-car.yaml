@@ -20,7 +20,8 @@ capt:
   pass_radius: 15.0      # a route node this close counts as passed: a car turning at a corner is not sent back to it
   park_radius: 5.0       # a car this close to its assigned target stops: it cannot drive onto a point off its axis, and circled it
   handoff_cone: 60.0     # a stalled car swaps targets only with a parked car ahead on its way, not one beside it (README)
-  carry_costs: true      # e_ij at most last step's plus the distance moved: a router going out of sight off a corner doubled it
+  carry_costs: false     # configs/car.yaml's expert with carried costs and held hidden nodes taught the GNN less:
+  hold_hidden: false     # 15-car validation 0.51 and 0.54 against 0.62 (README, Car-like robots)
 scenario:
   comm_range: 700.0
   sensing_range: 80.0

@@ -196,6 +196,7 @@ class CaptConfig:
     pass_radius: float = 0.0  # a path node this close counts as passed, and the route is kept (cars: configs/car.yaml; 0: off)
     park_radius: float = 0.0  # a robot this close to its assigned target stops there (cars: configs/car.yaml; 0: off)
     carry_costs: bool = False  # e_ij at most last step's plus the distance moved (cars: configs/car.yaml)
+    hold_hidden: bool = False  # a kept route's hidden next node stays the waypoint while the car nears it (cars: configs/car.yaml)
 
 
 @dataclass

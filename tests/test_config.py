@@ -1,3 +1,5 @@
+import dataclasses
+
 import pytest
 
 from stages.config import Config, load_config
@@ -19,8 +21,11 @@ def test_defaults_load_and_shipped_configs_are_valid():
                  "configs/scale.yaml"):
         assert load_config(name).maps.sets  # valid, and with their named map sets
     car, ft = load_config("configs/car.yaml"), load_config("configs/finetune-car.yaml")
-    # the car fine-tune trains the very car of configs/car.yaml, on its training maps
-    assert (ft.robot, ft.car, ft.sim, ft.capt, ft.maps.sets["train"]) == (car.robot, car.car, car.sim, car.capt, car.maps.sets["train"])
+    # the car fine-tune trains the very car of configs/car.yaml, on its training maps, labelled by its expert
+    # but for the two rules whose labels taught the GNN less (README, Car-like robots)
+    teacher = dataclasses.replace(car.capt, carry_costs=False, hold_hidden=False)
+    assert (ft.robot, ft.car, ft.sim, ft.capt, ft.maps.sets["train"]) == (car.robot, car.car, car.sim, teacher, car.maps.sets["train"])
+    assert car.capt.carry_costs and car.capt.hold_hidden
     assert ft.learn.route_target == "assigned"
     paper = load_config("configs/paper.yaml")
     assert paper.maps.sets["train"].count == 500 and paper.maps.sets["test"].count == 500
@@ -78,8 +83,6 @@ def test_a_config_in_the_layout_before_the_split_is_told_where_keys_went(tmp_pat
 
 
 def test_old_checkpoint_configs_translate_to_todays_sections():
-    import dataclasses
-
     from stages.config import from_dict, translate_legacy
 
     old = {"seed": 3, "expert": {"speed": 4.0, "dt": 0.5, "orca_buffer": 0.7, "time_horizon": 8.0, "lookahead": 5, "robots": [3, 5],

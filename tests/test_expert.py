@@ -356,15 +356,15 @@ def test_a_stalled_robot_hands_off_only_to_a_parked_robot_in_its_way():
 
 
 def test_a_route_out_of_sight_is_kept_while_the_robot_comes_nearer(scene):
-    """The count toward HIDDEN_STEPS starts afresh each time the robot has come CLOSER nearer to the
-    hidden node: a car turning toward the next leg is not sent back to the node before it."""
+    """capt.hold_hidden: the count toward HIDDEN_STEPS starts afresh each time the robot has come CLOSER
+    nearer to the hidden node: a car turning toward the next leg is not sent back to the node before it."""
     from shapely.geometry import Point
 
     from stages.policies.expert import CLOSER, HIDDEN_STEPS
 
     cfg, m, g = scene
     checked = 0
-    for probe, y, hidden, space, _ in hidden_routes(scene, CaptParams(speed=cfg.sim.speed, pass_radius=1.0)):
+    for probe, y, hidden, space, _ in hidden_routes(scene, CaptParams(speed=cfg.sim.speed, pass_radius=1.0, hold_hidden=True)):
         way = (hidden - y) / np.linalg.norm(hidden - y)
         steps = [y + k * 2 * CLOSER * way for k in range(1, 2 * HIDDEN_STEPS)]
         if not all(space.contains(Point(z)) for z in steps):

@@ -31,9 +31,13 @@ Choices where the paper is silent (all in the ``capt`` config section):
   corner (the leg after it is hidden from there) and undo its turn. With it the route is also
   kept while the assignment holds (no re-choice of the first router each step): a turning car
   swung between two routes. A kept route none of whose next nodes (nor the target after them) has
-  been in sight for HIDDEN_STEPS steps without the car coming nearer to it is chosen afresh: a car
-  that swung wide past a node was sent into the obstacle between. A car whose centre strayed into an
-  obstacle's margin (it sees nothing from there) plans from just outside it (``_into_view``);
+  been in sight for HIDDEN_STEPS steps is chosen afresh: a car that swung wide past a node was sent
+  into the obstacle between. With ``hold_hidden`` the count starts again each time the car has come
+  CLOSER nearer to the hidden node (a car turning toward the next leg loses sight of it for a while:
+  one rocked at a corner, sent back and forth between a node and the next). Its labels taught the car
+  GNN less (README, Car-like robots), so configs/finetune-car.yaml leaves it off. A car whose centre
+  strayed into an obstacle's margin (it sees nothing from there) plans from just outside it
+  (``_into_view``);
 * ``park_radius`` (an extension for cars, 0 disables it): a robot that close to its assigned
   target stops (u = 0; the waypoint, the label, stays the target). A car cannot drive onto a point
   off its axis: it circled its target within a few units, on it and off it again;
@@ -73,7 +77,7 @@ from stages.scenes.plan import MapPlan
 BIG = 1e12  # finite stand-in for "no path" in the assignment
 HIDDEN_STEPS = 10  # steps a kept route's next node may be out of sight before the route is chosen afresh (cars)
 INTO_VIEW = 1.0  # how far past the visibility space's boundary a blind car plans from (cars)
-CLOSER = 0.1  # what a car must gain on a hidden waypoint in a step for it to stay the waypoint (cars)
+CLOSER = 0.1  # what a car must gain on a hidden waypoint for its count to start again (capt.hold_hidden)
 PASS_WALK = 64  # path nodes searched ahead of the first router for the passed one (cars, pass_radius > 0)
 
 
@@ -98,13 +102,15 @@ class CaptParams:
     keep_parked: bool = False
     handoff_cone: float = 180.0  # degrees (capt.handoff_cone)
     carry_costs: bool = False
+    hold_hidden: bool = False
 
     @staticmethod
     def from_config(config) -> "CaptParams":
         e = config.capt
         return CaptParams(config.step_length, e.direct_edges, e.lookahead, e.reassign_every, e.square_weight, e.switch_margin,
                           e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance, e.pass_radius,
-                          park_radius=e.park_radius, handoff_cone=e.handoff_cone, carry_costs=e.carry_costs)
+                          park_radius=e.park_radius, handoff_cone=e.handoff_cone, carry_costs=e.carry_costs,
+                          hold_hidden=e.hold_hidden)
 
 
 class ExpertBatch:
@@ -214,7 +220,8 @@ class ExpertBatch:
         self.closest[~keep] = np.inf
         _batch_waypoints(seen, self.targets, self.assignment, keep, cost, via, self.first,
                          self.nodes, self.node_off, self.edges, self.edge_off, self.grids(), self.to_target, self.next_hop,
-                         p.lookahead, p.via_hold, p.pass_radius, self.passed, self.hidden, self.closest, active, self.waypoints)
+                         p.lookahead, p.via_hold, p.pass_radius, CLOSER if p.hold_hidden else np.inf, self.passed, self.hidden,
+                         self.closest, active, self.waypoints)
         self.steps += 1
         u = clip_norm(self.waypoints - x, p.speed)
         if p.park_radius > 0:
@@ -379,14 +386,14 @@ def _into_view(x, blind, edges, edge_off):
 
 
 @nb.njit(cache=True, inline="always")
-def _out_of_sight(b, i, px, py, g, point, kept, first, passed, hidden, closest, waypoints):
+def _out_of_sight(b, i, px, py, g, point, kept, closer, first, passed, hidden, closest, waypoints):
     """The kept route's next node (or the target after it), ``kept``, is out of sight, and stays the
-    waypoint while the car comes nearer to it: a car turning toward the next leg loses and regains sight
-    of it. After HIDDEN_STEPS steps in a row without coming nearer (a car that swung wide past a node
-    and was sent into the obstacle between) the route is chosen afresh, from ``g``, the first router
+    waypoint for now: a car turning toward the next leg loses and regains sight of it. After
+    HIDDEN_STEPS steps in a row without coming ``closer`` nearer to it (inf: steps in a row; a car that
+    swung wide past a node was sent into the obstacle between) the route is chosen afresh, from ``g``, the first router
     of the best path from here (-1: the target), as the disk expert's is every step."""
     d = np.sqrt((px - kept[0]) ** 2 + (py - kept[1]) ** 2)
-    if closest[b, i] < np.inf and d < closest[b, i] - CLOSER:
+    if closest[b, i] < np.inf and d < closest[b, i] - closer:
         hidden[b, i] = 1  # came nearer: the count starts afresh
     else:
         hidden[b, i] += 1
@@ -404,7 +411,7 @@ def _out_of_sight(b, i, px, py, g, point, kept, first, passed, hidden, closest, 
 
 @nb.njit(cache=True)
 def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off, edges, edge_off, grids, to_target, next_hop,
-                     lookahead, via_hold, pass_radius, passed, hidden, closest, active, waypoints):
+                     lookahead, via_hold, pass_radius, closer, passed, hidden, closest, active, waypoints):
     """Next position on each robot's assigned path (Algorithm 2, line 12), with via hold and lookahead."""
     B, N = x.shape[0], x.shape[1]
     cx = np.empty(lookahead + 1)
@@ -453,8 +460,8 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
             if f == -1:
                 tx, ty = targets[b, j, 0], targets[b, j, 1]
                 if pass_radius > 0 and via[b, i, j] >= 0 and not segment_free_grid(px, py, tx, ty, e, meta, st, it):
-                    _out_of_sight(b, i, px, py, via[b, i, j], nodes[o + via[b, i, j]], targets[b, j], first, passed, hidden, closest,
-                                  waypoints)
+                    _out_of_sight(b, i, px, py, via[b, i, j], nodes[o + via[b, i, j]], targets[b, j], closer, first, passed, hidden,
+                                  closest, waypoints)
                 else:
                     hidden[b, i] = 0
                     closest[b, i] = np.inf
@@ -480,8 +487,8 @@ def _batch_waypoints(x, targets, assign, keep, cost, via, first, nodes, node_off
                 k -= 1
             if pass_radius > 0 and k == 0 and via[b, i, j] != -2 and not segment_free_grid(px, py, cx[0], cy[0], e, meta, st, it):
                 g = via[b, i, j]
-                _out_of_sight(b, i, px, py, g, targets[b, j] if g == -1 else nodes[o + g], nodes[o + f], first, passed, hidden,
-                              closest, waypoints)
+                _out_of_sight(b, i, px, py, g, targets[b, j] if g == -1 else nodes[o + g], nodes[o + f], closer, first, passed,
+                              hidden, closest, waypoints)
                 continue
             hidden[b, i] = 0
             closest[b, i] = np.inf
