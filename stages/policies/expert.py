@@ -389,9 +389,10 @@ def _into_view(x, blind, edges, edge_off):
 def _out_of_sight(b, i, px, py, g, point, kept, closer, first, passed, hidden, closest, waypoints):
     """The kept route's next node (or the target after it), ``kept``, is out of sight, and stays the
     waypoint for now: a car turning toward the next leg loses and regains sight of it. After
-    HIDDEN_STEPS steps in a row without coming ``closer`` nearer to it (inf: steps in a row; a car that
-    swung wide past a node was sent into the obstacle between) the route is chosen afresh, from ``g``, the first router
-    of the best path from here (-1: the target), as the disk expert's is every step."""
+    HIDDEN_STEPS steps in a row without coming ``closer`` nearer to it (inf: steps in a row; a car
+    that swung wide past a node was sent into the obstacle between) the route is chosen afresh, from
+    ``g``, the first router of the best path from here (-1: the target), as the disk expert's is
+    every step."""
     d = np.sqrt((px - kept[0]) ** 2 + (py - kept[1]) ** 2)
     if closest[b, i] < np.inf and d < closest[b, i] - closer:
         hidden[b, i] = 1  # came nearer: the count starts afresh
