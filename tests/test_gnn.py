@@ -4,8 +4,9 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from stages.nn.graphs import edges_of, node_types
-from stages.nn.model import (EntityConv, NavGNN, PointerHead, RoundGraphs, SumMax, assigned_targets,  # noqa: E402
-                             distance_field, label_to_displacement, route_inputs, waypoint_label, widen_route_inputs)
+from stages.nn.model import (EntityConv, NavGNN, PointerHead, RoundGraphs, SumMax,  # noqa: E402
+                             label_to_displacement, waypoint_label, widen_route_inputs)
+from stages.nn.route import assigned_targets, distance_field, matched_targets, route_inputs  # noqa: E402
 
 
 def graph(N, M, rng):
@@ -302,6 +303,54 @@ def test_the_assignment_sends_robots_to_different_targets_where_the_nearest_woul
     assert np.array_equal(near[:, r1], assigned[:, r1])  # robot 1's assigned target is also its nearest
 
 
+def test_proposal_rounds_match_the_corridor_as_the_assignment_does():
+    """``corridor`` with ``route_target: matched``: in round 0 both robots propose to x = 0 and it accepts
+    robot 1 (10 away, robot 0 is 40); in round 1 robot 0 proposes to x = 100 and wins it. Its inputs are
+    the assignment's (through router 50 the way to x = 100 is 40 shorter); robot 1's the nearest field's."""
+    free, robot, reached, src, dst, rel, into = corridor()
+    length = np.abs(rel[0])
+    mesh = ~robot[src] & ~robot[dst] & (src != dst)
+    fields, claim, won = matched_targets(free, robot, reached, src, dst, length, mesh, into, 8, 4)
+    assert claim[:2].tolist() == [6, 5] and won[:2].tolist() == [1, 0] and (claim[2:] == -1).all()
+    D0, L0 = fields[0]
+    assert np.allclose(D0[2:5], [20, 50, 20]) and L0[2:7].tolist() == [5, 5, 6, 5, 6]  # one pair per node
+    matched = route_inputs(free, robot, src, dst, rel, into, 8, 10.0, reached, "matched")
+    assert np.array_equal(matched, route_inputs(free, robot, src, dst, rel, into, 8, 10.0, reached, "assigned"))
+    # with one round robot 0 is left unmatched and follows the field of the targets left open: the same way
+    assert np.array_equal(matched, route_inputs(free, robot, src, dst, rel, into, 8, 10.0, reached, "matched", 1))
+    # with none every robot follows the nearest free target
+    assert np.array_equal(route_inputs(free, robot, src, dst, rel, into, 8, 10.0, reached, "matched", 0),
+                          route_inputs(free, robot, src, dst, rel, into, 8, 10.0))
+
+
+def test_proposal_rounds_match_each_environment_on_its_own():
+    one, two = (route_inputs(f, r, s, d, rel, into, 8, 10.0, re, "matched")
+                for f, r, re, s, d, rel, into in (corridor(1), corridor(2)))
+    assert np.array_equal(two, np.concatenate([one, one], axis=1))
+
+
+def test_a_matched_robot_hears_no_way_through_a_sender_leading_to_another_target():
+    """Robot 0 at 40 between router 20 (target C at -50 is its nearest: 70) and router 50 (target A at 100: 50).
+    It proposes to A (60 through router 50, C is 90 through router 20) and wins. Router 20 leads to C, so the
+    robot hears no way to A through it (ROUTE_CAP, known 0); the nearest field grades it (3.0, known)."""
+    from stages.nn.route import ROUTE_CAP
+
+    x = np.array([40, 20, 50, -50, 100], np.float64)  # robot 0, routers 1 and 2, targets C (3) and A (4)
+    pairs = [(3, 1), (1, 2), (2, 4)]
+    edges = pairs + [(b, a) for a, b in pairs] + [(1, 0), (2, 0), (0, 0)]
+    src, dst = (np.array([e[k] for e in edges]) for k in (0, 1))
+    rel = np.stack([x[src] - x[dst], np.zeros(len(src))])
+    robot, reached, free = np.arange(5) < 1, np.zeros(5, bool), np.arange(5) >= 3
+    into = np.flatnonzero(robot[dst])
+    fields, claim, won = matched_targets(free, robot, reached, src, dst, np.abs(rel[0]),
+                                         ~robot[src] & ~robot[dst] & (src != dst), into, 8, 4)
+    assert claim[0] == 4 and won[0] == 0 and fields[0][1][1:3].tolist() == [3, 4]
+    matched = route_inputs(free, robot, src, dst, rel, into, 8, 10.0, reached, "matched")
+    near = route_inputs(free, robot, src, dst, rel, into, 8, 10.0)
+    assert np.allclose(matched, [[ROUTE_CAP, 0.0, 0.0], [0.0, 1.0, 0.0]])  # edges from router 20, router 50, itself
+    assert np.allclose(near, [[3.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
+
+
 def test_a_robot_on_a_target_keeps_the_nearest_field_and_leaves_the_assignment():
     """``corridor`` with robot 1 counted as parked: robot 0 alone takes the nearer free target (x = 0)."""
     free, robot, reached, src, dst, rel, into = corridor()
@@ -416,6 +465,25 @@ def test_bounded_locality_caps_what_every_robot_and_router_hears_at_1000_robots(
     assert len(full) and (chose.sum(axis=0)[full] > 16).any()
     for mm in full:  # a full router keeps the nearest of the robots that chose it
         assert np.allclose(np.sort(dr[rr[:, mm], mm]), np.sort(dr[chose[:, mm], mm])[:16])
+
+
+def test_bounded_locality_caps_the_target_router_edges_at_1000_robots():
+    """``learn.target_k`` / ``router_targets``: every target talks to at most 8 routers, the nearest it sees, and
+    every router to at most 16 targets; unbounded, targets talk to dozens of routers and routers to dozens of targets."""
+    from stages.nn.graphs import Locality, comm_edges, target_edges
+
+    c, m, g, plan, x, targets = crowd_scene(1000)
+    _, _, _, _, routers, _ = crowd_scene(300)  # 300 router nodes spread over the room (relays, say)
+    full = comm_edges(plan, targets, c.scenario.comm_range, routers)
+    near = target_edges(plan, targets, c.scenario.comm_range, routers, Locality(target_routers=8))
+    both = target_edges(plan, targets, c.scenario.comm_range, routers, Locality(target_routers=8, targets_per_router=16))
+    assert np.array_equal(full, target_edges(plan, targets, c.scenario.comm_range, routers))
+    assert (near.sum(axis=1) == 8).all() and full.sum(axis=1).min() > 8 and full.sum(axis=0).max() > 16
+    assert both.sum(axis=1).max() <= 8 and both.sum(axis=0).max() == 16
+    assert not (near & ~full).any() and not (both & ~near).any()
+    d = np.linalg.norm(targets[:, None] - routers[None], axis=-1)
+    for i in range(0, 1000, 97):  # a target keeps the nearest routers it sees
+        assert np.allclose(np.sort(d[i, near[i]]), np.sort(d[i, full[i]])[:8])
 
 
 def test_with_bounded_locality_a_robot_s_output_ignores_a_target_outside_its_neighbourhood():

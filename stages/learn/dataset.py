@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from stages.errors import GnnnavError
-from stages.nn.graphs import Locality, comm_edges, gnn_routers, node_types, reach_flags, robot_edges, round_edges
+from stages.nn.graphs import Locality, gnn_routers, node_types, reach_flags, robot_edges, round_edges, target_edges
 from stages.nn.model import waypoint_label
 from stages.scenes.plan import MapPlan
 
@@ -45,7 +45,8 @@ def dataset_episode(ep, plan: MapPlan, graph, config, dagger_round: int) -> dict
         "live_rounds": int(min(R, -(-T // H0) + 1)),
         "routers": routers, "router_edges": router_edges, "targets": ep.targets,
         "positions": x.astype(np.float32), "labels": waypoint_label(w, x, config.label_reach),
-        "robot_router": rr, "target_router": comm_edges(plan, ep.targets, config.scenario.comm_range, routers), "robot_target": rt,
+        "robot_router": rr, "target_router": target_edges(plan, ep.targets, config.scenario.comm_range, routers,
+                                                                Locality.of(config.learn)), "robot_target": rt,
         "robot_reached": np.stack([f[0] for f in flags]), "target_reached": np.stack([f[1] for f in flags]),
     }
 

@@ -50,22 +50,28 @@ class Locality:
 
     * ``targets``: a robot hears at most this many targets, the nearest it sees within the sensing range;
     * ``routers``: a robot talks to at most this many routers, the nearest it sees within d_l;
-    * ``robots_per_router``: a router talks to at most this many robots, the nearest that kept it.
+    * ``robots_per_router``: a router talks to at most this many robots, the nearest that kept it;
+    * ``target_routers``: a target talks to at most this many routers, the nearest it sees within d_l
+      (``learn.target_k``);
+    * ``targets_per_router``: a router talks to at most this many targets, the nearest that kept it
+      (``learn.router_targets``).
 
-    With all three set, a robot's in-degree is at most ``routers + targets`` + itself and a router's
-    robot edges at most ``robots_per_router``: per-robot and per-router work per round is O(k · degree),
-    whatever N. Candidates come from a k-d tree (the ``4 k`` nearest within range), never an all-pairs array.
+    With all five set, a robot's in-degree is at most ``routers + targets`` + itself, a target's at most
+    ``target_routers`` + itself, and a router's robot and target edges at most ``robots_per_router`` and
+    ``targets_per_router`` besides its router edges: per-node work per round is O(k · degree), whatever N. Candidates come from a k-d tree (the ``4 k`` nearest within range), never an all-pairs array.
     """
 
     targets: int = 0
     routers: int = 0
     robots_per_router: int = 0
+    target_routers: int = 0
+    targets_per_router: int = 0
 
     @staticmethod
     def of(learn) -> "Locality":
         """The bounds of a ``learn`` section (a LearnConfig or a checkpoint's dict; keys it predates: 0)."""
         get = learn.get if isinstance(learn, dict) else lambda k, d: getattr(learn, k, d)
-        return Locality(int(get("sense_k", 0)), int(get("router_k", 0)), int(get("router_robots", 0)))
+        return Locality(*(int(get(k, 0)) for k in ("sense_k", "router_k", "router_robots", "target_k", "router_targets")))
 
 
 UNBOUNDED = Locality()
@@ -84,6 +90,17 @@ def robot_edges(plan: MapPlan, x: np.ndarray, comm_range: float, sense_range: fl
     if locality.robots_per_router:
         rr &= _nearest_per_column(x, routers, rr, locality.robots_per_router)
     return rr, _visible(plan, x, seen_from, targets, min(sense_range, comm_range), locality.targets)
+
+
+def target_edges(plan: MapPlan, targets: np.ndarray, comm_range: float, routers: np.ndarray | None = None,
+                 locality: Locality = UNBOUNDED) -> np.ndarray:
+    """An episode's target-router edges (N, M), ``comm_edges`` of the targets bounded by ``locality``'s
+    ``target_routers`` and ``targets_per_router``."""
+    routers = plan.nodes[: plan.n_routers] if routers is None else routers
+    tr = _visible(plan, targets, _seen_from(plan, targets), routers, comm_range, locality.target_routers)
+    if locality.targets_per_router:
+        tr &= _nearest_per_column(targets, routers, tr, locality.targets_per_router)
+    return tr
 
 
 def _seen_from(plan: MapPlan, points: np.ndarray) -> np.ndarray:

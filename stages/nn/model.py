@@ -47,28 +47,8 @@ Two heads produce that waypoint (``learn.head``):
              messages and missed targets by ~13 px against a reach tolerance of 10.
 Both only read the robot's own state and its incoming edges (decentralized).
 
-The route field (``learn.route_passes`` > 0; our extension for large scenes, the generalization
-issue): every round, routers and targets also relay one number, their distance to the nearest free
-target along the communication edges, by up to that many Bellman-Ford exchanges (``distance_field``;
-a free target starts at 0, a node hears its neighbours' numbers and keeps min(d + edge length)).
-A robot then scores each sender s it hears with two more inputs to N_p: how much longer the way to
-a free target through s is than through its best sender, divided by ``position_scale`` and clipped
-at ``ROUTE_CAP``, and whether s knows a way at all; a travelling robot's logit for s also gains
-``learn.route_prior`` (a learned scalar, configured start) times that excess. The prior is there
-because the inputs alone were barely used: the expert's waypoint is the field's best sender in only
-58-77% of training rows, yet the field is what lost robots lack in closed loop (README, Route
-field). Why the field: the learned states carry "which way is a free target" over the 6-10 hops
-of a 700 x 700 scene, and mazes and 2100 x 2100 scenes need 20-40 (robots there wander into dead
-ends). The number is computed afresh each round from the targets'
-current occupancy, so it holds no history, and it travels only over the edges above: a robot still
-decides from what it received and its own sensing.
-
-``learn.route_target: assigned`` (models/point-assign.pt) points a travelling robot's field at one free
-target instead of the nearest: routers and targets relay one distance per free target, every
-travelling robot's row of route lengths travels with them, and every node solves the same assignment
-(least total route length, ``assigned_targets``). Why: with the nearest target, robots that share
-one meet head-on in 2-cell maze corridors or queue for it while another target is free; the
-expert's Graph-CAPT assignment avoids both, and so does its decentralized copy (README, Route field).
+The route field (``learn.route_passes`` > 0) is a distributed algorithm the routers and targets run beside
+the network, in ``stages.nn.route``; it adds two inputs per edge into a robot to N_p.
 
 How the pointer is trained and read (``learn.loss``): ``mse`` is Eq. 3 on the soft
 choice's waypoint; ``ce`` is a cross-entropy over which sender (or the free point) is
@@ -99,6 +79,7 @@ from torch import nn
 
 from stages.errors import GnnnavError
 from stages.nn.graphs import UNBOUNDED, Locality
+from stages.nn.route import route_inputs
 
 
 def mlp(sizes: list[int], out_act: nn.Module | None) -> nn.Sequential:
@@ -148,7 +129,7 @@ class RoundGraphs:
 
     @classmethod
     def build(cls, pos, types, is_robot, edges, scale: float, route_passes: int = 0,
-              route_target: str = "nearest") -> RoundGraphs:
+              route_target: str = "nearest", route_rounds: int = 4) -> RoundGraphs:
         """Shapes: pos (R, V, 2), types (R, V, 3), is_robot (V,), edges (2, E) rows r V + v (node v of round r);
         numpy arrays or CPU tensors. The index arithmetic on a batch's ~20k edges runs in numpy, on
         feature-major (F, E) arrays: numpy (and torch's index_select) are ~10x slower on rows of 2 to 12 numbers."""
@@ -171,7 +152,7 @@ class RoundGraphs:
         if route_passes:
             tv = types.reshape(R * V, 3)
             head_x = np.concatenate([head_x, route_inputs(tv[:, 2] < 0, robot, src, dst, rel, into_robot, route_passes,
-                                                          scale, tv[:, 0] > 0, route_target)])
+                                                          scale, tv[:, 0] > 0, route_target, route_rounds)])
         t = torch.from_numpy
         return cls(
             V, R, t(2 * s + kd).split(sizes), t(2 * d + kd).split(sizes), t(d).split(sizes), per_kind[:, 0].tolist(),
@@ -180,107 +161,6 @@ class RoundGraphs:
             t(np.flatnonzero(robot)), t(src[into_robot]), t((np.cumsum(robot) - 1)[dst[into_robot]]),
             t(rel.take(into_robot, axis=1).T), t(np.ascontiguousarray(head_x.T)),
             t(types.reshape(R * V, 3)[robot, 0] > 0))
-
-
-ROUTE_CAP = 10.0  # route excess enters N_p in units of position_scale up to this: farther off the way is simply "off the way"
-
-
-def distance_field(free: np.ndarray, src: np.ndarray, dst: np.ndarray, length: np.ndarray, passes: int) -> np.ndarray:
-    """Each node's distance to the nearest free target along the edges src -> dst, after up to ``passes``
-    Bellman-Ford exchanges (inf where none reached it). Stops early once nothing changes, which is the
-    same result. Shapes: free (V,) bool, src/dst/length (E,) -> (V,) float64."""
-    return relax(np.where(free, 0.0, np.inf)[:, None], src, dst, length, passes)[:, 0]
-
-
-def relax(d: np.ndarray, src: np.ndarray, dst: np.ndarray, length: np.ndarray, passes: int) -> np.ndarray:
-    """Up to ``passes`` Bellman-Ford exchanges of K distances at once, stopping once nothing changes: each
-    column ends as every node's shortest way (of at most ``passes`` edges) to that column's zeros.
-    Shapes: d (V, K) float64 starts (0 or inf), src/dst/length (E,) -> (V, K)."""
-    d = torch.from_numpy(d)
-    s, w = torch.from_numpy(src), torch.from_numpy(length.astype(np.float64))[:, None]
-    t = torch.from_numpy(dst)[:, None].expand(-1, d.shape[1])
-    for _ in range(passes):
-        new = d.scatter_reduce(0, t, d.index_select(0, s) + w, "amin", include_self=True)
-        if torch.equal(new, d):
-            break
-        d = new
-    return d.numpy()
-
-
-def assigned_targets(free, robot, reached, src, dst, length, mesh, into_robot, passes: int):
-    """``learn.route_target: assigned``: each free target's own field, and which free target each travelling
-    robot is assigned, the minimum total route length over its component (Graph-CAPT's objective, Eq. 1,
-    restricted to robots not on a target and the free targets).
-
-    How a robot knows it: the routers and targets relay one distance per free target of their component
-    (``relax``, as the nearest-target field); each travelling robot's row, its route length to every free
-    target through its best sender, is flooded over the same edges, and every node solves the same
-    assignment from the same rows with the same deterministic solver (scipy's linear_sum_assignment), so
-    all agree without a coordinator. Targets are told apart by node order, which every node shares.
-
-    Shapes: free, robot, reached (V,) bool, src/dst/length (E,) all edges, mesh (E,) bool the router and
-    target edges, into_robot (P,) edges into robots -> D (V, K) distances to the k-th free target of each
-    node's component (K the most free targets of one component), claim (V,) a travelling robot's column
-    of D (-1: none; every other node -1).
-    """
-    from scipy.optimize import linear_sum_assignment
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    n = len(robot)
-    _, comp = connected_components(coo_matrix((np.ones(len(src)), (src, dst)), shape=(n, n)), directed=False)
-    targets = np.flatnonzero(free)  # node order: within a component, column k is its k-th free target
-    tc = comp[targets]
-    order = np.argsort(tc, kind="stable")
-    col = np.empty(len(targets), np.int64)
-    col[order] = np.arange(len(targets)) - np.searchsorted(tc[order], tc[order])
-    d0 = np.full((n, int(col.max()) + 1 if len(targets) else 1), np.inf)
-    d0[targets, col] = 0.0
-    D = relax(d0, src[mesh], dst[mesh], length[mesh], passes)
-    s, r = src[into_robot], dst[into_robot]
-    rows = np.full(D.shape, np.inf)
-    np.minimum.at(rows, r, np.where(robot[s][:, None], np.inf, length[into_robot, None] + D[s]))
-    claim = np.full(n, -1)
-    k_of = np.bincount(tc, minlength=comp.max() + 1)
-    travelling = np.flatnonzero(robot & ~reached)
-    for c in np.unique(comp[travelling]):
-        who = travelling[comp[travelling] == c]
-        cost = rows[who, :k_of[c]]
-        ok = np.isfinite(cost)
-        if not ok.any():
-            continue
-        # An unreachable pair costs more than any assignment of reachable ones, then is dropped.
-        i, j = linear_sum_assignment(np.where(ok, cost, 2.0 * cost[ok].sum() + 1.0))
-        keep = ok[i, j]
-        claim[who[i[keep]]] = j[keep]
-    return D, claim
-
-
-def route_inputs(free, robot, src, dst, rel, into_robot, passes: int, scale: float, reached=None,
-                 target: str = "nearest") -> np.ndarray:
-    """The route field's two head inputs per edge into a robot (module docstring): [excess / scale clipped at
-    ROUTE_CAP, known]; ROUTE_CAP and 0 where the sender knows no way, 0 and 0 on the robot's own edge.
-    ``target`` "assigned": a travelling robot's excess is toward its assigned free target (``assigned_targets``);
-    other robots', and a travelling robot's without one, toward the nearest free target.
-
-    Shapes: free (V,) free targets, robot (V,), reached (V,) robots on a target (with "assigned"), src/dst (E,)
-    edges, rel (2, E) x(s) - x(d), into_robot (P,) indices of the edges into robots -> (2, P) float32.
-    """
-    length = np.hypot(rel[0], rel[1])
-    mesh = ~robot[src] & ~robot[dst] & (src != dst)  # a node's own edge adds nothing to a minimum: left out of every exchange
-    s, r = src[into_robot], dst[into_robot]
-    if target == "assigned":
-        D, claim = assigned_targets(free, robot, reached, src, dst, length, mesh, into_robot, passes)
-        ds = np.where(claim[r] >= 0, D[s, np.maximum(claim[r], 0)], D.min(axis=1)[s])
-    else:
-        ds = distance_field(free, src[mesh], dst[mesh], length[mesh], passes)[s]
-    via = np.where(robot[s], np.inf, length[into_robot] + ds)
-    best = np.full(len(robot), np.inf)
-    np.minimum.at(best, r, via)
-    known = np.isfinite(via)
-    with np.errstate(invalid="ignore"):  # inf - inf where the robot knows no way at all: masked below
-        excess = np.where(known, np.minimum((via - best[r]) / scale, ROUTE_CAP), np.where(robot[s], 0.0, ROUTE_CAP))
-    return np.stack([excess, known]).astype(np.float32)
 
 
 def widen_route_inputs(weights: dict, model: NavGNN) -> dict:
@@ -425,10 +305,10 @@ class PointerHead(nn.Module):
     """N_u as a soft pointer over a robot's senders plus one free point (see the module docstring)."""
 
     def __init__(self, hidden: int, head_layers: int, reach: float, choice: str = "soft", stay_radius: float = 0.0,
-                 route_passes: int = 0, route_prior: float = 0.0, route_target: str = "nearest"):
+                 route_passes: int = 0, route_prior: float = 0.0, route_target: str = "nearest", route_rounds: int = 4):
         super().__init__()
         self.hidden, self.reach, self.choice, self.stay_radius = hidden, reach, choice, stay_radius
-        self.route_passes, self.route_target = route_passes, route_target
+        self.route_passes, self.route_target, self.route_rounds = route_passes, route_target, route_rounds
         if route_passes:
             # A travelling robot's logit for sender s gains route_prior x (s's route excess): a learned weight.
             self.route_prior = nn.Parameter(torch.tensor(float(route_prior)))
@@ -502,7 +382,8 @@ class PointerHead(nn.Module):
 
     def forward(self, h, pos, types, is_robot, edge_index, scale: float):
         """Shapes: h (V, H), pos (V, 2) -> (V, 2) label-space outputs (zero on non-robot rows)."""
-        g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes, self.route_target)
+        g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes, self.route_target,
+                              self.route_rounds)
         return torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, self.point(h, g))
 
     def __repr__(self) -> str:
@@ -517,17 +398,19 @@ class NavGNN(nn.Module):
     def __init__(self, hidden: int = 64, layers: int = 2, head_layers: int = 2, passes: int = 1, position_scale: float = 100.0,
                  sense_range: float = 0.0, warmup_passes: int = 1, head: str = "mlp", reach: float = 60.0,
                  aggregate: str = "sum", choice: str = "soft", stay_radius: float = 0.0, relays: bool = False,
-                 route_passes: int = 0, route_prior: float = 0.0, route_target: str = "nearest", locality: Locality = UNBOUNDED):
+                 route_passes: int = 0, route_prior: float = 0.0, route_target: str = "nearest", locality: Locality = UNBOUNDED,
+                 route_rounds: int = 4):
         super().__init__()
         self.locality = locality  # how many routers and targets a robot hears per round (stages.nn.graphs.Locality)
         self.relays = relays  # which router nodes the policy's graph has (stages.nn.graphs.gnn_routers)
-        self.route_passes, self.route_target = route_passes, route_target  # the route field (module docstring)
+        self.route_passes, self.route_target, self.route_rounds = route_passes, route_target, route_rounds  # stages.nn.route
         self.hidden, self.passes, self.position_scale, self.sense_range = hidden, passes, position_scale, sense_range
         self.warmup_passes = warmup_passes  # exchanges before the first move (round 0)
         self.head_kind = head
         self.conv = EntityConv(hidden, layers, aggregate)
         if head == "pointer":
-            self.head = PointerHead(hidden, head_layers, reach, choice, stay_radius, route_passes, route_prior, route_target)
+            self.head = PointerHead(hidden, head_layers, reach, choice, stay_radius, route_passes, route_prior, route_target,
+                                    route_rounds)
         else:
             self.head = mlp([hidden] + [hidden] * (head_layers - 1) + [2], None)  # N_u
 
@@ -556,7 +439,8 @@ class NavGNN(nn.Module):
 
     def step(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None):
         """One communication round: new hidden states and every node's N_u output (zero on non-robot rows)."""
-        g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes, self.route_target)
+        g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes, self.route_target,
+                              self.route_rounds)
         h, out = self.unroll(h, g, passes)
         return h, torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, out[0])
 
@@ -605,7 +489,7 @@ def model_from_checkpoint(ck: dict, where: str = "checkpoint") -> NavGNN:
         model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"],
                        lc["warmup_passes"], lc["head"], reach, lc["aggregate"], CHOICE[lc["loss"]],
                        c["scenario"]["sensing_range"] / 8, lc["relays"], lc["route_passes"],
-                       lc["route_prior"], lc["route_target"], Locality.of(lc))  # reach_tolerance of that config
+                       lc["route_prior"], lc["route_target"], Locality.of(lc), lc.get("route_rounds", 4))  # reach_tolerance of that config
         model.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))  # the policy: averaged weights where trained so
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         what = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__

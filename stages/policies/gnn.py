@@ -11,7 +11,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from stages.geometry.points import clip_norm
-from stages.nn.graphs import comm_edges, edges_of, gnn_routers, node_types, reach_flags, robot_edges
+from stages.nn.graphs import edges_of, gnn_routers, node_types, reach_flags, robot_edges, target_edges
 from stages.nn.model import NavGNN, label_to_displacement
 from stages.scenes.plan import MapPlan
 
@@ -39,7 +39,8 @@ class GNNController:
         self.park = config.capt.park_radius
         B, N = targets.shape[:2]
         self.routers = [gnn_routers(p, g, model.relays) for p, g in zip(plans, graphs)]
-        self.target_router = [comm_edges(p, t, config.scenario.comm_range, r) for p, t, (r, _) in zip(plans, targets, self.routers)]
+        self.target_router = [target_edges(p, t, config.scenario.comm_range, r, self.model.locality)
+                              for p, t, (r, _) in zip(plans, targets, self.routers)]
         self.offsets = np.cumsum([0] + [2 * N + len(r) for r, _ in self.routers])
         self.robot_rows = torch.from_numpy(np.concatenate([o + np.arange(N) for o in self.offsets[:-1]]))
         self.is_robot = torch.from_numpy(np.concatenate([np.r_[np.ones(N, bool), np.zeros(len(r) + N, bool)] for r, _ in self.routers]))
