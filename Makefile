@@ -239,10 +239,11 @@ bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs R
 	$(PY) benchmarks/bench_exec.py
 	$(PY) benchmarks/bench_models.py
 
-scale: $(DATA)/scale/scale.json ## Scale scenarios (configs/scale.yaml): 100 / 300 / 1000 robots, cost per step against N
+SCALE_CHECKPOINT ?= $(SHIPPED)
+scale: $(DATA)/scale/scale.json ## Scale scenarios (configs/scale.yaml): expert / SCALE_CHECKPOINT (default: the disk default) / greedy at 100, 300, 1000 robots; cost per step against N
 
-$(DATA)/scale/scale.json: configs/scale.yaml models/point-paper.pt | $(STAMP)
-	$(PY) benchmarks/bench_scale.py --out $(@D)
+$(DATA)/scale/scale.json: configs/scale.yaml $(SCALE_CHECKPOINT) | $(STAMP)
+	$(PY) benchmarks/bench_scale.py --checkpoint $(SCALE_CHECKPOINT) --out $(@D)
 
 docs: $(STAMP) ## Build the documentation (mkdocs.yml, docs/) into site/, failing on any warning or broken link
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir site

@@ -7,9 +7,10 @@ field when the model has one) for one environment of 5 and of 15 robots on the s
 scene, each model timed in turn in one process (the ratios are what to compare; run on an idle core).
 `--crowd MODEL.pt`: the same round at 100, 300 and 1000 robots on a 2400 x 2400 grid scene, unbounded (every
 target and router in sight within range, as the model was trained) against bounded locality
-(``learn.sense_k`` 8, ``router_k`` 8, ``router_robots`` 16: stages/nn/graphs.py, Locality), the same weights
-and scene, in turn in one process: ms per round, the robots' largest in-degree and the edges per round.
-Usage: python benchmarks/bench_models.py [MODEL.pt ...] | --crowd MODEL.pt
+(``--bounds`` sense_k,router_k,router_robots,target_k,router_targets, by default 8,32,16,8,16:
+stages/nn/graphs.py, Locality), the same weights and scene, in turn in one process: ms per round, the
+robots' largest in-degree and the edges per round.
+Usage: python benchmarks/bench_models.py [MODEL.pt ...] | --crowd MODEL.pt [--bounds 8,32,16,8,16]
 """
 
 import os
@@ -52,7 +53,7 @@ def main(paths):
         print("  " + "; ".join(row))
 
 
-def crowd(path, bounded=Locality(8, 8, 16)):
+def crowd(path, bounded=Locality(8, 32, 16, 8, 16)):
     torch.set_num_threads(int(os.environ.get("THREADS", "1")))
     policy = GNNPolicy.from_checkpoint(path)
     print(f"{path}, torch threads {torch.get_num_threads()}, one environment on a 2400 x 2400 grid scene; bounded = {bounded}")
@@ -73,13 +74,16 @@ def crowd(path, bounded=Locality(8, 8, 16)):
                 ctl.communicate(x)
             ms = (time.perf_counter() - t) / reps * 1e3
             rr, rt = robot_edges(plan, x[0], c.scenario.comm_range, policy.model.sense_range, tg[0], ctl.routers[0][0], loc)
+            tr = ctl.target_router[0]
             row.append(f"{name} {ms:8.1f} ms, robot in-degree <= {int((rr.sum(1) + rt.sum(1)).max())}, "
-                       f"router robot-edges <= {int(rr.sum(0).max())}, {int(rr.sum() + rt.sum())} robot edges")
+                       f"router robot-edges <= {int(rr.sum(0).max())}, target-edges <= {int(tr.sum(0).max())}, "
+                       f"{int(rr.sum() + rt.sum())} robot edges, {int(tr.sum())} target edges")
         print(f"  N={n:<5} " + " | ".join(row))
 
 
 if __name__ == "__main__":
     if "--crowd" in sys.argv:
-        crowd(sys.argv[sys.argv.index("--crowd") + 1])
+        bounds = sys.argv[sys.argv.index("--bounds") + 1] if "--bounds" in sys.argv else "8,32,16,8,16"
+        crowd(sys.argv[sys.argv.index("--crowd") + 1], Locality(*map(int, bounds.split(","))))
     else:
         main(sys.argv[1:] or ZOO)

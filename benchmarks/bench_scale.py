@@ -1,17 +1,19 @@
 """Benchmark (not a test): the scale scenarios of configs/scale.yaml and how each cost grows with N.
 
-1. Scenarios: the expert and the shipped GNN (models/point-paper.pt, trained on 5 robots) with
-   100 and 300 robots on 1400 x 1400 scenes and 1000 on 2400 x 2400 (the sets s1400 / s2400),
-   the same instances for both: SR, RR (over collision-free episodes, as in the tables, and over
-   all), collision episodes (steps with robot-robot / robot-obstacle overlap, the closest two
-   robots came), seconds per environment-step (environments run sim.batch at a time in
-   lockstep) and the peak resident memory of the process that ran it (a fresh process each).
+1. Scenarios: the expert, the GNN (``--checkpoint``, by default the disk default model) and greedy (no
+   communication) with 100 and 300 robots on 1400 x 1400 scenes and 1000 on 2400 x 2400 (the sets
+   s1400 / s2400), the same instances for all: SR, RR (over collision-free episodes, as in the tables,
+   and over all), collision episodes (steps with robot-robot / robot-obstacle overlap, the closest two
+   robots came), seconds per environment-step (environments run sim.batch at a time in lockstep), for
+   the GNN the ms per communication round of the batch and the bytes a robot receives per round (its
+   senders times ``NavGNN.sender_bytes``: largest and mean), and the peak resident memory of the process
+   that ran it (a fresh process each).
 2. Time per step against N in one run, one thread: the full expert step, ORCA alone, one GNN
    communication round (graph construction + one message-passing round; a robot talks every
    H0 steps) and RVO2 (pyrvo, driven from Python), on one environment; a log-log plot.
 
-Usage: python benchmarks/bench_scale.py [--episodes E] [--episodes-1000 E] [--horizon-1000 H] [--only scenarios|steps]
-[--out DIR] (defaults: configs/scale.yaml's rollout.episodes and horizon; 2 episodes of H = 2500 with 1000
+Usage: python benchmarks/bench_scale.py [--checkpoint MODEL.pt] [--policies expert,gnn,greedy] [--robots 100,300,1000]
+[--episodes E] [--episodes-1000 E] [--horizon-1000 H] [--only scenarios|steps] [--out DIR] (defaults: configs/scale.yaml's rollout.episodes and horizon; 2 episodes of H = 2500 with 1000
 robots; data/scale).
 """
 
@@ -31,7 +33,6 @@ __import__("stages")  # before numpy: pins its kernels as the CLI does (stages/_
 import numpy as np
 
 CONFIG = "configs/scale.yaml"
-CHECKPOINT = "models/point-paper.pt"
 SCENARIOS = ((100, "s1400"), (300, "s1400"), (1000, "s2400"))
 
 
@@ -48,8 +49,10 @@ def scene_set(cfg, name):
 
 def scenario(args):
     """One (policy, N) scenario in its own process: its metrics, seconds per step and peak RSS."""
-    policy_name, n, set_name, episodes, horizon = args
+    policy_name, n, set_name, episodes, horizon, checkpoint = args
     import torch
+
+    from stages.policies.gnn import GNNController
 
     from stages.config import load_config
     from stages.evaluate.metrics import summarize
@@ -59,10 +62,19 @@ def scenario(args):
     torch.set_num_threads(1)
     cfg = load_config(CONFIG)
     maps, graphs = scene_set(cfg, set_name)
-    policy = build_policy(PolicySpec(policy_name, CHECKPOINT if policy_name == "gnn" else None))
+    policy = build_policy(PolicySpec(policy_name, checkpoint if policy_name == "gnn" else None))
+    rounds = []  # every GNN controller's per-round costs (GNNController.costs)
+    made = GNNController.__init__
+
+    def keep(self, *a, **k):
+        made(self, *a, **k)
+        rounds.append(self.costs)
+    GNNController.__init__ = keep
     t = time.perf_counter()
     eps = ro.run(cfg, maps, graphs, n, list(range(episodes)), cfg.evaluate.seed, horizon, policy)
     seconds = time.perf_counter() - t
+    costs = np.array([c for r in rounds for c in r[1:]]).reshape(-1, 3)  # rounds after each batch's first (warm-up)
+    per = policy.model.sender_bytes() if policy_name == "gnn" else None
     s = summarize(eps)[n]
     steps = sum(len(e.controls) for e in eps)
     gap = min(_closest(e) for e in eps) - 2 * cfg.robot.radius  # < 0: the deepest robot-robot overlap
@@ -73,6 +85,9 @@ def scenario(args):
             "robot_robot_steps": int(sum((np.asarray(e.collisions)[:, 0] > 0).sum() for e in eps)),
             "robot_obstacle_steps": int(sum((np.asarray(e.collisions)[:, 1] > 0).sum() for e in eps)),
             "closest_gap": float(gap), "seconds_per_env_step": seconds / steps,
+            "ms_per_round": float(costs[:, 0].mean() * 1e3) if len(costs) else None,
+            "received_bytes_max": int(costs[:, 1].max() * per) if per and len(costs) else None,
+            "received_bytes_mean": float(costs[:, 2].mean() * per) if per and len(costs) else None,
             "peak_rss_mib": _peak_rss_mib()}
 
 
@@ -92,7 +107,7 @@ def _closest(e) -> float:
     return min(cKDTree(p).query(p, k=2)[0][:, 1].min() for p in e.positions)
 
 
-def step_costs(counts):
+def step_costs(counts, checkpoint):
     """Seconds per step against N (one environment each, one thread), for the four costs."""
     import torch
 
@@ -108,7 +123,7 @@ def step_costs(counts):
     torch.set_num_threads(1)
     cfg = load_config(CONFIG)
     sets = {name: scene_set(cfg, name) for name in ("s1400", "s2400")}
-    gnn = build_policy(PolicySpec("gnn", CHECKPOINT))
+    gnn = build_policy(PolicySpec("gnn", checkpoint))
     rows = []
     for n in counts:
         maps, graphs = sets["s2400" if n > 300 else "s1400"]
@@ -173,25 +188,30 @@ def main():
     ap.add_argument("--episodes-1000", type=int, default=2)
     ap.add_argument("--out", default="data/scale")
     ap.add_argument("--only", choices=("scenarios", "steps"), default=None)
-    ap.add_argument("--policies", default="expert,gnn", help="policies of the scenarios, comma-separated")
+    ap.add_argument("--policies", default="expert,gnn,greedy", help="policies of the scenarios, comma-separated")
+    ap.add_argument("--checkpoint", default=None, help="the GNN (default: the disk default model, models/README.md)")
     ap.add_argument("--robots", default=None, help="robot counts of the scenarios, e.g. 1000 (default: 100,300,1000)")
     a = ap.parse_args()
     from stages.config import load_config
 
+    from stages.policies.registry import default_checkpoint
+
     cfg = load_config(CONFIG)
+    checkpoint = a.checkpoint or str(default_checkpoint(cfg))
+    print(f"GNN: {checkpoint}")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    result = {}
+    result = {"checkpoint": checkpoint}
     if a.only != "scenarios":
         print("time per step against N (one environment, one thread):", flush=True)
-        rows = step_costs([5, 15, 50, 100, 300, 1000])
+        rows = step_costs([5, 15, 50, 100, 300, 1000], checkpoint)
         plot(rows, out / "step-cost.png")
         result["step_costs"] = rows
         print(f"  plot: {out / 'step-cost.png'}")
     if a.only != "steps":
         print("scale scenarios (the same instances for both policies; each in a fresh process):", flush=True)
         ep = a.episodes or cfg.rollout.episodes
-        jobs = [(p, n, s, a.episodes_1000 if n >= 1000 else ep, a.horizon_1000 if n >= 1000 else cfg.rollout.horizon)
+        jobs = [(p, n, s, a.episodes_1000 if n >= 1000 else ep, a.horizon_1000 if n >= 1000 else cfg.rollout.horizon, checkpoint)
                 for n, s in SCENARIOS for p in a.policies.split(",") if a.robots is None or str(n) in a.robots.split(",")]
         ctx = mp.get_context("spawn")
         result["scenarios"] = []
@@ -203,7 +223,10 @@ def main():
                   f"SR {r['success_rate']:.2f} ± {r['success_rate_se']:.2f}  RR {r['reach_rate']:.3f} (all episodes "
                   f"{r['reached_all_episodes']:.3f})  collision episodes {r['collision_episodes']} (steps robot-robot "
                   f"{r['robot_robot_steps']}, robot-obstacle {r['robot_obstacle_steps']}; closest gap {r['closest_gap']:+.2f})  "
-                  f"{r['seconds_per_env_step'] * 1e3:.1f} ms per environment-step  peak RSS {r['peak_rss_mib']:.0f} MiB", flush=True)
+                  f"{r['seconds_per_env_step'] * 1e3:.1f} ms per environment-step" + (
+                      f"  {r['ms_per_round']:.1f} ms per GNN round, received per robot and round {r['received_bytes_max']} B "
+                      f"max / {r['received_bytes_mean']:.0f} B mean" if r["received_bytes_max"] else "") +
+                  f"  peak RSS {r['peak_rss_mib']:.0f} MiB", flush=True)
     (out / "scale.json").write_text(json.dumps(result, indent=1))
     print(f"wrote {out / 'scale.json'}")
 

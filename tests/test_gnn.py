@@ -486,6 +486,29 @@ def test_bounded_locality_caps_the_target_router_edges_at_1000_robots():
         assert np.allclose(np.sort(d[i, near[i]]), np.sort(d[i, full[i]])[:8])
 
 
+def test_the_controller_s_edge_pairs_are_the_matrices_edge_list():
+    """The GNN controller builds a round from index pairs (``robot_edge_pairs``, ``pair_edges``): the same
+    edges in the same order as ``edges_of`` of the matrices, bounded or not; grid-walked visibility
+    (``visibility_pairs_grid``) answers as the sorted scan does."""
+    from stages.geometry.visibility import visibility_pairs, visibility_pairs_grid
+    from stages.nn.graphs import Locality, pair_edges, robot_edge_pairs, robot_edges, target_edges
+
+    c, m, g, plan, x, targets = crowd_scene(300, 1400.0)
+    _, _, _, _, routers, _ = crowd_scene(120, 1400.0)
+    for loc in (Locality(), Locality(8, 6, 12, 5, 9)):
+        rr, rt = robot_edges(plan, x, c.scenario.comm_range, 700.0, targets, routers, loc)
+        pr, pt = robot_edge_pairs(plan, x, c.scenario.comm_range, 700.0, targets, routers, loc)
+        assert all(np.array_equal(a, b) for a, b in zip(pr + pt, np.nonzero(rr) + np.nonzero(rt)))
+        tr = target_edges(plan, targets, c.scenario.comm_range, routers, loc)
+        edges = np.array([[0, 1], [1, 2], [5, 9]])
+        assert np.array_equal(pair_edges(300, 120, edges, pr, np.nonzero(tr), pt), edges_of(300, 120, edges, rr, tr, rt))
+    rng = np.random.default_rng(0)
+    p, q = rng.uniform(0, 1400, (400, 2)), rng.uniform(0, 1400, (50, 2))
+    rows, cols = rng.integers(0, 400, 5000), rng.integers(0, 50, 5000)
+    grid = visibility_pairs_grid(p, q, rows, cols, plan.edges, plan.grid.meta, plan.grid.start, plan.grid.items)
+    assert np.array_equal(grid, visibility_pairs(p, q, rows, cols, plan.edges)) and 0 < grid.mean() < 1
+
+
 def test_with_bounded_locality_a_robot_s_output_ignores_a_target_outside_its_neighbourhood():
     """One round from the initial state: a robot's output depends on the nodes it hears (its k nearest
     targets, its routers). Moving a target it does not hear leaves it unchanged; unbounded, the robot

@@ -127,6 +127,17 @@ def visibility_pairs(p, q, rows, cols, edges):
 
 
 @nb.njit(cache=True)
+def visibility_pairs_grid(p, q, rows, cols, edges, meta, start, items):
+    """``visibility_pairs`` through an ``EdgeGrid`` (``segment_free_grid``): the same answers; a long segment
+    in a large map tests the edges of the cells it crosses, not every edge in its x-range."""
+    out = np.empty(rows.shape[0], np.bool_)
+    for k in range(rows.shape[0]):
+        i, j = rows[k], cols[k]
+        out[k] = segment_free_grid(p[i, 0], p[i, 1], q[j, 0], q[j, 1], edges, meta, start, items)
+    return out
+
+
+@nb.njit(cache=True)
 def visibility_where(p, q, mask, edges):
     """visibility_matrix on the pairs ``mask`` selects (False elsewhere): range tests first, then segments."""
     out = np.zeros((p.shape[0], q.shape[0]), np.bool_)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from stages.geometry.visibility import into_space, visibility_pairs, visibility_where
+from stages.geometry.visibility import into_space, visibility_pairs_grid, visibility_where
 from stages.scenes.plan import MapPlan
 
 
@@ -84,12 +84,22 @@ def robot_edges(plan: MapPlan, x: np.ndarray, comm_range: float, sense_range: fl
     default Algorithm 1's. A robot hears a target within ``sense_range`` but never beyond d_l: a
     target's processor talks by radio like a router (so the d_l sweep of Fig. 6 cuts both).
     ``locality`` bounds both (``Locality``)."""
-    seen_from = _seen_from(plan, x)
     routers = plan.nodes[: plan.n_routers] if routers is None else routers
-    rr = _visible(plan, x, seen_from, routers, comm_range, locality.routers)
+    (ri, ra), (si, sj) = robot_edge_pairs(plan, x, comm_range, sense_range, targets, routers, locality)
+    rr, rt = np.zeros((len(x), len(routers)), bool), np.zeros((len(x), len(targets)), bool)
+    rr[ri, ra], rt[si, sj] = True, True
+    return rr, rt
+
+
+def robot_edge_pairs(plan: MapPlan, x: np.ndarray, comm_range: float, sense_range: float, targets: np.ndarray,
+                     routers: np.ndarray, locality: Locality = UNBOUNDED):
+    """``robot_edges`` as index pairs, row-major (as ``np.nonzero`` of the matrices gives them): with bounds,
+    no (N, M) or (N, N) array is built. -> (robot, router), (robot, target), each a pair of (K,) int arrays."""
+    seen_from = _seen_from(plan, x)
+    rr = _visible_pairs(plan, x, seen_from, routers, comm_range, locality.routers)
     if locality.robots_per_router:
-        rr &= _nearest_per_column(x, routers, rr, locality.robots_per_router)
-    return rr, _visible(plan, x, seen_from, targets, min(sense_range, comm_range), locality.targets)
+        rr = _nearest_per_column(x, routers, *rr, locality.robots_per_router)
+    return rr, _visible_pairs(plan, x, seen_from, targets, min(sense_range, comm_range), locality.targets)
 
 
 def target_edges(plan: MapPlan, targets: np.ndarray, comm_range: float, routers: np.ndarray | None = None,
@@ -97,9 +107,11 @@ def target_edges(plan: MapPlan, targets: np.ndarray, comm_range: float, routers:
     """An episode's target-router edges (N, M), ``comm_edges`` of the targets bounded by ``locality``'s
     ``target_routers`` and ``targets_per_router``."""
     routers = plan.nodes[: plan.n_routers] if routers is None else routers
-    tr = _visible(plan, targets, _seen_from(plan, targets), routers, comm_range, locality.target_routers)
+    ti, ta = _visible_pairs(plan, targets, _seen_from(plan, targets), routers, comm_range, locality.target_routers)
     if locality.targets_per_router:
-        tr &= _nearest_per_column(targets, routers, tr, locality.targets_per_router)
+        ti, ta = _nearest_per_column(targets, routers, ti, ta, locality.targets_per_router)
+    tr = np.zeros((len(targets), len(routers)), bool)
+    tr[ti, ta] = True
     return tr
 
 
@@ -107,37 +119,53 @@ def _seen_from(plan: MapPlan, points: np.ndarray) -> np.ndarray:
     return into_space(np.ascontiguousarray(points, np.float64), plan.edges, depth=plan.radius)
 
 
-def _visible(plan: MapPlan, points, seen_from, others, comm_range: float, k: int = 0) -> np.ndarray:
-    """(K, M) bool: point k sees ``others[m]`` within ``comm_range``; with ``k`` > 0 only the k nearest it sees."""
+def _visible(plan: MapPlan, points, seen_from, others, comm_range: float) -> np.ndarray:
+    """(K, M) bool: point k sees ``others[m]`` within ``comm_range``."""
     others = np.ascontiguousarray(others, np.float64)
     if comm_range <= 0 or len(others) == 0:
         return np.zeros((len(points), len(others)), bool)
+    near = np.linalg.norm(points[:, None] - others[None], axis=-1) <= comm_range
+    return visibility_where(seen_from, others, near, plan.edges)
+
+
+def _visible_pairs(plan: MapPlan, points, seen_from, others, comm_range: float, k: int = 0):
+    """``_visible`` as row-major index pairs; with ``k`` > 0 only the k nearest each point sees, from a k-d tree
+    (no all-pairs array): the ``4 k`` nearest within range are the candidates, queried and tested nearest first
+    in two halves, the second only for points that saw fewer than k in the first (the same pairs as all at once)."""
     if k <= 0:
-        near = np.linalg.norm(points[:, None] - others[None], axis=-1) <= comm_range
-        return visibility_where(seen_from, others, near, plan.edges)
-    # the 4k nearest within range are the candidates; the k nearest of them in sight are kept
-    want = min(4 * k, len(others))
-    _, idx = cKDTree(others).query(points, k=want, distance_upper_bound=comm_range)
-    idx = idx.reshape(len(points), want)  # each row nearest first; len(others) where fewer lie within range
-    rows, cols = np.nonzero(idx < len(others))
+        return np.nonzero(_visible(plan, points, seen_from, others, comm_range))
+    others = np.ascontiguousarray(others, np.float64)
+    if comm_range <= 0 or len(others) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    tree, g, n = cKDTree(others), plan.grid, len(others)
+    half, want = min(2 * k, n), min(4 * k, n)
+    idx = np.full((len(points), want), n)  # each row nearest first; n where fewer lie within range
     seen = np.zeros(idx.shape, bool)
-    seen[rows, cols] = visibility_pairs(seen_from, others, rows, idx[rows, cols], plan.edges)
+    which = np.arange(len(points))
+    for lo, hi in ((0, half), (half, want)):
+        if lo:  # only points that saw fewer than k of their first candidates, and had more within range
+            which = np.flatnonzero((seen[:, :lo].sum(axis=1) < k) & (idx[:, lo - 1] < n))
+            if hi == lo or not len(which):
+                break
+        idx[which, lo:hi] = tree.query(points[which], k=hi, distance_upper_bound=comm_range)[1].reshape(len(which), hi)[:, lo:]
+        r, c = np.nonzero(idx[which, lo:hi] < n)
+        seen[which[r], lo + c] = visibility_pairs_grid(seen_from, others, which[r], idx[which[r], lo + c], plan.edges,
+                                                       g.meta, g.start, g.items)
     keep = seen & (np.cumsum(seen, axis=1) <= k)
-    out = np.zeros((len(points), len(others)), bool)
     rows, cols = np.nonzero(keep)
-    out[rows, idx[rows, cols]] = True
-    return out
+    cols = idx[rows, cols]
+    order = np.lexsort((cols, rows))
+    return rows[order], cols[order]
 
 
-def _nearest_per_column(points: np.ndarray, others: np.ndarray, edges: np.ndarray, k: int) -> np.ndarray:
-    """(K, M) bool: of the points joined to ``others[m]`` by ``edges``, the k nearest to it."""
-    rows, cols = np.nonzero(edges)
+def _nearest_per_column(points: np.ndarray, others: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int):
+    """Of the pairs (rows, cols) joining ``points`` to ``others``, the k nearest to each ``others[m]``, in row-major order."""
     order = np.lexsort((np.linalg.norm(points[rows] - others[cols], axis=1), cols))  # by column, then distance
-    rows, cols = rows[order], cols[order]
-    rank = np.arange(len(cols)) - np.searchsorted(cols, cols)  # place within its column
-    keep = np.zeros_like(edges)
-    keep[rows[rank < k], cols[rank < k]] = True
-    return keep
+    r, c = rows[order], cols[order]
+    rank = np.arange(len(c)) - np.searchsorted(c, c)  # place within its column
+    r, c = r[rank < k], c[rank < k]
+    order = np.lexsort((c, r))
+    return r[order], c[order]
 
 
 def node_types(n_robots: int, n_routers: int, robot_reached: np.ndarray, target_reached: np.ndarray) -> np.ndarray:
@@ -162,8 +190,22 @@ def edges_of(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_rout
 
     ``robot_target`` (N, N) adds target -> robot edges: targets the robot senses itself.
     """
-    return round_edges(n_robots, n_routers, router_edges, robot_router[None], target_router,
-                       None if robot_target is None else robot_target[None])[0]
+    return pair_edges(n_robots, n_routers, router_edges, np.nonzero(robot_router), np.nonzero(target_router),
+                      None if robot_target is None else np.nonzero(robot_target))
+
+
+def pair_edges(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_router, target_router, robot_target=None) -> np.ndarray:
+    """``edges_of`` from index pairs in row-major order (``robot_edge_pairs``): the same list, without the matrices.
+    Shapes: router_edges (E_r, 2); robot_router, target_router, robot_target: pairs of (K,) int arrays."""
+    N, M = n_robots, n_routers
+    rr = router_edges.T + N
+    (ri, ra), (ti, ta) = robot_router, target_router
+    a, t, selves = ra + N, ti + N + M, np.arange(2 * N + M)
+    src, dst = [rr[0], rr[1], ri, a, t, ta + N, selves], [rr[1], rr[0], a, ri, ta + N, t, selves]
+    if robot_target is not None:
+        src.append(robot_target[1] + N + M)
+        dst.append(robot_target[0])
+    return np.stack([np.concatenate(src), np.concatenate(dst)]).astype(np.int64, copy=False)
 
 
 def round_edges(n_robots: int, n_routers: int, router_edges: np.ndarray, robot_router: np.ndarray, target_router: np.ndarray,

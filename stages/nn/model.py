@@ -414,6 +414,15 @@ class NavGNN(nn.Module):
         else:
             self.head = mlp([hidden] + [hidden] * (head_layers - 1) + [2], None)  # N_u
 
+    def sender_bytes(self) -> int | None:
+        """Bytes a robot receives from one sender in a round after the first: its state (``hidden`` float32) per
+        exchange, and the route field's numbers (``stages.nn.route``): one float64 distance (nearest), a
+        (distance, target) pair per proposal round and one more (matched). None for ``assigned``, whose
+        senders relay one distance per free target (it grows with N)."""
+        route = {0: 0, "nearest": 8, "matched": 12 * (self.route_rounds + 1)}
+        key = 0 if not self.route_passes else self.route_target
+        return None if key not in route else 4 * self.hidden * self.passes + route[key]
+
     def initial_state(self, n_nodes: int) -> torch.Tensor:
         return torch.zeros(n_nodes, self.hidden)
 

@@ -6,15 +6,19 @@ be rebuilt in another process.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
 from stages.geometry.points import clip_norm
-from stages.nn.graphs import edges_of, gnn_routers, node_types, reach_flags, robot_edges, target_edges
+from stages.nn.graphs import gnn_routers, node_types, pair_edges, reach_flags, robot_edge_pairs, target_edges
 from stages.nn.model import NavGNN, label_to_displacement
 from stages.scenes.plan import MapPlan
 
+
+TRACE_ROBOTS = 64  # robots per environment from which a rollout records no trace (GNNController.trace)
 
 class GNNController:
     """Decentralized policy: every H0 steps one GNN round on the communication graph
@@ -41,49 +45,61 @@ class GNNController:
         self.routers = [gnn_routers(p, g, model.relays) for p, g in zip(plans, graphs)]
         self.target_router = [target_edges(p, t, config.scenario.comm_range, r, self.model.locality)
                               for p, t, (r, _) in zip(plans, targets, self.routers)]
+        self.target_pairs = [np.nonzero(tr) for tr in self.target_router]
         self.offsets = np.cumsum([0] + [2 * N + len(r) for r, _ in self.routers])
         self.robot_rows = torch.from_numpy(np.concatenate([o + np.arange(N) for o in self.offsets[:-1]]))
         self.is_robot = torch.from_numpy(np.concatenate([np.r_[np.ones(N, bool), np.zeros(len(r) + N, bool)] for r, _ in self.routers]))
         self.h = model.initial_state(int(self.offsets[-1]))
         self.hold = None
         self.steps = 0
-        self.rounds = [[] for _ in range(B)]  # per environment, per round: (robot_router, robot_target, waypoints)
+        self.rounds = [[] for _ in range(B)]  # per environment, per round: (robot_router, robot_target) pairs, waypoints
+        self.costs = []  # per round of the batch: seconds, the robots' largest and mean in-degree (senders heard)
 
     @torch.no_grad()
     def communicate(self, x: np.ndarray) -> None:
+        start = time.perf_counter()
         pos, types, edges, heard = [], [], [], []
         N = x.shape[1]
         for b, (p, (routers, router_edges)) in enumerate(zip(self.plans, self.routers)):
             M = len(routers)
-            rr, rt = robot_edges(p, x[b], self.config.scenario.comm_range, self.sense_range, self.targets[b], routers,
-                                 self.model.locality)
+            rr, rt = robot_edge_pairs(p, x[b], self.config.scenario.comm_range, self.sense_range, self.targets[b], routers,
+                                      self.model.locality)
             heard.append((rr, rt))
             rf, tf = reach_flags(x[b], self.targets[b], self.tol)
             pos.append(np.concatenate([x[b], routers, self.targets[b]]).astype(np.float32))
             types.append(node_types(N, M, rf, tf))
-            edges.append(edges_of(N, M, router_edges, rr, self.target_router[b], rt) + self.offsets[b])
+            edges.append(pair_edges(N, M, router_edges, rr, self.target_pairs[b], rt) + self.offsets[b])
         self.model.eval()
         self.h, out = self.model.step(self.h, torch.from_numpy(np.concatenate(pos)), torch.from_numpy(np.concatenate(types)),
                                       self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale,
                                       self.model.warmup_passes if self.steps == 0 else None)
         w = out[self.robot_rows].numpy().astype(np.float64).reshape(x.shape)
         self.hold = x + label_to_displacement(w, self.L)
-        for log, (rr, rt), hold in zip(self.rounds, heard, self.hold):
-            log.append((rr, rt, hold))
+        if N < TRACE_ROBOTS:
+            for log, (rr, rt), hold in zip(self.rounds, heard, self.hold):
+                log.append((rr, rt, hold))
+        degree = np.stack([np.bincount(rr[0], minlength=N) + np.bincount(rt[0], minlength=N) + 1 for rr, rt in heard])
+        self.costs.append((time.perf_counter() - start, int(degree.max()), float(degree.mean())))
 
     def trace(self, b: int, steps: int) -> dict[str, np.ndarray]:
         """What environment ``b`` heard and output in the rounds of its first ``steps`` steps (the viewer's
         layers; the rollouts artefact's optional ``trace`` group). Shapes: R = ceil(steps / H0) rounds;
         nodes (M, 2) the GNN's routers (relays included), node_edges (E, 2), target_router (N, M),
         robot_router (R, N, M), robot_target (R, N, N), waypoints (R, N, 2) each robot's output point;
-        comm_interval H0."""
+        comm_interval H0. Empty from TRACE_ROBOTS robots: the dense arrays would be R x N x M (350 MB for an
+        episode of 1000 robots and 3 500 routers)."""
         R = max(1, -(-steps // self.H0))
         log = self.rounds[b][:R]
         nodes, node_edges = self.routers[b]
+        N, M = self.targets.shape[1], len(nodes)
+        if N >= TRACE_ROBOTS:
+            return {}
+        rr, rt = np.zeros((len(log), N, M), bool), np.zeros((len(log), N, N), bool)
+        for k, ((ri, ra), (si, sj), _) in enumerate(log):
+            rr[k, ri, ra], rt[k, si, sj] = True, True
         return {"nodes": np.asarray(nodes, np.float32), "node_edges": np.asarray(node_edges, np.int32),
-                "target_router": self.target_router[b], "robot_router": np.stack([r[0] for r in log]),
-                "robot_target": np.stack([r[1] for r in log]), "waypoints": np.stack([r[2] for r in log]).astype(np.float32),
-                "comm_interval": self.H0}
+                "target_router": self.target_router[b], "robot_router": rr, "robot_target": rt,
+                "waypoints": np.stack([r[2] for r in log]).astype(np.float32), "comm_interval": self.H0}
 
     def controls(self, x: np.ndarray, active: np.ndarray):
         if self.steps % self.H0 == 0:
