@@ -27,6 +27,8 @@ ModulatorCkptOpt = typer.Option(None, "--modulator-checkpoint", help="N_M's weig
                                 "--modulator learned.", show_default=False)
 WorkersOpt = typer.Option(None, "--workers", help="LocalCluster worker processes (default: exec.workers, 0 = one per core).",
                           show_default=False)
+InstancesOpt = typer.Option(None, "--instances", help="Instances file (gnnnav instances import / generate): run exactly its "
+                            "episodes (its robot count and starts and targets) instead of seeded draws.", show_default=False)
 
 
 def fail(message: str) -> None:

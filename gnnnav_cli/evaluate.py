@@ -8,10 +8,10 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out_dir, config,
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out_dir, config,
                                default_model, executor, handle_errors, parse_shard, progress, torch_threads, warn_horizon,
                                with_modulator)
-from gnnnav_cli.learn import run_options
+from gnnnav_cli.learn import given_episodes, run_options
 from stages.artefacts import merge_shards, sha256_file, sha256_json, write_rollouts
 from stages.artefacts.io import staged_dir
 from stages.artefacts.summaries import EVALUATION_FILES, check_evaluation, sweep_folders, write_evaluation, write_sweep
@@ -35,6 +35,7 @@ def evaluate(
                                                "(default: scenario.comm_range)."),
     sweep: bool = typer.Option(False, "--sweep", help="Fig. 6: one evaluation per d_l in evaluate.comm_ranges, "
                                "in OUT/dl<d_l>/, listed in OUT/sweep.json."),
+    instances_path: Optional[Path] = InstancesOpt,
     modulator_name: Optional[str] = ModulatorOpt,
     modulator_checkpoint: Optional[Path] = ModulatorCkptOpt,
     executor_name: Optional[str] = ExecutorOpt,
@@ -42,7 +43,7 @@ def evaluate(
     workers: Optional[int] = WorkersOpt,
     config_path: Optional[Path] = ConfigOpt,
 ):
-    """Roll out the GNN, the expert and the greedy baseline on the same seeded instances; SR / RR / TO per robot count."""
+    """Roll out the GNN, the expert and the greedy baseline on the same seeded instances (or --instances); SR / RR / TO per robot count."""
     from stages.evaluate import evaluate as ev
     from stages.exec.tasks import read_inputs
     from stages.policies import PolicySpec, build_policy
@@ -52,11 +53,13 @@ def evaluate(
 
     cfg, nm_input = with_modulator(config(config_path), modulator_name, modulator_checkpoint)
     checkpoint = default_model(cfg) if checkpoint is None else checkpoint
-    check_out_dir(out, [checkpoint, maps_path, routers_path, modulator_checkpoint, cfg.nm.checkpoint or None], EVALUATION_FILES)
+    check_out_dir(out, [checkpoint, maps_path, routers_path, modulator_checkpoint, cfg.nm.checkpoint or None, instances_path],
+                  EVALUATION_FILES)
     ec = cfg.evaluate
     if sweep and (comm_range is not None or shard is not None):
         raise GnnnavError("--sweep runs every evaluate.comm_ranges value whole; for shards run --comm-range D --shard i/n per value")
-    if robots is None and sweep:
+    asked = (robots, episodes, seed)
+    if robots is None and sweep and instances_path is None:
         robots = ",".join(map(str, ec.sweep_robots))
     counts, n_ep, seed, horizon, _ = run_options(cfg, robots, episodes, seed, horizon, cfg.scenario.horizon_eval, shard, ec)
     ranges = ec.comm_ranges if sweep else [cfg.scenario.comm_range if comm_range is None else comm_range]
@@ -64,13 +67,16 @@ def evaluate(
         if d < 0:
             raise GnnnavError(f"{'evaluate.comm_ranges' if sweep else '--comm-range'}: expected 0 or more, got {d:g}")
     torch_threads(cfg)
-    check_inputs(cfg, maps=maps_path, routers=routers_path)  # attributes and hashes: before reading either whole
+    check_inputs(cfg, maps=maps_path, routers=routers_path, instances=instances_path)  # attributes and hashes: before reading them whole
     read_inputs(str(maps_path), str(routers_path))  # a bad input is refused here, before any worker starts
     policies = {name: PolicySpec(name, str(checkpoint) if name == "gnn" else None) for name in ev.POLICIES}
     build_policy(policies["gnn"])  # a bad checkpoint is refused here, before any worker starts
     inputs = {"maps": str(maps_path), "routers": str(routers_path), "checkpoint": str(checkpoint)} | nm_input
-    hashes = {k: sha256_file(v) for k, v in inputs.items()}
     ids = shard_episodes(n_ep, parse_shard(shard))
+    if instances_path is not None:
+        counts, ids, n_ep = given_episodes(instances_path, *asked, parse_shard(shard))
+        inputs["instances"] = str(instances_path)
+    hashes = {k: sha256_file(v) for k, v in inputs.items()}
     folders = []
     with executor(cfg, executor_name, scheduler, workers) as ex, staged_dir(out) as staged:  # the folder appears whole, or the old one stays
         for d in ranges:
@@ -78,7 +84,7 @@ def evaluate(
             if sweep:
                 typer.echo(f"== d_l = {d:g}")
             at, runs, result = ev.evaluate_at(ex, cfg, d, str(maps_path), str(routers_path), policies, counts, ids, seed, horizon,
-                                              progress)
+                                              progress, instances_path)
             summary = {"horizon": horizon, "seed": seed, "robots": counts, "comm_range": d, "episodes_per_count": len(ids),
                        "shard": shard or "0/1", "inputs": hashes, "paths": inputs}
             summary["run_id"] = run_id(summary, cfg)

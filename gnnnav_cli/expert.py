@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out, config,
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out, config,
                                handle_errors)
 from stages.artefacts import atomic_write_text, merge_shards, read_maps, read_rollouts, read_routers
 from stages.artefacts.belong import check_inputs
@@ -29,6 +29,7 @@ def rollout(
     seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: rollout.seed)."),
     horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode H (default: rollout.horizon)."),
     shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
+    instances_path: Optional[Path] = InstancesOpt,
     modulator_name: Optional[str] = ModulatorOpt,
     modulator_checkpoint: Optional[Path] = ModulatorCkptOpt,
     executor_name: Optional[str] = ExecutorOpt,
@@ -40,7 +41,7 @@ def rollout(
     from gnnnav_cli.learn import run_rollouts
 
     run_rollouts(config_path, maps_path, routers_path, out, "expert", None, robots, episodes, seed, horizon, shard,
-                 (executor_name, scheduler, workers), (modulator_name, modulator_checkpoint))
+                 (executor_name, scheduler, workers), (modulator_name, modulator_checkpoint), instances_path)
 
 
 @rollouts_app.command("merge")

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out, check_out_dir,
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out, check_out_dir,
                                check_seed, config, default_model, executor, handle_errors, parse_shard, progress, torch_threads, warn_horizon,
                                with_modulator)
 from stages.artefacts import read_maps, read_rollouts, read_routers, sha256_file, sha256_json, write_rollouts
@@ -144,6 +144,7 @@ def rollout(
     seed: Optional[int] = typer.Option(None, "--seed", help="Instance seed (default: rollout.seed): same instances as the expert's."),
     horizon: Optional[int] = typer.Option(None, "--horizon", help="Steps per episode H (default: rollout.horizon)."),
     shard: Optional[str] = typer.Option(None, "--shard", help="i/n: run only episodes e with e % n == i."),
+    instances_path: Optional[Path] = InstancesOpt,
     modulator_name: Optional[str] = ModulatorOpt,
     modulator_checkpoint: Optional[Path] = ModulatorCkptOpt,
     executor_name: Optional[str] = ExecutorOpt,
@@ -153,7 +154,7 @@ def rollout(
 ):
     """Roll out a policy in the expert's simulator on the same seeded instances (same rollouts schema)."""
     run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard,
-                 (executor_name, scheduler, workers), (modulator_name, modulator_checkpoint))
+                 (executor_name, scheduler, workers), (modulator_name, modulator_checkpoint), instances_path)
 
 
 def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shard, defaults=None):
@@ -176,9 +177,10 @@ def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shar
 
 
 def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard,
-                 where=(None, None, None), mod=(None, None)) -> None:
+                 where=(None, None, None), mod=(None, None), instances_path=None) -> None:
     """Shared by `gnnnav rollout` and `gnnnav expert rollout` (``where``: --executor, --scheduler, --workers;
-    ``mod``: --modulator, --modulator-checkpoint)."""
+    ``mod``: --modulator, --modulator-checkpoint; ``instances_path``: --instances, whose episodes replace
+    --robots / --episodes / --seed)."""
     from stages.exec import rollout_tasks
     from stages.policies import PolicySpec
     from stages.policies.registry import policy_builder
@@ -187,14 +189,19 @@ def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, 
     cfg, nm_input = with_modulator(config(config_path), *mod)
     if policy == "gnn" and checkpoint is None:
         checkpoint = default_model(cfg)
-    check_out(out, (".h5", ".hdf5"), [maps_path, routers_path, checkpoint, mod[1]])
+    check_out(out, (".h5", ".hdf5"), [maps_path, routers_path, checkpoint, mod[1], instances_path])
     if policy in ("dagger", "learner"):  # DAgger's training-time mixtures, not policies to evaluate
         raise GnnnavError(f"--policy: {policy} is a policy of gnnnav dagger's training rounds; choose gnn, expert, greedy, "
                           "another registered policy or module:builder")
     policy_builder(policy)  # an unknown name is refused before anything runs
+    asked = (robots, episodes, seed)
     counts, n_ep, seed, horizon, sh = run_options(cfg, robots, episodes, seed, horizon, cfg.rollout.horizon, shard)
-    check_inputs(cfg, maps=maps_path, routers=routers_path)
+    check_inputs(cfg, maps=maps_path, routers=routers_path, instances=instances_path)
+    ids = shard_episodes(n_ep, sh)
+    if instances_path is not None:
+        counts, ids, n_ep = given_episodes(instances_path, *asked, sh)
     inputs = {"maps": str(maps_path), "routers": str(routers_path)} | ({"checkpoint": str(checkpoint)} if policy == "gnn" else {}) | nm_input
+    inputs |= {} if instances_path is None else {"instances": str(instances_path)}
     if policy == "gnn":
         torch_threads(cfg)
     spec = PolicySpec(policy, str(checkpoint) if policy == "gnn" else None)
@@ -202,7 +209,7 @@ def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, 
         from stages.policies import build_policy
 
         build_policy(spec)  # a bad checkpoint is refused here, before any worker starts
-    tasks = rollout_tasks(cfg, maps_path, routers_path, counts, shard_episodes(n_ep, sh), seed, horizon, spec)
+    tasks = rollout_tasks(cfg, maps_path, routers_path, counts, ids, seed, horizon, spec, instances_path)
     with executor(cfg, *where) as ex:
         eps = ex.rollouts(tasks, progress)
     run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1", "policy": policy}
@@ -210,6 +217,18 @@ def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, 
     ok = sum(e.success for e in eps)
     typer.echo(f"wrote {len(eps)} {policy} episodes to {out}: {ok} succeeded ({ok / max(len(eps), 1):.3f})")
     warn_horizon(eps, cfg, horizon)
+
+
+def given_episodes(instances_path, robots, episodes, seed, shard) -> tuple[list[int], list[int], int]:
+    """(counts, episode ids, episodes in all) of an instances file; --robots / --episodes / --seed are its own."""
+    from stages.artefacts.instances import read_instances
+
+    for flag, value in (("--robots", robots), ("--episodes", episodes), ("--seed", seed)):
+        if value is not None:
+            raise GnnnavError(f"{flag}: the instances file {instances_path} sets the robots, episodes and starts; leave {flag} out")
+    inst, _ = read_instances(instances_path)
+    ids = [int(e) for e in inst.episodes if shard is None or int(e) % shard[1] == shard[0]]
+    return [inst.robots], ids, len(inst.episodes)
 
 
 def rollout_hash(cfg, horizon: int, policy: str) -> str:

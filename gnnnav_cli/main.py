@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli import configcmd, evaluate, expert, learn, maps, modulator, routers
+from gnnnav_cli import configcmd, evaluate, expert, instances, learn, maps, modulator, routers
 from gnnnav_cli.common import ConfigOpt, check_out, config, handle_errors
 from stages.errors import GnnnavError
 
@@ -34,6 +34,7 @@ def main(version: bool = typer.Option(False, "--version", callback=_version, is_
 app.add_typer(maps.app, name="maps")
 app.add_typer(configcmd.app, name="config")
 app.add_typer(routers.app, name="routers")
+app.add_typer(instances.app, name="instances")
 app.add_typer(expert.app, name="expert")
 app.add_typer(expert.rollouts_app, name="rollouts")
 app.command("metrics")(handle_errors(expert.metrics))

@@ -38,10 +38,21 @@ def check_routers(routers, maps=None, config=None) -> None:
                               "gnnnav routers build --config <this config>")
 
 
-def check_inputs(config=None, *, maps=None, routers=None, rollouts=None, dataset=None) -> None:
-    """Every pair of the given artefact paths (None skipped) belongs together; see the module docstring."""
+def check_inputs(config=None, *, maps=None, routers=None, rollouts=None, dataset=None, instances=None) -> None:
+    """Every pair of the given artefact paths (None skipped) belongs together; see the module docstring.
+    Instances must also be made for the config's robot footprint (radius and margin: they were checked
+    against its clearance and spacing)."""
     from stages.artefacts.dataset import DATASET
+    from stages.artefacts.instances import INSTANCES
     from stages.artefacts.rollouts import ROLLOUTS
+
+    if instances is not None:
+        with open_artefact(instances, INSTANCES) as f:
+            recorded, made = f.attrs.get("inputs"), (float(f.attrs.get("radius", -1)), float(f.attrs.get("margin", -1)))
+        check_made_from(instances, recorded, maps=maps)
+        if config is not None and made != (config.robot.radius, config.robot.margin):
+            raise GnnnavError(f"{instances}: made for robots of radius {made[0]:g} and margin {made[1]:g}, this config's have "
+                              f"{config.robot.radius:g} and {config.robot.margin:g}; make them again with gnnnav instances")
 
     # downstream first: "not the maps that run used" says more than "these routers are of other maps"
     for path, schema, given in ((dataset, DATASET, {"maps": maps, "routers": routers, "rollouts": rollouts}),

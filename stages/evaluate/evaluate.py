@@ -75,12 +75,13 @@ def table(result: dict[str, dict[int, dict]]) -> str:
 
 
 def run(executor, config, maps: str, routers: str, policies: dict, robots: list[int], episodes: list[int], seed: int,
-        horizon: int, progress=ro.no_progress) -> dict[str, list]:
-    """Rollouts of every policy (name -> ``PolicySpec``) on the same instances (same seed, episode ids, maps),
-    as tasks of ``executor`` (``stages.exec``); ``maps`` and ``routers`` are the files' paths."""
+        horizon: int, progress=ro.no_progress, instances=None) -> dict[str, list]:
+    """Rollouts of every policy (name -> ``PolicySpec``) on the same instances (same seed, episode ids, maps, or
+    the ``instances`` file's), as tasks of ``executor`` (``stages.exec``); ``maps`` and ``routers`` are the files' paths."""
     from stages.exec import rollout_tasks
 
-    tasks = {name: rollout_tasks(config, maps, routers, robots, episodes, seed, horizon, spec) for name, spec in policies.items()}
+    tasks = {name: rollout_tasks(config, maps, routers, robots, episodes, seed, horizon, spec, instances)
+             for name, spec in policies.items()}
     flat = [t for ts in tasks.values() for t in ts]
     # One call for all policies: a cluster works on the three at once.
     done, runs, i = executor.rollouts(flat, progress), {}, 0
@@ -91,11 +92,11 @@ def run(executor, config, maps: str, routers: str, policies: dict, robots: list[
 
 
 def evaluate_at(executor, config, comm_range: float, maps: str, routers: str, policies: dict, robots: list[int],
-                episodes: list[int], seed: int, horizon: int, progress=ro.no_progress):
+                episodes: list[int], seed: int, horizon: int, progress=ro.no_progress, instances=None):
     """One evaluation with the GNN's graph built at d_l = ``comm_range`` (only the GNN reads it: the
     expert is centralized, greedy silent). Returns (the config it ran with, runs, compared metrics)."""
     at = replace(config, scenario=replace(config.scenario, comm_range=comm_range))
-    runs = run(executor, at, maps, routers, policies, robots, episodes, seed, horizon, progress)
+    runs = run(executor, at, maps, routers, policies, robots, episodes, seed, horizon, progress, instances)
     return at, runs, compare(runs)
 
 

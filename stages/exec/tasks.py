@@ -31,12 +31,14 @@ class RolloutTask:
     seed: int
     horizon: int
     policy: PolicySpec
+    instances: str | None = None  # an instances file (stages.artefacts.instances): its episodes, not seeded draws
 
 
 def rollout_tasks(config, maps: str, routers: str, counts: list[int], episodes: list[int], seed: int, horizon: int,
-                  policy: PolicySpec) -> list[RolloutTask]:
-    """One task per robot count."""
-    return [RolloutTask(config, str(maps), str(routers), n, tuple(episodes), seed, horizon, policy) for n in counts]
+                  policy: PolicySpec, instances=None) -> list[RolloutTask]:
+    """One task per robot count (with ``instances``, the file's one count)."""
+    where = None if instances is None else str(instances)
+    return [RolloutTask(config, str(maps), str(routers), n, tuple(episodes), seed, horizon, policy, where) for n in counts]
 
 
 def split_task(task: RolloutTask, batches: int) -> list[RolloutTask]:
@@ -71,15 +73,23 @@ def _policy(spec: PolicySpec):
     return _build(spec.name, spec.checkpoint, json.dumps(spec.params, sort_keys=True), stamp)
 
 
+@functools.lru_cache(maxsize=4)
+def _given(path: str, stamp: tuple):
+    from stages.artefacts.instances import read_instances
+
+    return read_instances(path)[0].by_episode()
+
+
 def run_task(task: RolloutTask, progress=ro.no_progress) -> list[Episode]:
     """Read the task's inputs, build its policy, roll it out."""
     maps, graphs = read_inputs(task.maps, task.routers)
+    given = None if task.instances is None else _given(task.instances, (os.stat(task.instances).st_mtime_ns,))
     if task.policy.checkpoint is not None:  # a worker process starts with torch's default threads
         import torch
 
         torch.set_num_threads(task.config.learn.threads)
     return ro.run(task.config, maps, graphs, task.robots, list(task.episodes), task.seed, task.horizon,
-                  _policy(task.policy), progress)
+                  _policy(task.policy), progress, given=given)
 
 
 @dataclass(frozen=True)

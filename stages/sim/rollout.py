@@ -34,9 +34,11 @@ def no_progress(it, total, desc):
 
 
 def run(config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int, episodes: list[int], seed: int, horizon: int,
-        policy: Policy, progress=no_progress, modulator=modulator_for) -> list[Episode]:
+        policy: Policy, progress=no_progress, modulator=modulator_for, given=None) -> list[Episode]:
     """Rollouts of the given episode indices with ``robots`` robots each; ``modulator(config, maps)``
-    builds each batch's modulator (default: the one ``sim.modulator`` names)."""
+    builds each batch's modulator (default: the one ``sim.modulator`` names). ``given`` (an
+    ``InstanceSet``'s ``by_episode()``): episode e is given[e]'s map, starts and targets instead of the
+    seeded draw."""
     sc = config.sim
     missing = [m.map_id for m in maps if m.map_id not in graphs]
     if missing:
@@ -46,14 +48,19 @@ def run(config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int
     out: list[Episode] = []
     batches = [episodes[i:i + sc.batch] for i in range(0, len(episodes), sc.batch)]
     plans, spaces = {}, {}
+    by_id = {m.map_id: m for m in maps}
     for batch in progress(batches, len(batches), f"rollout N={robots}"):
         envs = []
         for e in batch:
-            m = maps[e % len(maps)]
+            m = maps[e % len(maps)] if given is None else by_id[given[e][0]]
             if m.map_id not in plans:
                 plans[m.map_id] = plan_map(m, graphs[m.map_id], config.robot.radius, config.orca.buffer)
                 spaces[m.map_id] = configuration_space(m.width, m.height, m.obstacles, config, m.map_id)[0]
-            starts, targets = sample_instance(spaces[m.map_id], robots, config.robot.radius, config.robot.margin, instance_rng(seed, robots, e))
+            if given is None:
+                starts, targets = sample_instance(spaces[m.map_id], robots, config.robot.radius, config.robot.margin,
+                                                  instance_rng(seed, robots, e))
+            else:
+                starts, targets = given[e][1].copy(), given[e][2].copy()
             envs.append(Instance(e, m, starts, targets))
         controller = policy.controller(config, [plans[i.map.map_id] for i in envs], np.stack([i.targets for i in envs]),
                                        [graphs[i.map.map_id] for i in envs])
