@@ -239,6 +239,12 @@ bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs R
 	$(PY) benchmarks/bench_exec.py
 	$(PY) benchmarks/bench_models.py
 
+MOVINGAI_DIR ?= ../shared/maps/movingai
+movingai: $(DATA)/movingai/report.md ## Benchmark on MovingAI maps (MOVINGAI_DIR): windows and whole maps, expert / default GNN / greedy at 5, 15, 50 robots
+
+$(DATA)/movingai/report.md: benchmarks/bench_movingai.py $(SHIPPED) $(wildcard $(MOVINGAI_DIR)/*.map) | $(STAMP)
+	$(PY) benchmarks/bench_movingai.py --maps-dir $(MOVINGAI_DIR) --checkpoint $(SHIPPED) --out $(@D)
+
 SCALE_CHECKPOINT ?= $(SHIPPED)
 scale: $(DATA)/scale/scale.json ## Scale scenarios (configs/scale.yaml): expert / SCALE_CHECKPOINT (default: the disk default) / greedy at 100, 300, 1000 robots; cost per step against N
 
@@ -251,7 +257,7 @@ docs: $(STAMP) ## Build the documentation (mkdocs.yml, docs/) into site/, failin
 clean: ## Remove pipeline artefacts under DATA (keeps .venv)
 	rm -rf $(DATA)/maps $(DATA)/routers $(DATA)/checks $(DATA)/render $(DATA)/rollouts $(DATA)/metrics $(DATA)/model $(DATA)/eval $(DATA)/report
 
-.PHONY: help install all paper paper-resume car-paper generalize finetune test test-fast lint bench scale docs clean
+.PHONY: help install all paper paper-resume car-paper generalize finetune test test-fast lint bench scale movingai docs clean
 
 # The stamps of every config this Makefile uses. As make starts (so also under `make -n`), once the venv
 # exists: a stamp then moves before make compares any mtime. On a first run the venv does not exist yet:

@@ -27,6 +27,7 @@ nav:
   - Car-like robots: cars.md
   - Looking at an episode: viewer.md
   - Generalization benchmark: generalization.md
+  - Benchmark maps and instances: benchmark-maps.md
   - Artefact files: artefacts.md
   - Layout: layout.md
   - Experiments: experiments.md

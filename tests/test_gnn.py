@@ -509,6 +509,27 @@ def test_the_controller_s_edge_pairs_are_the_matrices_edge_list():
     assert np.array_equal(grid, visibility_pairs(p, q, rows, cols, plan.edges)) and 0 < grid.mean() < 1
 
 
+def test_a_crowd_round_keeps_its_costs_and_no_dense_trace():
+    """From TRACE_ROBOTS robots a rollout records no (R, N, M) trace; every round records its seconds and the
+    robots' in-degree, which the bounds cap (sense_k + router_k + the robot itself), and a sender's bytes
+    are the state per exchange plus the route field's numbers."""
+    from stages.nn.graphs import Locality
+    from stages.policies.gnn import TRACE_ROBOTS, GNNController
+
+    c, m, g, plan, x, targets = crowd_scene(TRACE_ROBOTS + 6, 1400.0)
+    model = NavGNN(16, 1, 1, 1, 100.0, 700.0, 1, "pointer", c.label_reach, locality=Locality(4, 3, 8, 2, 6))
+    ctl = GNNController(model, c, [plan], targets[None], [g])
+    ctl.communicate(x[None])
+    ctl.communicate(x[None])
+    assert ctl.trace(0, 40) == {} and len(ctl.costs) == 2
+    seconds, top, mean = ctl.costs[1]
+    assert seconds > 0 and top <= 4 + 3 + 1 and 1 <= mean <= top
+    assert model.sender_bytes() == 4 * 16
+    routed = NavGNN(16, 1, 1, 2, 100.0, 700.0, 1, "pointer", c.label_reach, route_passes=8, route_target="matched", route_rounds=3)
+    assert routed.sender_bytes() == 4 * 16 * 2 + 12 * 4
+    assert NavGNN(16, 1, 1, 1, 100.0, 700.0, 1, "pointer", c.label_reach, route_passes=8, route_target="assigned").sender_bytes() is None
+
+
 def test_with_bounded_locality_a_robot_s_output_ignores_a_target_outside_its_neighbourhood():
     """One round from the initial state: a robot's output depends on the nodes it hears (its k nearest
     targets, its routers). Moving a target it does not hear leaves it unchanged; unbounded, the robot

@@ -106,3 +106,27 @@ def test_cli_grid_files_import_to_the_generated_maps(invoke, tmp_path):
     assert r.exit_code == 0 and r.output.split() == ["mz", "office"]
     r = invoke("maps", "grid", "--config", cfg, "--kind", "grid", "--out", tmp_path / "g2")
     assert r.exit_code == 2 and "kind must be one of random, rooms, maze, game" in r.output
+
+
+def test_windows_cut_from_a_large_map_are_roomy_connected_seeded_and_apart():
+    """``windows``: size x size cuts of a big grid (a 60 x 80 rooms grid here), each at least half free and one
+    free region, the same for the same generator, no two overlapping by more than a quarter of a window."""
+    big = G.draw("rooms", np.random.default_rng(1), GridMapsConfig(cells=80))[:60]
+    wins = G.windows(big, 24, 4, np.random.default_rng(5))
+    again = G.windows(big, 24, 4, np.random.default_rng(5))
+    assert len(wins) == 4 and [(r, c) for r, c, _ in wins] == [(r, c) for r, c, _ in again]
+    for r, c, w in wins:
+        assert w.shape == (24, 24) and (~w).mean() >= 0.5 and free_regions(w) == 1
+        assert not (~w & big[r:r + 24, c:c + 24]).any()  # a window only blocks cells, never frees one
+    for i, (r0, c0, _) in enumerate(wins):
+        for r1, c1, _ in wins[i + 1:]:
+            assert abs(r0 - r1) >= 12 or abs(c0 - c1) >= 12
+    assert G.windows(big, 61, 1, np.random.default_rng(0)) == []  # larger than the map
+
+
+def test_read_movingai_is_the_grid_that_to_movingai_wrote(tmp_path):
+    from stages.scenes.imports import read_movingai
+
+    grid = G.draw("maze", np.random.default_rng(2), GridMapsConfig(cells=16))[:, :12]
+    (tmp_path / "g.map").write_text(G.to_movingai(grid))
+    assert np.array_equal(read_movingai(tmp_path / "g.map"), grid)

@@ -402,3 +402,13 @@ def test_polygon_errors(tmp_path):
     p = tmp_path / "broken.json"
     p.write_text("{")
     bad(import_any, p, "broken.json:line 1: invalid JSON")
+
+
+def test_a_map_without_the_type_line_imports_as_with_it(tmp_path):
+    """Some public benchmark files start at 'height' (no 'type octile'): the same map, errors on the same rows."""
+    rows = ["....", ".@@.", "...."]
+    a = import_movingai(write_map(tmp_path / "a.map", rows), 30.0)[0]
+    b = import_movingai(write_map(tmp_path / "b.map", rows, header="height 3\nwidth 4\nmap\n"), 30.0)[0]
+    assert (a.width, a.height) == (b.width, b.height) and all(np.array_equal(p, q) for p, q in zip(a.obstacles, b.obstacles))
+    p = write_map(tmp_path / "c.map", ["....", ".x..", "...."], header="height 3\nwidth 4\nmap\n")
+    bad(import_movingai, p, "c.map:line 5: unexpected character 'x' in column 2", scale=1.0)

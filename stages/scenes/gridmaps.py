@@ -39,6 +39,28 @@ def keep_largest_free(grid: np.ndarray) -> np.ndarray:
     return labels != 1 + int(np.argmax(sizes))
 
 
+def windows(grid: np.ndarray, size: int, count: int, rng: np.random.Generator, min_free: float = 0.5,
+            tries: int = 200) -> list[tuple[int, int, np.ndarray]]:
+    """Up to ``count`` benchmark-style scenes cut out of a large grid: ``size`` x ``size`` windows at seeded
+    offsets, kept when at least ``min_free`` of their cells are free and connected (free cells outside the
+    window's largest 4-connected region are blocked, as ``draw`` does), no two windows overlapping by more
+    than a quarter. Shapes: grid (H, W) bool blocked -> (row, col, window (size, size) bool) each."""
+    H, W = grid.shape
+    out: list[tuple[int, int, np.ndarray]] = []
+    if size > min(H, W):
+        return out
+    for _ in range(tries):
+        if len(out) == count:
+            break
+        r, c = int(rng.integers(0, H - size + 1)), int(rng.integers(0, W - size + 1))
+        if any(abs(r - r0) < size / 2 and abs(c - c0) < size / 2 for r0, c0, _ in out):
+            continue
+        win = keep_largest_free(grid[r:r + size, c:c + size])
+        if (~win).mean() >= min_free:
+            out.append((r, c, win))
+    return out
+
+
 def to_movingai(grid: np.ndarray) -> str:
     """The MovingAI ``.map`` text of a grid ('@' blocked, '.' free)."""
     h, w = grid.shape

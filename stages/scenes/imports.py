@@ -74,24 +74,39 @@ def import_movingai(path, scale: float) -> list[MapData]:
     """One map from a MovingAI benchmark ``.map`` file; a cell is ``scale`` units wide."""
     path = Path(path)
     scale = _positive(scale, f"{path}: scale")
+    blocked = read_movingai(path)
+    h, w = blocked.shape
+    rings, free_cells = _grid_rings(blocked, scale)
+    _require_free(path, 0, free_cells)
+    attrs = {"source": path.name, "format": "movingai", "scale": scale}
+    return [MapData(map_id(0), w * scale, h * scale, "imported", 0, rings, attrs)]
+
+
+def read_movingai(path) -> np.ndarray:
+    """The blocked cells of a MovingAI ``.map`` file, (H, W) bool indexed [row, col], row 0 the top line."""
+    path = Path(path)
     lines = [line.rstrip() for line in _read(path).splitlines()]
+    keys = [("height", "a positive integer"), ("width", "a positive integer")]
+    if not (lines and lines[0].split()[:1] == [b"height"]):  # 'type' is optional: some public files start at 'height'
+        keys.insert(0, ("type", "a word"))
     header = {}
-    for n, (key, what) in enumerate([("type", "a word"), ("height", "a positive integer"), ("width", "a positive integer")]):
+    for n, (key, what) in enumerate(keys):
         words = lines[n].split() if n < len(lines) else []
         ok = len(words) == 2 and words[0] == key.encode() and (key == "type" or words[1].isdigit() and int(words[1]) > 0)
         if not ok:
             raise GnnnavError(f"{path}:line {n + 1}: expected '{key} <{what}>', got {_shown(lines, n)}")
         header[key] = words[1]
-    if len(lines) < 4 or lines[3] != b"map":
-        raise GnnnavError(f"{path}:line 4: expected 'map', got {_shown(lines, 3)}")
+    first = len(keys) + 1  # index of the first map row, after the 'map' line
+    if len(lines) < first or lines[first - 1] != b"map":
+        raise GnnnavError(f"{path}:line {first}: expected 'map', got {_shown(lines, first - 1)}")
     h, w = int(header["height"]), int(header["width"])
-    rows = lines[4:4 + h]
+    rows = lines[first:first + h]
     if len(rows) < h:
         raise GnnnavError(f"{path}:line {len(lines) + 1}: expected {h} map rows (header says height {h}), the file ends after {len(rows)}")
     for r, row in enumerate(rows):
         if len(row) != w:
-            raise GnnnavError(f"{path}:line {r + 5}: expected {w} characters (header says width {w}), got {len(row)}")
-    extra = next((n for n in range(4 + h, len(lines)) if lines[n]), None)
+            raise GnnnavError(f"{path}:line {r + first + 1}: expected {w} characters (header says width {w}), got {len(row)}")
+    extra = next((n for n in range(first + h, len(lines)) if lines[n]), None)
     if extra is not None:
         raise GnnnavError(f"{path}:line {extra + 1}: expected the end of the file after {h} map rows")
     codes = _TERRAIN[np.frombuffer(b"".join(rows), np.uint8)].reshape(h, w)
@@ -99,13 +114,10 @@ def import_movingai(path, scale: float) -> list[MapData]:
     if len(bad):
         r, c = bad[0]
         raise GnnnavError(
-            f"{path}:line {r + 5}: unexpected character {chr(rows[r][c])!r} in column {c + 1} "
+            f"{path}:line {r + first + 1}: unexpected character {chr(rows[r][c])!r} in column {c + 1} "
             "(expected one of . G S passable, @ T O W blocked)"
         )
-    rings, free_cells = _grid_rings(codes == 1, scale)
-    _require_free(path, 0, free_cells)
-    attrs = {"source": path.name, "format": "movingai", "scale": scale}
-    return [MapData(map_id(0), w * scale, h * scale, "imported", 0, rings, attrs)]
+    return codes == 1
 
 
 def grid_to_rings(blocked: np.ndarray, scale: float) -> list[np.ndarray]:

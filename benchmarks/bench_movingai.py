@@ -1,0 +1,140 @@
+"""Benchmark (not a test): the expert and the default GNN on MovingAI benchmark maps (`make movingai`).
+
+Scenes: every ``.map`` of ``--maps-dir`` (by default ../shared/maps/movingai) whole if no side exceeds
+``--whole`` cells, and ``--windows`` seeded windows of each ``--sizes`` cells cut out of it
+(``stages.scenes.gridmaps.windows``: at least half free, the largest free region kept). Each scene is
+written as a ``.map`` file and the pipeline runs on them through the CLI, so every step leaves its
+artefact: ``maps import``, ``routers build``, ``instances generate`` per robot count (``--episodes``
+per scene, so each rollout names its instances), and ``evaluate --instances`` (GNN, expert, greedy on
+the same instances) with a horizon from the scenes: 3 x the largest side over a step's length. The
+report (OUT/report.md, OUT/movingai.json) gives SR per scene and robot count with the expert's failures.
+
+Usage: python benchmarks/bench_movingai.py [--maps-dir DIR] [--sizes 32,48,64] [--windows 2] [--whole 84]
+[--robots 5,15,50] [--episodes 2] [--checkpoint MODEL.pt] [--seed 7] [--out data/movingai]
+"""
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+__import__("stages")  # before numpy: pins its kernels as the CLI does (stages/__init__.py)
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def gnnnav(*args):
+    """One CLI command; a failure stops the benchmark with the command's own message."""
+    cmd = [sys.executable, "-c", "from gnnnav_cli.main import app; app()", *map(str, args)]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    if r.returncode:
+        sys.exit(f"gnnnav {' '.join(map(str, args))}: {(r.stderr or r.stdout).strip()}")
+    return r.stdout
+
+
+def scenes(maps_dir: Path, sizes, count: int, whole: int, seed: int, out: Path) -> list[Path]:
+    from stages.scenes.gridmaps import to_movingai, windows
+    from stages.scenes.imports import read_movingai
+
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for k, path in enumerate(sorted(maps_dir.glob("*.map"))):
+        grid = read_movingai(path)
+        if max(grid.shape) <= whole:
+            files.append(out / path.name)
+            files[-1].write_text(to_movingai(grid))
+        for size in sizes:
+            if size >= max(grid.shape):  # the whole map, or no room for a window
+                continue
+            for j, (r, c, win) in enumerate(windows(grid, size, count, np.random.default_rng([seed, k, size]))):
+                files.append(out / f"{path.stem}-w{size}-r{r}c{c}.map")
+                files[-1].write_text(to_movingai(win))
+    return files
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--maps-dir", default=str(ROOT.parent / "shared" / "maps" / "movingai"))
+    ap.add_argument("--sizes", default="32,48,64")
+    ap.add_argument("--windows", type=int, default=2)
+    ap.add_argument("--whole", type=int, default=84)
+    ap.add_argument("--robots", default="5,15,50")
+    ap.add_argument("--episodes", type=int, default=2, help="episodes per scene and robot count")
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--out", default="data/movingai")
+    a = ap.parse_args()
+    from stages.artefacts import read_maps, read_rollouts
+    from stages.config import load_config
+    from stages.policies.registry import default_checkpoint
+
+    cfg = load_config(ROOT / "configs" / "default.yaml")
+    checkpoint = a.checkpoint or str(default_checkpoint(cfg))
+    out = Path(a.out)
+    files = scenes(Path(a.maps_dir), [int(s) for s in a.sizes.split(",")], a.windows, a.whole, a.seed, out / "scenes")
+    if not files:
+        sys.exit(f"{a.maps_dir}: no .map files (or none large enough for a window)")
+    print(f"{len(files)} scenes from {a.maps_dir}; GNN {checkpoint}", flush=True)
+    gnnnav("maps", "import", *files, "--out", out / "maps.h5")
+    gnnnav("routers", "build", "--maps", out / "maps.h5", "--out", out / "routers.h5")
+    maps = read_maps(out / "maps.h5")
+    names = {m.map_id: m.attrs["source"].removesuffix(".map") for m in maps}
+    horizon = min(cfg.sim.max_steps, math.ceil(3 * max(max(m.width, m.height) for m in maps) / cfg.step_length))
+    result = {"checkpoint": checkpoint, "horizon": horizon, "scenes": len(files), "seed": a.seed, "cells": {}}
+    for n in (int(s) for s in a.robots.split(",")):
+        inst = out / f"instances-{n}.h5"
+        gnnnav("instances", "generate", "--maps", out / "maps.h5", "--robots", n, "--episodes", a.episodes * len(maps),
+               "--seed", a.seed, "--out", inst)
+        gnnnav("evaluate", "--checkpoint", checkpoint, "--maps", out / "maps.h5", "--routers", out / "routers.h5",
+               "--instances", inst, "--horizon", horizon, "--out", out / f"eval-{n}")
+        cells = defaultdict(dict)
+        for policy in ("expert", "gnn", "greedy"):
+            eps, _ = read_rollouts(out / f"eval-{n}" / f"{policy}.h5")
+            by = defaultdict(list)
+            for e in eps:
+                by[names[e.map_id]].append(e)
+            for scene, es in by.items():
+                cells[scene][policy] = {"sr": float(np.mean([e.success for e in es])), "episodes": len(es),
+                                        "failures": {f: sum(e.failure == f for e in es) for f in ("collision", "deadlock", "timeout")}}
+        metrics = json.loads((out / f"eval-{n}" / "metrics.json").read_text())
+        result["cells"][n] = {"scenes": cells, "all": {p: {k: metrics["policies"][p][str(n)][k] for k in ("success_rate", "success_rate_se")}
+                                                       for p in ("expert", "gnn", "greedy")}}
+        s = result["cells"][n]["all"]
+        print(f"N={n:<3} SR expert {s['expert']['success_rate']:.3f} ± {s['expert']['success_rate_se']:.3f}   GNN "
+              f"{s['gnn']['success_rate']:.3f} ± {s['gnn']['success_rate_se']:.3f}   greedy {s['greedy']['success_rate']:.3f}", flush=True)
+    (out / "movingai.json").write_text(json.dumps(result, indent=1))
+    (out / "report.md").write_text(report(result))
+    print(f"wrote {out / 'report.md'} and {out / 'movingai.json'}")
+
+
+def report(result) -> str:
+    counts = list(result["cells"])
+    lines = [f"# MovingAI benchmark: expert and GNN ({result['checkpoint']})", "",
+             f"{result['scenes']} scenes, horizon {result['horizon']}, instance seed {result['seed']} "
+             "(`python benchmarks/bench_movingai.py`). SR over all scenes (± SE):", "",
+             "| robots | expert | GNN | greedy |", "|---|---|---|---|"]
+    for n in counts:
+        s = result["cells"][n]["all"]
+        lines.append(f"| {n} | " + " | ".join(f"{s[p]['success_rate']:.3f} ± {s[p]['success_rate_se']:.3f}" for p in ("expert", "gnn", "greedy")) + " |")
+    lines += ["", "Per scene: SR of the expert / the GNN (expert failures: deadlock d, timeout t, collision c).", "",
+              "| scene | " + " | ".join(f"N = {n}" for n in counts) + " |", "|---|" + "---|" * len(counts)]
+    for scene in sorted({s for n in counts for s in result["cells"][n]["scenes"]}):
+        row = []
+        for n in counts:
+            c = result["cells"][n]["scenes"].get(scene)
+            if c is None:
+                row.append("–")
+                continue
+            f = c["expert"]["failures"]
+            why = " ".join(f"{v}{k[0]}" for k, v in f.items() if v)
+            row.append(f"{c['expert']['sr']:.2f} / {c['gnn']['sr']:.2f}" + (f" ({why})" if why else ""))
+        lines.append(f"| {scene} | " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()
