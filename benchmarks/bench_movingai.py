@@ -6,11 +6,12 @@ Scenes: every ``.map`` of ``--maps-dir`` (by default ../shared/maps/movingai) wh
 written as a ``.map`` file and the pipeline runs on them through the CLI, so every step leaves its
 artefact: ``maps import``, ``routers build``, ``instances generate`` per robot count (``--episodes``
 per scene, so each rollout names its instances), and ``evaluate --instances`` (GNN, expert, greedy on
-the same instances) with a horizon from the scenes: 3 x the largest side over a step's length. The
+the same instances) with a horizon from the scenes: 3 x the largest side over a step's length. The config
+(configs/movingai.yaml) is the default one with ``routers.cover_range`` 350: open rooms get routers. The
 report (OUT/report.md, OUT/movingai.json) gives SR per scene and robot count with the expert's failures.
 
 Usage: python benchmarks/bench_movingai.py [--maps-dir DIR] [--sizes 32,48,64] [--windows 2] [--whole 84]
-[--robots 5,15,50] [--episodes 2] [--checkpoint MODEL.pt] [--seed 7] [--out data/movingai]
+[--robots 5,15,50] [--episodes 2] [--checkpoint MODEL.pt] [--seed 7] [--config configs/movingai.yaml] [--out data/movingai]
 """
 
 import argparse
@@ -67,29 +68,31 @@ def main():
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--out", default="data/movingai")
+    ap.add_argument("--config", default=str(ROOT / "configs" / "movingai.yaml"))
     a = ap.parse_args()
     from stages.artefacts import read_maps, read_rollouts
     from stages.config import load_config
     from stages.policies.registry import default_checkpoint
 
-    cfg = load_config(ROOT / "configs" / "default.yaml")
+    cfg = load_config(a.config)
+    conf = ("--config", a.config)
     checkpoint = a.checkpoint or str(default_checkpoint(cfg))
     out = Path(a.out)
     files = scenes(Path(a.maps_dir), [int(s) for s in a.sizes.split(",")], a.windows, a.whole, a.seed, out / "scenes")
     if not files:
         sys.exit(f"{a.maps_dir}: no .map files (or none large enough for a window)")
     print(f"{len(files)} scenes from {a.maps_dir}; GNN {checkpoint}", flush=True)
-    gnnnav("maps", "import", *files, "--out", out / "maps.h5")
-    gnnnav("routers", "build", "--maps", out / "maps.h5", "--out", out / "routers.h5")
+    gnnnav("maps", "import", *files, *conf, "--out", out / "maps.h5")
+    gnnnav("routers", "build", *conf, "--maps", out / "maps.h5", "--out", out / "routers.h5")
     maps = read_maps(out / "maps.h5")
     names = {m.map_id: m.attrs["source"].removesuffix(".map") for m in maps}
     horizon = min(cfg.sim.max_steps, math.ceil(3 * max(max(m.width, m.height) for m in maps) / cfg.step_length))
     result = {"checkpoint": checkpoint, "horizon": horizon, "scenes": len(files), "seed": a.seed, "cells": {}}
     for n in (int(s) for s in a.robots.split(",")):
         inst = out / f"instances-{n}.h5"
-        gnnnav("instances", "generate", "--maps", out / "maps.h5", "--robots", n, "--episodes", a.episodes * len(maps),
+        gnnnav("instances", "generate", *conf, "--maps", out / "maps.h5", "--robots", n, "--episodes", a.episodes * len(maps),
                "--seed", a.seed, "--out", inst)
-        gnnnav("evaluate", "--checkpoint", checkpoint, "--maps", out / "maps.h5", "--routers", out / "routers.h5",
+        gnnnav("evaluate", *conf, "--checkpoint", checkpoint, "--maps", out / "maps.h5", "--routers", out / "routers.h5",
                "--instances", inst, "--horizon", horizon, "--out", out / f"eval-{n}")
         cells = defaultdict(dict)
         for policy in ("expert", "gnn", "greedy"):

@@ -163,6 +163,7 @@ class RoutersConfig:
     chain_tolerance: float = 4.0  # max deviation when straightening skeleton chains
     check_samples: int = 4000  # points per map sampled by `gnnnav routers check`
     components: Literal["largest", "error"] = "largest"  # disconnected free space: keep largest or fail
+    cover_range: float = 0.0  # > 0: more routers until every triangle centroid and corner of C sees one within this (open rooms; 0: Algorithm 1 only)
 
 
 @dataclass
@@ -531,7 +532,7 @@ RANGES = {
                      "blocked": _FRACTION, "max_robots": _COUNT},
     MapsConfig: {"width": _POSITIVE, "height": _POSITIVE, "max_robots": _COUNT, "max_attempts": _COUNT, "max_side": _POSITIVE},
     ImportConfig: {"cell_size": _POSITIVE, "ros_units_per_meter": _POSITIVE},
-    RoutersConfig: {"min_width": _NONNEG, "boundary_spacing": _POSITIVE, "prune_length": _NONNEG, "chain_tolerance": _NONNEG,
+    RoutersConfig: {"min_width": _NONNEG, "cover_range": _NONNEG, "boundary_spacing": _POSITIVE, "prune_length": _NONNEG, "chain_tolerance": _NONNEG,
                       "check_samples": _COUNT},
     SimConfig: {"speed": _POSITIVE, "dt": _POSITIVE, "batch": _COUNT, "deadlock_window": _COUNT, "max_steps": _COUNT},
     OrcaConfig: {"buffer": _NONNEG, "time_horizon": _POSITIVE, "time_horizon_obst": _POSITIVE, "max_neighbors": _NONNEG},

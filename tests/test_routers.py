@@ -25,6 +25,30 @@ def test_empty_room_needs_one_router(cfg):
     assert len(g.router_positions) == 1 and len(g.router_edges) == 0
 
 
+def test_cover_range_gives_an_open_room_routers_within_reach(cfg):
+    """``routers.cover_range``: a 1920 x 1920 open room has one router (Algorithm 1), 1357 from its corners;
+    with 350 every triangle centroid and corner sees one within 350, so every sampled point of the free space
+    within 2 x 350 = d_l (the farthest is 450 here), and the graph passes the checks."""
+    from shapely import points
+
+    from stages.geometry.polygons import configuration_space
+
+    m = room([], 1920.0, 1920.0)
+    plain = build_ok(m, cfg)
+    cfg.routers.cover_range = 350.0
+    g = build_ok(m, cfg)
+    assert len(plain.router_positions) == 1 and len(g.router_positions) > 8
+    space = configuration_space(m.width, m.height, m.obstacles, cfg)[0]
+    sight = Visibility(space)
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0, 1920, (4000, 2))
+    p = p[space.contains(points(p))]
+    d = np.linalg.norm(p[:, None] - g.router_positions[None], axis=-1)
+    seen = np.stack([sight.segments(p, np.repeat(r[None], len(p), axis=0)) for r in g.router_positions], axis=1)
+    assert (np.where(seen, d, np.inf).min(axis=1) <= 2 * 350.0).all()
+    assert np.array_equal(R.build(m, cfg).router_positions, g.router_positions)  # deterministic
+
+
 def test_ring_corridor(cfg):
     """Square room around a central block: a loop; a few routers see all of it."""
     g = build_ok(room([box_ring(60, 60, 240, 240)]), cfg)

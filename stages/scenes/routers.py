@@ -44,6 +44,8 @@ def build(m: MapData, config: Config) -> RouterGraph:
     vis = triangle_visibility(sight, sv, verts, tris)
     sv, se, vis, extra = _cover_all(sight, sv, se, vis, verts, tris, offset)
     keep = greedy_routers(vis)
+    if rc.cover_range > 0:
+        sv, se, keep = routers_within_range(sight, sv, se, keep, verts[tris].mean(axis=1), verts, rc.cover_range)
     edges, paths = router_edges(sight, sv, se, keep)
     return RouterGraph(
         m.map_id, config.robot.clearance, sv[keep], edges, sv, se, verts[tris],
@@ -285,6 +287,49 @@ def greedy_routers(vis: np.ndarray) -> np.ndarray:
             keep[s] = False
             count[seen] -= 1
     return np.flatnonzero(keep)
+
+
+def routers_within_range(sight: Visibility, sv: np.ndarray, se: np.ndarray, keep: np.ndarray, centroids: np.ndarray,
+                         corners: np.ndarray, reach: float):
+    """``routers.cover_range`` (not in the paper): more routers until every triangle's centroid and corner sees a
+    router within ``reach``. Why: Algorithm 1 keeps the fewest routers that see the whole space, so an open room
+    of 1920 x 1920 gets one router in its middle, 1357 from its corners, beyond d_l: a robot there hears no
+    router and the GNN has nothing to go by. Candidates are the skeleton's vertices and the triangles'
+    centroids (an open room's skeleton is its two diagonals); greedy set cover over the candidate-point pairs
+    within ``reach`` that see each other (k-d tree, no all-pairs array), ties to the lower index. A centroid
+    kept joins the skeleton by a straight edge to the nearest skeleton vertex it sees, so router edges still
+    run along the skeleton. Shapes: sv (S, 2), se (F, 2), keep (K,) sorted, centroids (R, 2), corners (Q, 2) ->
+    (sv, se, keep) with the centroids kept appended to sv."""
+    cand = np.concatenate([sv, centroids])
+    points = np.concatenate([centroids, corners])
+    pairs = cKDTree(cand).query_ball_point(points, reach)
+    p_idx = np.repeat(np.arange(len(points)), [len(p) for p in pairs])
+    c_idx = np.concatenate([np.asarray(p, np.int64) for p in pairs]) if len(p_idx) else np.zeros(0, np.int64)
+    ok = sight.segments(cand[c_idx], points[p_idx])
+    c_idx, p_idx = c_idx[ok], p_idx[ok]
+    kept = np.zeros(len(cand), bool)
+    kept[keep] = True
+    covered = np.zeros(len(points), bool)
+    covered[p_idx[kept[c_idx]]] = True
+    while True:
+        open_ = ~covered[p_idx]
+        if not open_.any():
+            break
+        best = int(np.argmax(np.bincount(c_idx[open_], minlength=len(cand))))
+        kept[best] = True
+        covered[p_idx[c_idx == best]] = True
+    new = np.flatnonzero(kept[len(sv):])
+    if not len(new):
+        return sv, se, np.flatnonzero(kept)
+    tree, k = cKDTree(sv), min(len(sv), 32)
+    links = []
+    for j in new:
+        near = np.atleast_1d(tree.query(centroids[j], k=k)[1])
+        seen = sight.segments(np.repeat(centroids[j][None], len(near), axis=0), sv[near])
+        links.append(int(near[np.argmax(seen)]) if seen.any() else int(near[0]))
+    sv2 = np.concatenate([sv, centroids[new]])
+    se2 = np.concatenate([se, np.stack([np.array(links), len(sv) + np.arange(len(new))], axis=1)])
+    return sv2, se2, np.concatenate([np.flatnonzero(kept[:len(sv)]), len(sv) + np.arange(len(new))])
 
 
 def _cover_all(sight: Visibility, sv, se, vis, verts, tris, skel_offset: int):
