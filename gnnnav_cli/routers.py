@@ -47,6 +47,19 @@ def build(
     write_routers(out, graphs, sha256_json(cfg.sections("robot", "routers")), {"maps": str(maps_path)})
     counts = np.array([len(g.router_positions) for g in graphs])
     typer.echo(f"wrote {len(graphs)} router graphs to {out}: routers per map min {counts.min()} / mean {counts.mean():.1f} / max {counts.max()}")
+    warn_out_of_reach(graphs, cfg)
+
+
+def warn_out_of_reach(graphs, cfg) -> None:
+    """A warning for maps where part of the free space sees no router within d_l: the GNN's robots hear nothing there."""
+    from stages.scenes.routers import out_of_reach
+
+    far = [(g.map_id, share) for g in graphs if (share := out_of_reach(g, cfg.scenario.comm_range)) > 0.01]
+    if far:
+        worst = max(far, key=lambda x: x[1])
+        typer.echo(f"warning: {len(far)} map(s) have free space that sees no router within d_l = {cfg.scenario.comm_range:g} "
+                   f"(scenario.comm_range; map {worst[0]}: {worst[1]:.0%} of it): the GNN's robots hear nothing there. "
+                   "Set routers.cover_range (350 in configs/movingai.yaml) for large or open maps.", err=True)
 
 
 @app.command("merge")

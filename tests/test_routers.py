@@ -46,6 +46,7 @@ def test_cover_range_gives_an_open_room_routers_within_reach(cfg):
     d = np.linalg.norm(p[:, None] - g.router_positions[None], axis=-1)
     seen = np.stack([sight.segments(p, np.repeat(r[None], len(p), axis=0)) for r in g.router_positions], axis=1)
     assert (np.where(seen, d, np.inf).min(axis=1) <= 2 * 350.0).all()
+    assert R.out_of_reach(plain, 700.0) > 0.5 and R.out_of_reach(g, 700.0) == 0.0  # routers build warns on the first
     assert np.array_equal(R.build(m, cfg).router_positions, g.router_positions)  # deterministic
 
 

@@ -332,6 +332,26 @@ def routers_within_range(sight: Visibility, sv: np.ndarray, se: np.ndarray, keep
     return sv2, se2, np.concatenate([np.flatnonzero(kept[:len(sv)]), len(sv) + np.arange(len(new))])
 
 
+def out_of_reach(g: RouterGraph, reach: float) -> float:
+    """The share of a router graph's free space (by triangle area) whose triangle centroid sees no router within
+    ``reach`` (d_l): where a robot of the GNN hears no router. Shapes: g.triangles (R, 3, 2)."""
+    from shapely.geometry import Polygon
+
+    if not len(g.triangles):
+        return 0.0
+    sight = Visibility(Polygon(g.free_rings[0], g.free_rings[1:]))
+    t = g.triangles
+    centroids = t.mean(axis=1)
+    u, v = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    area = 0.5 * np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
+    pairs = cKDTree(g.router_positions).query_ball_point(centroids, reach)
+    r_idx = np.repeat(np.arange(len(centroids)), [len(p) for p in pairs])
+    m_idx = np.concatenate([np.asarray(p, np.int64) for p in pairs]) if len(r_idx) else np.zeros(0, np.int64)
+    seen = np.zeros(len(centroids), bool)
+    seen[r_idx[sight.segments(centroids[r_idx], g.router_positions[m_idx])]] = True
+    return float(area[~seen].sum() / area.sum())
+
+
 def _cover_all(sight: Visibility, sv, se, vis, verts, tris, skel_offset: int):
     """Give every triangle that no skeleton vertex sees a viewer of its own.
 
