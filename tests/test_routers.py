@@ -9,6 +9,7 @@ from stages.artefacts import RouterGraph, read_routers, write_maps
 from stages.scenes.checks import check_map
 from stages.config import Config
 from stages.errors import GnnnavError
+from stages.geometry.polygons import configuration_space
 from stages.geometry.visibility import Visibility
 from tests.conftest import FIXTURES, box_ring, room
 
@@ -79,6 +80,50 @@ def test_hull_visibility_detects_hole_inside_fan():
     assert sight.pairwise(x, verts).all()  # every vertex seen...
     assert not R.triangle_visibility(sight, x, verts, np.array([[0, 1, 2]]))[0, 0]  # ...but not the hull
     assert R.triangle_visibility(sight, np.array([[90, 60]], float), verts, np.array([[0, 1, 2]]))[0, 0]
+
+
+
+def test_pairwise_is_shapely_on_every_pair(cfg):
+    """The compiled pre-test only drops pairs GEOS would call blocked: the same matrix as one line per pair,
+    on a map with holes, for skeleton, triangle and random points (some outside the space)."""
+    m = M.generate(cfg, "irregular", 1, 7)[0]
+    space, _ = configuration_space(m.width, m.height, m.obstacles, cfg, m.map_id)
+    sight = Visibility(space)
+    sv, se = R.medial_axis(space, sight, cfg.routers)
+    verts, _, _ = R.triangulate(space, sv, se)
+    rng = np.random.default_rng(0)
+    a = np.concatenate([sv, rng.uniform(0, m.width, (40, 2))])
+    aa, bb = np.broadcast_arrays(a[:, None], verts[None])
+    want = sight.segments(aa.reshape(-1, 2), bb.reshape(-1, 2)).reshape(len(a), len(verts))
+    assert 0.01 < want.mean() < 0.9  # both answers are common, so either kind of mistake would show
+    assert np.array_equal(sight.pairwise(a, verts), want)
+
+
+def _holes_in_fans_numpy(q, cand, verts, tris, s_idx, t_idx):
+    """The (K, H) numpy form ``_hole_in_fan`` replaced."""
+    def side(p0, p1):
+        d = p1 - p0
+        return d[:, None, 0] * (q[None, :, 1] - p0[:, None, 1]) - d[:, None, 1] * (q[None, :, 0] - p0[:, None, 0])
+
+    x, tri = cand[s_idx], verts[tris[t_idx]]
+    bad = np.zeros(len(s_idx), bool)
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        s1, s2, s3 = side(x, tri[:, a]), side(tri[:, a], tri[:, b]), side(tri[:, b], x)
+        bad |= (((s1 > 0) & (s2 > 0) & (s3 > 0)) | ((s1 < 0) & (s2 < 0) & (s3 < 0))).any(axis=1)
+    return bad
+
+
+def test_hole_in_fan_matches_the_numpy_form():
+    """On a small integer lattice, so that points on fan edges and collinear fans are common."""
+    rng = np.random.default_rng(3)
+    q = rng.integers(0, 8, (30, 2)).astype(float)
+    cand = rng.integers(0, 8, (20, 2)).astype(float)
+    verts = rng.integers(0, 8, (25, 2)).astype(float)
+    tris = rng.integers(0, 25, (40, 3))
+    s_idx, t_idx = (g.ravel() for g in np.meshgrid(np.arange(20), np.arange(40), indexing="ij"))
+    want = _holes_in_fans_numpy(q, cand, verts, tris, s_idx, t_idx)
+    assert 0 < want.sum() < len(want)
+    assert np.array_equal(R._hole_in_fan(q, cand, verts, tris, s_idx, t_idx), want)
 
 
 def test_build_is_deterministic(cfg):

@@ -15,7 +15,7 @@ import numba as nb
 import numpy as np
 import shapely
 from shapely.errors import GEOSException
-from shapely.geometry import box
+from shapely.geometry import Polygon, box
 
 from stages.geometry.polygons import repair, repaired_overlay
 
@@ -148,6 +148,17 @@ def visibility_where(p, q, mask, edges):
     return out
 
 
+@nb.njit(cache=True)
+def _maybe_free(p, q, edges, meta, start, items):
+    """maybe[i, j]: segment p[i]-q[j] touches none of ``edges`` through their ``EdgeGrid``; ``Visibility.pairwise``
+    decides these pairs with GEOS. Shapes: p (n, 2), q (m, 2) -> (n, m)."""
+    out = np.empty((p.shape[0], q.shape[0]), np.bool_)
+    for i in range(p.shape[0]):
+        for j in range(q.shape[0]):
+            out[i, j] = segment_free_grid(p[i, 0], p[i, 1], q[j, 0], q[j, 1], edges, meta, start, items)
+    return out
+
+
 @dataclass
 class EdgeGrid:
     """Uniform grid over the blocking edges, so a segment test looks only at the
@@ -193,6 +204,11 @@ class Visibility:
     visible, which is the tolerant side (see NOTES: grazing robots).
     """
 
+    # How deep (in units of eps) the edges of ``_deep_grid`` lie in the blocked set: far above the rounding of
+    # the compiled test on coordinates of a few 10^4 map units (~1e-8), far below any corridor.
+    DEEP = 1e4
+    CHUNK = 1 << 16  # segments per GEOS call in ``pairwise``: a shapely line costs a few hundred bytes
+
     def __init__(self, space, eps: float = 1e-7):
         x0, y0, x1, y1 = space.bounds
         frame = box(x0 - 1, y0 - 1, x1 + 1, y1 + 1)
@@ -205,6 +221,29 @@ class Visibility:
             outside = repaired_overlay(shapely.difference, frame, space)
         self.blocked = repair(outside.buffer(-eps, join_style="mitre"))
         shapely.prepare(self.blocked)
+        self._outside, self._eps, self._deep = outside, eps, None
+
+    def _deep_grid(self) -> tuple[np.ndarray, EdgeGrid] | None:
+        """Edges of the blocked set shrunk by ``DEEP * eps`` (its ring edges, (K, 4)) in an ``EdgeGrid``, or None
+        when the shrinking leaves nothing. Every point of these edges lies that deep inside the blocked set, so
+        a segment that touches one, even by the rounding of the compiled test, meets the blocked set:
+        ``pairwise`` drops such pairs without asking GEOS, and asks it about the rest as before."""
+        if self._deep is None:
+            deep = self._outside.buffer(-self.DEEP * self._eps, join_style="mitre")
+            rings = [r for g in getattr(deep, "geoms", [deep]) if isinstance(g, Polygon) and not g.is_empty
+                     for r in (g.exterior, *g.interiors)]
+            if not rings:
+                self._deep = ()
+            else:
+                edges = np.concatenate([np.concatenate([c[:-1], c[1:]], axis=1)
+                                        for c in (np.asarray(r.coords, np.float64) for r in rings)])
+                # cells about as long as a mean edge, so a walk tests few edges per cell, but no more cells
+                # than 4 per edge (many tiny edges, as of a finely segmentized curve, would ask for millions)
+                x0, y0, x1, y1 = deep.bounds
+                mean = float(np.hypot(edges[:, 2] - edges[:, 0], edges[:, 3] - edges[:, 1]).mean())
+                cell = max(mean, float(np.sqrt((x1 - x0) * (y1 - y0) / (4 * len(edges)))))
+                self._deep = (edges, EdgeGrid.build(edges, cell))
+        return self._deep or None
 
     def segments(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """ok[k]: segment a[k]-b[k] is free. Shapes: a, b (K, 2) -> (K,) bool."""
@@ -212,9 +251,24 @@ class Visibility:
         return ~shapely.intersects(self.blocked, lines)
 
     def pairwise(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """vis[i, j]: segment a[i]-b[j] is free. Shapes: a (A, 2), b (B, 2) -> (A, B) bool."""
-        aa, bb = np.broadcast_arrays(a[:, None, :], b[None, :, :])
-        return self.segments(aa.reshape(-1, 2), bb.reshape(-1, 2)).reshape(len(a), len(b))
+        """vis[i, j]: segment a[i]-b[j] is free. Shapes: a (A, 2), b (B, 2) -> (A, B) bool.
+
+        The same answers as ``segments`` on every pair, but GEOS sees only the pairs the compiled test
+        cannot rule out (``_deep_grid``), a few at a time: on a 256 x 256 MovingAI map most of the
+        tens of millions of pairs cross a wall, and one shapely line each took seconds and gigabytes.
+        """
+        a, b = np.ascontiguousarray(a, np.float64).reshape(-1, 2), np.ascontiguousarray(b, np.float64).reshape(-1, 2)
+        deep = self._deep_grid()
+        if deep is None:
+            maybe = np.ones((len(a), len(b)), bool)
+        else:
+            edges, grid = deep
+            maybe = _maybe_free(a, b, edges, grid.meta, grid.start, grid.items)
+        rows, cols = np.nonzero(maybe)
+        for k in range(0, len(rows), self.CHUNK):
+            r, c = rows[k:k + self.CHUNK], cols[k:k + self.CHUNK]
+            maybe[r, c] = self.segments(a[r], b[c])
+        return maybe
 
     def segment(self, a, b) -> bool:
         return not self.blocked.intersects(shapely.LineString([a, b]))

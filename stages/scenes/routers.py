@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 
+import numba as nb
 import numpy as np
 import shapely
 import triangle as tr
@@ -248,23 +249,43 @@ def triangle_visibility(sight: Visibility, cand: np.ndarray, verts: np.ndarray, 
     if holes and vis.any():
         q = np.array([h.representative_point().coords[0] for h in holes])  # (H, 2)
         s_idx, t_idx = np.nonzero(vis)
-        x = cand[s_idx]
-        tri = verts[tris[t_idx]]  # (K, 3, 2)
-        bad = np.zeros(len(s_idx), bool)
-        for a, b in ((0, 1), (1, 2), (2, 0)):
-            bad |= _points_in_triangles(q, x, tri[:, a], tri[:, b]).any(axis=1)
+        bad = _hole_in_fan(q, np.ascontiguousarray(cand, np.float64), verts, tris, s_idx, t_idx)
         vis[s_idx[bad], t_idx[bad]] = False
     return vis
 
 
-def _points_in_triangles(q, a, b, c) -> np.ndarray:
-    """inside[k, h]: point q[h] strictly inside triangle (a[k], b[k], c[k])."""
-    def side(p0, p1):
-        d = p1 - p0
-        return d[:, None, 0] * (q[None, :, 1] - p0[:, None, 1]) - d[:, None, 1] * (q[None, :, 0] - p0[:, None, 0])
+@nb.njit(cache=True, inline="always")
+def _side(p0x, p0y, p1x, p1y, qx, qy):
+    return (p1x - p0x) * (qy - p0y) - (p1y - p0y) * (qx - p0x)
 
-    s1, s2, s3 = side(a, b), side(b, c), side(c, a)
-    return ((s1 > 0) & (s2 > 0) & (s3 > 0)) | ((s1 < 0) & (s2 < 0) & (s3 < 0))
+
+@nb.njit(cache=True)
+def _hole_in_fan(q, cand, verts, tris, s_idx, t_idx):
+    """bad[k]: some point q[h] lies strictly inside a fan triangle (cand[s_idx[k]], a, b) of triangle
+    tris[t_idx[k]]. A loop, not (K, H) arrays: K runs to millions on a 256 x 256 map. The sides are the
+    expressions, in the order, of the (K, H) numpy form this replaced, so the same floats decide.
+    Shapes: q (H, 2), cand (S, 2), verts (P, 2), tris (R, 3), s_idx and t_idx (K,) -> (K,) bool."""
+    bad = np.zeros(s_idx.shape[0], np.bool_)
+    for k in range(s_idx.shape[0]):
+        xx, xy = cand[s_idx[k], 0], cand[s_idx[k], 1]
+        for f in range(3):
+            a, b = tris[t_idx[k], f], tris[t_idx[k], (f + 1) % 3]
+            ax, ay, bx, by = verts[a, 0], verts[a, 1], verts[b, 0], verts[b, 1]
+            for h in range(q.shape[0]):
+                qx, qy = q[h, 0], q[h, 1]
+                s1 = _side(xx, xy, ax, ay, qx, qy)
+                if s1 == 0:
+                    continue
+                s2 = _side(ax, ay, bx, by, qx, qy)
+                if (s1 > 0) != (s2 > 0) or s2 == 0:
+                    continue
+                s3 = _side(bx, by, xx, xy, qx, qy)
+                if (s1 > 0) == (s3 > 0) and s3 != 0:
+                    bad[k] = True
+                    break
+            if bad[k]:
+                break
+    return bad
 
 
 def greedy_routers(vis: np.ndarray) -> np.ndarray:
