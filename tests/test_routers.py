@@ -126,6 +126,20 @@ def test_hole_in_fan_matches_the_numpy_form():
     assert np.array_equal(R._hole_in_fan(q, cand, verts, tris, s_idx, t_idx), want)
 
 
+def test_greedy_routers_matches_the_row_scan():
+    """The index-run form keeps what the scan over dense rows kept."""
+    rng = np.random.default_rng(1)
+    vis = rng.random((300, 500)) < 0.02
+    vis[rng.integers(0, 300, 500), np.arange(500)] = True  # every triangle seen
+    count = vis.sum(axis=0)
+    keep = np.ones(len(vis), bool)
+    for s in np.argsort(vis.sum(axis=1), kind="stable"):
+        if np.all(count[vis[s]] >= 2):
+            keep[s] = False
+            count[vis[s]] -= 1
+    assert 0 < keep.sum() < len(vis)
+    assert R.greedy_routers(vis).tolist() == np.flatnonzero(keep).tolist()
+
 def test_build_is_deterministic(cfg):
     m = M.generate(cfg, "irregular", 1, 4)[0]
     a, b = R.build(m, cfg), R.build(m, cfg)

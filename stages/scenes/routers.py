@@ -296,12 +296,16 @@ def greedy_routers(vis: np.ndarray) -> np.ndarray:
     sole viewer of some triangle stays so as others are removed.
     Shapes: vis (S, R) bool -> sorted indices of kept candidates.
     """
-    count = vis.sum(axis=0)
+    # The triangles each candidate sees as index runs (row-major nonzero): a step touches only those,
+    # not a row of R flags (thousands of candidates x tens of thousands of triangles on a 256 x 256 map).
+    rows, cols = np.nonzero(vis)
+    count = np.bincount(cols, minlength=vis.shape[1])
     if np.any(count == 0):
         raise GnnnavError("internal: a triangle is visible from no candidate")
+    start = np.searchsorted(rows, np.arange(len(vis) + 1))
     keep = np.ones(len(vis), bool)
-    for s in np.argsort(vis.sum(axis=1), kind="stable"):
-        seen = vis[s]
+    for s in np.argsort(np.diff(start), kind="stable"):
+        seen = cols[start[s]:start[s + 1]]
         if np.all(count[seen] >= 2):
             keep[s] = False
             count[seen] -= 1
