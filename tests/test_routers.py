@@ -99,6 +99,15 @@ def test_pairwise_is_shapely_on_every_pair(cfg):
     assert np.array_equal(sight.pairwise(a, verts), want)
 
 
+
+def test_corners_seen_is_the_three_column_gather():
+    rng = np.random.default_rng(2)
+    seg = rng.random((50, 30)) < 0.7
+    tris = rng.integers(0, 30, (80, 3))
+    want = seg[:, tris[:, 0]] & seg[:, tris[:, 1]] & seg[:, tris[:, 2]]
+    assert 0 < want.sum() < want.size
+    assert np.array_equal(R._corners_seen(seg, tris), want)
+
 def _holes_in_fans_numpy(q, cand, verts, tris, s_idx, t_idx):
     """The (K, H) numpy form ``_hole_in_fan`` replaced."""
     def side(p0, p1):

@@ -244,13 +244,24 @@ def triangle_visibility(sight: Visibility, cand: np.ndarray, verts: np.ndarray, 
     fan triangle can break the hull, which one interior point per hole detects.
     """
     seg = sight.pairwise(cand, verts)
-    vis = seg[:, tris[:, 0]] & seg[:, tris[:, 1]] & seg[:, tris[:, 2]]
+    vis = _corners_seen(seg, tris)
     holes = [shapely.Polygon(h) for h in sight.space.interiors]
     if holes and vis.any():
         q = np.array([h.representative_point().coords[0] for h in holes])  # (H, 2)
         s_idx, t_idx = np.nonzero(vis)
         bad = _hole_in_fan(q, np.ascontiguousarray(cand, np.float64), verts, tris, s_idx, t_idx)
         vis[s_idx[bad], t_idx[bad]] = False
+    return vis
+
+
+@nb.njit(cache=True)
+def _corners_seen(seg, tris):
+    """vis[s, t]: seg[s, c] for the three corners c of tris[t]. One pass, where three column gathers of
+    the (S, P) flags cost seconds on a 256 x 256 map. Shapes: seg (S, P), tris (R, 3) -> (S, R) bool."""
+    vis = np.empty((seg.shape[0], tris.shape[0]), np.bool_)
+    for s in range(seg.shape[0]):
+        for t in range(tris.shape[0]):
+            vis[s, t] = seg[s, tris[t, 0]] and seg[s, tris[t, 1]] and seg[s, tris[t, 2]]
     return vis
 
 
