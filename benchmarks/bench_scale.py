@@ -5,7 +5,7 @@
    s1400 / s2400), the same instances for all: SR, RR (over collision-free episodes, as in the tables,
    and over all), collision episodes (steps with robot-robot / robot-obstacle overlap, the closest two
    robots came), seconds per environment-step (environments run sim.batch at a time in lockstep), for
-   the GNN the ms per communication round of the batch and the bytes a robot receives per round (its
+   the GNN the ms per communication round of the batch (its environments together) and the bytes a robot receives per round (its
    senders times ``NavGNN.sender_bytes``: largest and mean), and the peak resident memory of the process
    that ran it (a fresh process each).
 2. Time per step against N in one run, one thread: the full expert step, ORCA alone, one GNN
