@@ -570,3 +570,18 @@ def test_a_checkpoint_carries_its_locality_and_older_ones_are_unbounded(tmp_path
     save_checkpoint(tmp_path / "c.pt", model, torch.optim.Adam(model.parameters()), c, 0, 1.0)
     assert model_from_checkpoint(load_checkpoint(tmp_path / "c.pt")).locality == Locality(6, 5, 12)
     assert model_from_checkpoint(load_checkpoint("models/point-paper.pt")).locality == Locality()  # predates the keys
+
+
+def test_the_compiled_even_odd_test_is_the_array_one():
+    """``visibility._outside`` (into_space's inside / outside test, compiled) answers as the (n, K) array form did."""
+    from stages.geometry.visibility import _outside
+
+    c, m, g, plan, x, targets = crowd_scene(200)
+    pts = np.concatenate([x, np.random.default_rng(1).uniform(-50, 2450, (3000, 2))])
+    a, b = plan.edges[:, :2], plan.edges[:, 2:]
+    px, py = pts[:, :1], pts[:, 1:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_cross = a[:, 0] + (py - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    expected = (((a[:, 1] > py) != (b[:, 1] > py)) & (px < x_cross)).sum(axis=1) % 2 == 0
+    got = _outside(pts, np.ascontiguousarray(plan.edges))
+    assert np.array_equal(got, expected) and got.any() and not got.all()

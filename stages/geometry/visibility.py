@@ -276,6 +276,24 @@ class Visibility:
 
 
 
+@nb.njit(cache=True)
+def _outside(points, edges):
+    """outside[i]: point i lies outside the closed rings ``edges`` by the even-odd rule (a ray to -x), in one
+    compiled pass: an (n, K) array per call cost 11 ms a round for 1000 robots on a 2400 x 2400 map."""
+    out = np.empty(points.shape[0], np.bool_)
+    for i in range(points.shape[0]):
+        px, py = points[i, 0], points[i, 1]
+        inside = False
+        for k in range(edges.shape[0]):
+            ay, by = edges[k, 1], edges[k, 3]
+            if (ay > py) != (by > py):
+                ax, bx = edges[k, 0], edges[k, 2]
+                if px < ax + (py - ay) * (bx - ax) / (by - ay):
+                    inside = not inside
+        out[i] = not inside
+    return out
+
+
 def into_space(points: np.ndarray, edges: np.ndarray, depth: float, margin: float = 0.05) -> np.ndarray:
     """``points`` outside the space bounded by the closed rings ``edges``, by at most ``depth``, moved
     just inside it: to the nearest boundary point plus ``margin`` toward the free side. Points
@@ -287,11 +305,7 @@ def into_space(points: np.ndarray, edges: np.ndarray, depth: float, margin: floa
     Shapes: points (n, 2); edges (K, 4) rows ax, ay, bx, by -> (n, 2).
     """
     a, b = edges[:, :2], edges[:, 2:]
-    px, py = points[:, :1], points[:, 1:]
-    straddle = (a[:, 1] > py) != (b[:, 1] > py)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_cross = a[:, 0] + (py - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
-    outside = (straddle & (px < x_cross)).sum(axis=1) % 2 == 0  # even-odd rule over all rings
+    outside = _outside(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(edges, np.float64))
     if not outside.any():
         return points
     q = points[outside]

@@ -130,24 +130,22 @@ def _visible(plan: MapPlan, points, seen_from, others, comm_range: float) -> np.
 
 def _visible_pairs(plan: MapPlan, points, seen_from, others, comm_range: float, k: int = 0):
     """``_visible`` as row-major index pairs; with ``k`` > 0 only the k nearest each point sees, from a k-d tree
-    (no all-pairs array): the ``4 k`` nearest within range are the candidates, queried and tested nearest first
-    in two halves, the second only for points that saw fewer than k in the first (the same pairs as all at once)."""
+    (no all-pairs array): the ``4 k`` nearest within range are the candidates, tested nearest first in two
+    halves, the second only for points that saw fewer than k in the first (the same pairs as all at once)."""
     if k <= 0:
         return np.nonzero(_visible(plan, points, seen_from, others, comm_range))
     others = np.ascontiguousarray(others, np.float64)
     if comm_range <= 0 or len(others) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    tree, g, n = cKDTree(others), plan.grid, len(others)
+    g, n = plan.grid, len(others)
     half, want = min(2 * k, n), min(4 * k, n)
-    idx = np.full((len(points), want), n)  # each row nearest first; n where fewer lie within range
+    _, idx = cKDTree(others).query(points, k=want, distance_upper_bound=comm_range)
+    idx = idx.reshape(len(points), want)  # each row nearest first; n where fewer lie within range
     seen = np.zeros(idx.shape, bool)
     which = np.arange(len(points))
     for lo, hi in ((0, half), (half, want)):
-        if lo:  # only points that saw fewer than k of their first candidates, and had more within range
-            which = np.flatnonzero((seen[:, :lo].sum(axis=1) < k) & (idx[:, lo - 1] < n))
-            if hi == lo or not len(which):
-                break
-        idx[which, lo:hi] = tree.query(points[which], k=hi, distance_upper_bound=comm_range)[1].reshape(len(which), hi)[:, lo:]
+        if lo:  # only points that saw fewer than k of their first candidates
+            which = np.flatnonzero(seen[:, :lo].sum(axis=1) < k)
         r, c = np.nonzero(idx[which, lo:hi] < n)
         seen[which[r], lo + c] = visibility_pairs_grid(seen_from, others, which[r], idx[which[r], lo + c], plan.edges,
                                                        g.meta, g.start, g.items)
