@@ -217,3 +217,16 @@ def test_dask_rollouts_run_largest_first_and_come_back_in_task_order(files, clus
     steps = [p.robots * len(p.episodes) for p in submitted]
     assert steps == sorted(steps, reverse=True) and len(set(steps)) > 1
     assert same_episodes(eps, local)
+
+
+def test_instances_files_reach_dask_workers(invoke, files, cluster, tmp_path):
+    """`--instances` on Dask: the workers read the file the task names; the episodes are the local ones."""
+    d, _ = files
+    cfg, at = d / "c.yaml", ("--scheduler", cluster.scheduler_address)
+    assert invoke("instances", "generate", "--config", cfg, "--maps", d / "m.h5", "--robots", 3, "--episodes", 5, "--seed", 2,
+                  "--out", tmp_path / "i.h5").exit_code == 0
+    for where, extra in (("local", ()), ("dask", at)):
+        r = invoke("rollout", "--policy", "gnn", "--checkpoint", d / "g.pt", "--maps", d / "m.h5", "--routers", d / "r.h5",
+                   "--instances", tmp_path / "i.h5", "--horizon", 40, "--config", cfg, "--out", tmp_path / f"{where}.h5", *extra)
+        assert r.exit_code == 0, r.output
+    assert h5_digest(tmp_path / "local.h5") == h5_digest(tmp_path / "dask.h5")
