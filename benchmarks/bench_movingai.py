@@ -9,9 +9,11 @@ per scene, so each rollout names its instances), and ``evaluate --instances`` (G
 the same instances) with a horizon from the scenes: 3 x the largest side over a step's length. The config
 (configs/movingai.yaml) is the default one with ``routers.cover_range`` 350: open rooms get routers. The
 report (OUT/report.md, OUT/movingai.json) gives SR per scene and robot count with the expert's failures.
+``--whole-maps 5,15`` runs every map whole as well (under OUT/whole/, its own horizon: 3 x 15 900 / 3 steps for
+the 530-cell map).
 
 Usage: python benchmarks/bench_movingai.py [--maps-dir DIR] [--sizes 32,48,64] [--windows 2] [--whole 84]
-[--robots 5,15,50] [--episodes 2] [--checkpoint MODEL.pt] [--seed 7] [--config configs/movingai.yaml] [--out data/movingai]
+[--robots 5,15,50] [--whole-maps 5,15] [--episodes 2] [--checkpoint MODEL.pt] [--seed 7] [--config configs/movingai.yaml] [--out data/movingai]
 """
 
 import argparse
@@ -57,41 +59,21 @@ def scenes(maps_dir: Path, sizes, count: int, whole: int, seed: int, out: Path) 
     return files
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--maps-dir", default=str(ROOT.parent / "shared" / "maps" / "movingai"))
-    ap.add_argument("--sizes", default="32,48,64")
-    ap.add_argument("--windows", type=int, default=2)
-    ap.add_argument("--whole", type=int, default=84)
-    ap.add_argument("--robots", default="5,15,50")
-    ap.add_argument("--episodes", type=int, default=2, help="episodes per scene and robot count")
-    ap.add_argument("--checkpoint", default=None)
-    ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--out", default="data/movingai")
-    ap.add_argument("--config", default=str(ROOT / "configs" / "movingai.yaml"))
-    a = ap.parse_args()
+def run_set(files, out: Path, counts, episodes: int, seed: int, cfg, conf, checkpoint) -> dict:
+    """maps import -> routers build -> per robot count instances generate and evaluate --instances, under ``out``."""
     from stages.artefacts import read_maps, read_rollouts
-    from stages.config import load_config
-    from stages.policies.registry import default_checkpoint
 
-    cfg = load_config(a.config)
-    conf = ("--config", a.config)
-    checkpoint = a.checkpoint or str(default_checkpoint(cfg))
-    out = Path(a.out)
-    files = scenes(Path(a.maps_dir), [int(s) for s in a.sizes.split(",")], a.windows, a.whole, a.seed, out / "scenes")
-    if not files:
-        sys.exit(f"{a.maps_dir}: no .map files (or none large enough for a window)")
-    print(f"{len(files)} scenes from {a.maps_dir}; GNN {checkpoint}", flush=True)
+    out.mkdir(parents=True, exist_ok=True)
     gnnnav("maps", "import", *files, *conf, "--out", out / "maps.h5")
     gnnnav("routers", "build", *conf, "--maps", out / "maps.h5", "--out", out / "routers.h5")
     maps = read_maps(out / "maps.h5")
     names = {m.map_id: m.attrs["source"].removesuffix(".map") for m in maps}
     horizon = min(cfg.sim.max_steps, math.ceil(3 * max(max(m.width, m.height) for m in maps) / cfg.step_length))
-    result = {"checkpoint": checkpoint, "horizon": horizon, "scenes": len(files), "seed": a.seed, "cells": {}}
-    for n in (int(s) for s in a.robots.split(",")):
+    result = {"checkpoint": checkpoint, "horizon": horizon, "scenes": len(files), "seed": seed, "cells": {}}
+    for n in counts:
         inst = out / f"instances-{n}.h5"
-        gnnnav("instances", "generate", *conf, "--maps", out / "maps.h5", "--robots", n, "--episodes", a.episodes * len(maps),
-               "--seed", a.seed, "--out", inst)
+        gnnnav("instances", "generate", *conf, "--maps", out / "maps.h5", "--robots", n, "--episodes", episodes * len(maps),
+               "--seed", seed, "--out", inst)
         gnnnav("evaluate", *conf, "--checkpoint", checkpoint, "--maps", out / "maps.h5", "--routers", out / "routers.h5",
                "--instances", inst, "--horizon", horizon, "--out", out / f"eval-{n}")
         cells = defaultdict(dict)
@@ -109,14 +91,48 @@ def main():
         s = result["cells"][n]["all"]
         print(f"N={n:<3} SR expert {s['expert']['success_rate']:.3f} ± {s['expert']['success_rate_se']:.3f}   GNN "
               f"{s['gnn']['success_rate']:.3f} ± {s['gnn']['success_rate_se']:.3f}   greedy {s['greedy']['success_rate']:.3f}", flush=True)
+    return result
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--maps-dir", default=str(ROOT.parent / "shared" / "maps" / "movingai"))
+    ap.add_argument("--sizes", default="32,48,64")
+    ap.add_argument("--windows", type=int, default=2)
+    ap.add_argument("--whole", type=int, default=84)
+    ap.add_argument("--robots", default="5,15,50")
+    ap.add_argument("--whole-maps", default="", help="robot counts on every map whole (for example 5,15; none by default)")
+    ap.add_argument("--episodes", type=int, default=2, help="episodes per scene and robot count")
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--out", default="data/movingai")
+    ap.add_argument("--config", default=str(ROOT / "configs" / "movingai.yaml"))
+    a = ap.parse_args()
+    from stages.config import load_config
+    from stages.policies.registry import default_checkpoint
+
+    cfg = load_config(a.config)
+    conf = ("--config", a.config)
+    checkpoint = a.checkpoint or str(default_checkpoint(cfg))
+    out = Path(a.out)
+    files = scenes(Path(a.maps_dir), [int(s) for s in a.sizes.split(",")], a.windows, a.whole, a.seed, out / "scenes")
+    if not files:
+        sys.exit(f"{a.maps_dir}: no .map files (or none large enough for a window)")
+    print(f"{len(files)} scenes from {a.maps_dir}; GNN {checkpoint}", flush=True)
+    result = run_set(files, out, [int(s) for s in a.robots.split(",") if s], a.episodes, a.seed, cfg, conf, checkpoint)
+    if a.whole_maps:
+        whole = sorted(Path(a.maps_dir).glob("*.map"))
+        print(f"{len(whole)} whole maps", flush=True)
+        result["whole"] = run_set(whole, out / "whole", [int(s) for s in a.whole_maps.split(",")], a.episodes, a.seed, cfg, conf,
+                                  checkpoint)
     (out / "movingai.json").write_text(json.dumps(result, indent=1))
-    (out / "report.md").write_text(report(result))
+    (out / "report.md").write_text(report(result) + (("\n## Whole maps\n\n" + report(result["whole"], head=False)) if a.whole_maps else ""))
     print(f"wrote {out / 'report.md'} and {out / 'movingai.json'}")
 
 
-def report(result) -> str:
+def report(result, head: bool = True) -> str:
     counts = list(result["cells"])
-    lines = [f"# MovingAI benchmark: expert and GNN ({result['checkpoint']})", "",
+    lines = ([f"# MovingAI benchmark: expert and GNN ({result['checkpoint']})", ""] if head else []) + [
              f"{result['scenes']} scenes, horizon {result['horizon']}, instance seed {result['seed']} "
              "(`python benchmarks/bench_movingai.py`). SR over all scenes (± SE):", "",
              "| robots | expert | GNN | greedy |", "|---|---|---|---|"]
