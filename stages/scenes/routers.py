@@ -338,11 +338,7 @@ def routers_within_range(sight: Visibility, sv: np.ndarray, se: np.ndarray, keep
     (sv, se, keep) with the centroids kept appended to sv."""
     cand = np.concatenate([sv, centroids])
     points = np.concatenate([centroids, corners])
-    pairs = cKDTree(cand).query_ball_point(points, reach)
-    p_idx = np.repeat(np.arange(len(points)), [len(p) for p in pairs])
-    c_idx = np.concatenate([np.asarray(p, np.int64) for p in pairs]) if len(p_idx) else np.zeros(0, np.int64)
-    ok = sight.segments(cand[c_idx], points[p_idx])
-    c_idx, p_idx = c_idx[ok], p_idx[ok]
+    p_idx, c_idx = _seen_within(sight, points, cand, reach)
     kept = np.zeros(len(cand), bool)
     kept[keep] = True
     covered = np.zeros(len(points), bool)
@@ -380,12 +376,18 @@ def out_of_reach(g: RouterGraph, reach: float) -> float:
     centroids = t.mean(axis=1)
     u, v = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
     area = 0.5 * np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
-    pairs = cKDTree(g.router_positions).query_ball_point(centroids, reach)
-    r_idx = np.repeat(np.arange(len(centroids)), [len(p) for p in pairs])
-    m_idx = np.concatenate([np.asarray(p, np.int64) for p in pairs]) if len(r_idx) else np.zeros(0, np.int64)
     seen = np.zeros(len(centroids), bool)
-    seen[r_idx[sight.segments(centroids[r_idx], g.router_positions[m_idx])]] = True
+    seen[_seen_within(sight, centroids, g.router_positions, reach)[0]] = True
     return float(area[~seen].sum() / area.sum())
+
+
+def _seen_within(sight: Visibility, points: np.ndarray, others: np.ndarray, reach: float):
+    """(i, j): the pairs where points[i] sees others[j] within ``reach``, from two k-d trees (no all-pairs
+    array, no per-point lists). Shapes: points (P, 2), others (Q, 2) -> (K,), (K,) int64."""
+    pairs = cKDTree(points).sparse_distance_matrix(cKDTree(others), reach, output_type="ndarray")
+    i, j = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+    ok = sight.segments(points[i], others[j])
+    return i[ok], j[ok]
 
 
 def _cover_all(sight: Visibility, sv, se, vis, verts, tris, skel_offset: int):

@@ -155,9 +155,9 @@ def from_scen(config, paths: list, maps, robots: int):
         starts.append(s)
         targets.append(t)
         ids.append(m.map_id)
-    names = ", ".join(Path(p).name for p in paths[:3]) + (" ..." if len(paths) > 3 else "")
+    shown = ", ".join(Path(p).name for p in paths[:3]) + (" ..." if len(paths) > 3 else "")
     return InstanceSet(np.arange(len(paths), dtype=np.int64), ids, np.stack(starts), np.stack(targets),
-                       f"movingai scen: {names} (first {robots} rows each)")
+                       f"movingai scen: {shown} (first {robots} rows each)")
 
 
 def from_user(config, path, maps, robots: int | None = None):
