@@ -12,8 +12,14 @@ report (OUT/report.md, OUT/movingai.json) gives SR per scene and robot count wit
 ``--whole-maps 5,15`` runs every map whole as well (under OUT/whole/, its own horizon: 3 x 15 900 / 3 steps for
 the 530-cell map).
 
+``--lanes K`` adds K seeded one-lane mazes (``maze`` grids with one-cell corridors) and K room maps with
+one-cell doors (``rooms``, ``door`` 1), 32 cells each (under OUT/lanes/, at ``--lane-robots``): a corridor
+30 units wide admits one robot of radius 10 at a time, so robots meeting in one must give way
+(``capt.unjam``). Their horizon is 3 x the longest start-to-target path of the instances' optimal
+assignments (a maze's paths run to many times its side), over a step's length.
+
 Usage: python benchmarks/bench_movingai.py [--maps-dir DIR] [--sizes 32,48,64] [--windows 2] [--whole 84]
-[--robots 5,15,50] [--whole-maps 5,15] [--episodes 2] [--checkpoint MODEL.pt] [--seed 7] [--config configs/movingai.yaml] [--out data/movingai]
+[--robots 5,15,50] [--whole-maps 5,15] [--lanes 10] [--lane-robots 5,15] [--episodes 2] [--checkpoint MODEL.pt] [--seed 7] [--config configs/movingai.yaml] [--out data/movingai]
 """
 
 import argparse
@@ -59,8 +65,44 @@ def scenes(maps_dir: Path, sizes, count: int, whole: int, seed: int, out: Path) 
     return files
 
 
-def run_set(files, out: Path, counts, episodes: int, seed: int, cfg, conf, checkpoint) -> dict:
-    """maps import -> routers build -> per robot count instances generate and evaluate --instances, under ``out``."""
+def lane_scenes(count: int, seed: int, out: Path) -> list[Path]:
+    """``count`` one-lane mazes and ``count`` room maps with one-cell doors, 32 cells, as .map files."""
+    from stages.config import GridMapsConfig
+    from stages.scenes.gridmaps import draw, to_movingai
+
+    out.mkdir(parents=True, exist_ok=True)
+    g = GridMapsConfig(cells=32, corridor=1, door=1)
+    files = []
+    for j, kind in enumerate(("maze", "rooms")):
+        rng = np.random.default_rng([seed, j])
+        for k in range(count):
+            files.append(out / f"{kind}1-{k:02d}.map")
+            files[-1].write_text(to_movingai(draw(kind, rng, g)))
+    return files
+
+
+def path_horizon(cfg, maps_path: Path, routers_path: Path, inst_path: Path) -> int:
+    """3 x the longest start-to-target graph distance of the instances' optimal assignments (Eq. 1), in steps."""
+    from scipy.optimize import linear_sum_assignment
+
+    from stages.artefacts import read_instances, read_maps, read_routers
+    from stages.policies.expert import BIG, CaptParams, ExpertBatch
+    from stages.scenes.plan import plan_map
+
+    maps = {m.map_id: m for m in read_maps(maps_path)}
+    graphs = read_routers(routers_path)
+    longest = 0.0
+    for map_id, starts, targets in read_instances(inst_path)[0].by_episode().values():
+        plan = plan_map(maps[map_id], graphs[map_id], cfg.robot.radius, cfg.orca.buffer)
+        cost = ExpertBatch([plan], targets[None], CaptParams.from_config(cfg)).distances(starts[None])[0][0]
+        rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, BIG))
+        longest = max(longest, float(cost[rows, cols].max()))
+    return min(cfg.sim.max_steps, math.ceil(3 * longest / cfg.step_length))
+
+
+def run_set(files, out: Path, counts, episodes: int, seed: int, cfg, conf, checkpoint, by_paths: bool = False) -> dict:
+    """maps import -> routers build -> per robot count instances generate and evaluate --instances, under ``out``;
+    the horizon from the largest side, or (``by_paths``) per robot count from the instances' paths."""
     from stages.artefacts import read_maps, read_rollouts
 
     out.mkdir(parents=True, exist_ok=True)
@@ -74,6 +116,8 @@ def run_set(files, out: Path, counts, episodes: int, seed: int, cfg, conf, check
         inst = out / f"instances-{n}.h5"
         gnnnav("instances", "generate", *conf, "--maps", out / "maps.h5", "--robots", n, "--episodes", episodes * len(maps),
                "--seed", seed, "--out", inst)
+        if by_paths:
+            horizon = result["horizon"] = path_horizon(cfg, out / "maps.h5", out / "routers.h5", inst)
         gnnnav("evaluate", *conf, "--checkpoint", checkpoint, "--maps", out / "maps.h5", "--routers", out / "routers.h5",
                "--instances", inst, "--horizon", horizon, "--out", out / f"eval-{n}")
         cells = defaultdict(dict)
@@ -102,6 +146,8 @@ def main():
     ap.add_argument("--whole", type=int, default=84)
     ap.add_argument("--robots", default="5,15,50")
     ap.add_argument("--whole-maps", default="", help="robot counts on every map whole (for example 5,15; none by default)")
+    ap.add_argument("--lanes", type=int, default=0, help="one-lane mazes and room maps with one-cell doors, this many of each")
+    ap.add_argument("--lane-robots", default="5,15")
     ap.add_argument("--episodes", type=int, default=2, help="episodes per scene and robot count")
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--seed", type=int, default=7)
@@ -125,8 +171,14 @@ def main():
         print(f"{len(whole)} whole maps", flush=True)
         result["whole"] = run_set(whole, out / "whole", [int(s) for s in a.whole_maps.split(",")], a.episodes, a.seed, cfg, conf,
                                   checkpoint)
+    if a.lanes:
+        lanes = lane_scenes(a.lanes, a.seed, out / "lanes" / "scenes")
+        print(f"{len(lanes)} one-lane scenes", flush=True)
+        result["lanes"] = run_set(lanes, out / "lanes", [int(s) for s in a.lane_robots.split(",")], a.episodes, a.seed, cfg, conf,
+                                  checkpoint, by_paths=True)
     (out / "movingai.json").write_text(json.dumps(result, indent=1))
-    (out / "report.md").write_text(report(result) + (("\n## Whole maps\n\n" + report(result["whole"], head=False)) if a.whole_maps else ""))
+    (out / "report.md").write_text(report(result) + (("\n## Whole maps\n\n" + report(result["whole"], head=False)) if a.whole_maps else "")
+                                   + (("\n## One-lane corridors\n\n" + report(result["lanes"], head=False)) if a.lanes else ""))
     print(f"wrote {out / 'report.md'} and {out / 'movingai.json'}")
 
 

@@ -537,3 +537,65 @@ def test_crowd_costs_equal_the_dense_ones_on_the_candidates(scene, monkeypatch):
     assert sorted(a[0].tolist()) == list(range(len(x)))
     assert all(a[0, i] in cand[i] for i in range(len(x)))
     assert np.isfinite(u).all()
+
+
+def _stalled_pair(x, t, waypoints, cost, unjam=True):
+    """An expert on an open room whose robots at x (N, 2) have stalled for longer than handoff_after, each
+    heading for its waypoint; ``cost`` (N, N): the e_ij its unjam rule reads. Returns the expert after
+    one ``_handoff`` call."""
+    from stages.config import Config
+    from tests.conftest import room
+
+    cfg = Config()
+    m = room([])
+    plan = plan_map(m, R.build(m, cfg), cfg.robot.radius, cfg.orca.buffer)
+    p = CaptParams(speed=cfg.sim.speed, handoff_after=5, unjam=unjam)
+    ex = ExpertBatch([plan], t[None], p)
+    N = len(x)
+    ex.assignment[0] = np.arange(N)
+    ex.started[0] = True
+    ex.waypoints = np.asarray(waypoints, float)[None]
+    ex.stalled[:] = 6
+    ex.best_togo[:] = 1.0
+    ex._handoff(x[None], np.ones((1, N)), np.ones(1, bool), lambda b, i, j: cost[i, j])  # no progress on best_togo
+    return ex
+
+
+def test_robots_head_on_pass_their_targets_round():
+    """capt.unjam: two stalled robots each with the other ahead, toward its waypoint (head-on in a one-lane
+    corridor), swap targets; three in a cycle rotate them, each taking its blocker's; the swap is made whatever
+    Eq. 1 says (e_ij ties here), and no robot backs away, for each now drives away from its blocker."""
+    x = np.array([[100.0, 150.0], [121.0, 150.0]])
+    t = np.array([[250.0, 150.0], [20.0, 150.0]])  # robot 0 east past robot 1, robot 1 west past robot 0
+    cost = np.full((2, 2), 100.0)
+    ex = _stalled_pair(x, t, t, cost)
+    assert ex.assignment[0].tolist() == [1, 0] and not (ex.yield_until > ex.steps).any()
+    assert ex.frozen_until[0] > ex.steps and (ex.stalled == 0).all()
+    assert _stalled_pair(x, t, t, cost, unjam=False).assignment[0].tolist() == [0, 1]
+    # each takes the target of its blocker, the next round the cycle; a robot nobody blocks is left alone
+    x3 = np.array([[100.0, 150.0], [122.0, 150.0], [111.0, 169.0], [200.0, 250.0]])  # a triangle, and one apart
+    way = np.array([[128.0, 122.0], [140.0, 185.0], [71.0, 157.0], [250.0, 250.0]])  # each has the next only ahead
+    t3 = np.array([[250.0, 150.0], [120.0, 280.0], [20.0, 100.0], [280.0, 250.0]])
+    ex = _stalled_pair(x3, t3, way, np.full((4, 4), 100.0))
+    assert ex.assignment[0].tolist() == [1, 2, 0, 3]
+
+
+def test_a_robot_behind_its_blocker_on_both_ways_backs_away():
+    """capt.unjam: where the blocker is nearer than the robot to both targets (the one behind cutting a
+    corner into the one ahead), the targets still go round and the robot behind backs away from its blocker
+    for YIELD_STEPS steps at full speed; its waypoint, the label, stays the path's."""
+    from stages.policies.expert import YIELD_STEPS
+
+    x = np.array([[100.0, 150.0], [121.0, 150.0]])
+    t = np.array([[250.0, 150.0], [260.0, 150.0]])
+    way = np.array([[121.0, 150.0], [100.0, 160.0]])  # each heads into the other
+    cost = np.array([[150.0, 160.0], [129.0, 139.0]])  # robot 1 is ahead on both ways
+    ex = _stalled_pair(x, t, way, cost)
+    assert ex.yield_until[0].tolist() == [ex.steps + YIELD_STEPS, 0] and ex.yield_to[0, 0] == 1
+    assert ex.assignment[0].tolist() == [1, 0]
+    for _ in range(YIELD_STEPS):
+        u, _ = ex._step(x[None], x[None], ex.assignment.copy(), np.zeros((1, 2)), np.full((1, 2), -1), np.ones(1, bool))
+        assert np.allclose(u[0, 0], [-ex.p.speed, 0.0])  # straight away from robot 1
+        assert not np.allclose(ex.waypoints[0, 0], x[0] + u[0, 0])
+    u, _ = ex._step(x[None], x[None], ex.assignment.copy(), np.zeros((1, 2)), np.full((1, 2), -1), np.ones(1, bool))
+    assert u[0, 0, 0] > 0  # done: back on its way (east, to its target)

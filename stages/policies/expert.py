@@ -55,6 +55,11 @@ Choices where the paper is silent (all in the ``capt`` config section):
   turning on the spot stalls beside parked cars that are not in its way: swapped with them, the
   parked car had to leave and turn too, and a few cars passed the far targets round among themselves
   (cars: 60, configs/car.yaml);
+* ``unjam`` (an extension, with ``handoff_after``): stalled robots that block one another in a
+  cycle pass their targets round it, and one whose blocker is ahead on both ways backs away for
+  YIELD_STEPS steps (``_unjam``). In one-lane corridors (one-cell mazes, one-cell doors) two robots
+  met head-on at a corner and stood there for good: the graph distance ties the swap that would
+  part them, so Eq. 1 never makes it;
 
 Router-router edges are the routers file's polylines; their interior vertices
 join the graph as pass-through nodes, so each hop is a straight drivable segment.
@@ -92,6 +97,7 @@ PASS_WALK = 64  # path nodes searched ahead of the first router for the passed o
 CROWD_FROM = 64  # robots per environment from which the sparse (crowd) assignment runs
 CANDIDATES = 16  # nearest targets per robot in a crowd (plus its assigned one)
 SPARSE_BIG = 1e7  # a candidate without a path (its assigned target only; others are left out)
+YIELD_STEPS = 10  # steps a robot behind its blocker backs away (capt.unjam)
 
 
 @dataclass
@@ -114,6 +120,7 @@ class CaptParams:
     # label the GNN cannot follow: it never names an occupied target (PointerHead.blocked).
     keep_parked: bool = False
     handoff_cone: float = 180.0  # degrees (capt.handoff_cone)
+    unjam: bool = False  # stalled robots blocking one another in a cycle pass their targets round (capt.unjam)
     carry_costs: bool = False
     hold_hidden: bool = False
 
@@ -123,7 +130,7 @@ class CaptParams:
         return CaptParams(config.step_length, e.direct_edges, e.lookahead, e.reassign_every, e.square_weight, e.switch_margin,
                           e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance, e.pass_radius,
                           park_radius=e.park_radius, handoff_cone=e.handoff_cone, carry_costs=e.carry_costs,
-                          hold_hidden=e.hold_hidden)
+                          hold_hidden=e.hold_hidden, unjam=e.unjam)
 
 
 class ExpertBatch:
@@ -172,6 +179,8 @@ class ExpertBatch:
         self.best_togo = np.full((B, N), np.inf)
         self.stalled = np.zeros((B, N), np.int64)
         self.frozen_until = np.zeros(B, np.int64)  # a hand-off holds the assignment for a while
+        self.yield_until = np.zeros((B, N), np.int64)  # a robot backs away from yield_to until then (unjam)
+        self.yield_to = np.zeros((B, N), np.int64)
         self.carried = None  # (positions, e_ij) of the last step (carry_costs)
         self.steps = 0
         if not hasattr(self, "_crowd"):
@@ -246,7 +255,8 @@ class ExpertBatch:
                 self.started[b] = True
         self.best_togo[self.assignment != before] = np.inf
         if p.handoff_after > 0:
-            self._handoff(x, np.take_along_axis(cost, self.assignment[:, :, None], axis=2)[:, :, 0], active)
+            self._handoff(x, np.take_along_axis(cost, self.assignment[:, :, None], axis=2)[:, :, 0], active,
+                          lambda b, i, j: cost[b, i, j])
         a = self.assignment[:, :, None]
         return self._step(x, seen, before, np.take_along_axis(cost, a, axis=2)[:, :, 0], np.take_along_axis(via, a, axis=2)[:, :, 0], active)
 
@@ -265,6 +275,11 @@ class ExpertBatch:
                          self.closest, active, self.waypoints)
         self.steps += 1
         u = clip_norm(self.waypoints - x, p.speed)
+        giving = (self.yield_until >= self.steps) & active[:, None]
+        if giving.any():  # the waypoint, the label, stays the path's
+            b, i = np.nonzero(giving)
+            away = x[b, i] - x[b, self.yield_to[b, i]]
+            u[b, i] = p.speed * away / np.maximum(np.linalg.norm(away, axis=-1, keepdims=True), 1e-9)
         if p.park_radius > 0:
             u[np.linalg.norm(np.take_along_axis(self.targets, self.assignment[..., None], axis=1) - x, axis=-1) < p.park_radius] = 0.0
         u[~active] = 0.0
@@ -311,7 +326,7 @@ class ExpertBatch:
                 self.started[b] = True
         self.best_togo[self.assignment != before] = np.inf
         if p.handoff_after > 0:
-            self._handoff(x, self._crowd_pick(seen, active)[0], active)
+            self._handoff(x, self._crowd_pick(seen, active)[0], active, self._crowd_cost)
         togo, fvia = self._crowd_pick(seen, active)
         return self._step(x, seen, before, togo, fvia, active)
 
@@ -389,9 +404,15 @@ class ExpertBatch:
         """(B, N, 2) the next position on each robot's path, as of the last ``controls``."""
         return self.waypoints
 
-    def _handoff(self, x: np.ndarray, togo: np.ndarray, active: np.ndarray) -> list:
+    def _crowd_cost(self, b: int, i: int, j: int) -> float:
+        """e_ij of environment b from robot i's crowd candidates (inf when j is not among them)."""
+        hit = np.flatnonzero(self._crowd["cand"][b, i] == j)
+        return float(self._crowd["cost"][b, i, hit[0]]) if len(hit) else np.inf
+
+    def _handoff(self, x: np.ndarray, togo: np.ndarray, active: np.ndarray, pair_cost) -> list:
         """Swaps targets of stalled robots with parked ones in the way (``handoff_after``); ``togo`` (B, N):
-        each robot's e_ij to its assigned target. Returns the (b, i) whose target changed."""
+        each robot's e_ij to its assigned target; ``pair_cost(b, i, j)``: any e_ij. Returns the (b, i) whose
+        target changed."""
         p = self.p
         B, N = x.shape[:2]
         a = self.assignment
@@ -419,7 +440,56 @@ class ExpertBatch:
             self.stalled[b, [i, k]] = 0
             self.best_togo[b, [i, k]] = np.inf
             parked[b, [i, k]] = False
+        if p.unjam:
+            swapped += self._unjam(x, parked, active, pair_cost)
         return swapped
+
+    def _unjam(self, x: np.ndarray, parked: np.ndarray, active: np.ndarray, pair_cost) -> list:
+        """Stalled robots that block one another in a cycle pass their targets round it, and a robot whose
+        blocker is ahead of it on either way gives way (``unjam``); parked (B, N): robots on their assigned
+        target. Returns the (b, i) whose target changed.
+
+        A stalled robot's blocker is the nearest other stalled robot within 4 radii that lies ahead, toward
+        its waypoint (cosine > 0). Following blockers from robot to robot either ends or closes a cycle; on
+        a cycle each robot takes its blocker's target. Two robots head-on in a one-lane corridor are the
+        2-cycle: each then drives away from the other. The graph distance cannot tell them apart (both are
+        the same few units from the router between them), so Eq. 1 is indifferent to the swap and never
+        makes it. This is the deadlock rule of TSWAP (Okumura and Defago, 2022), unlabeled MAPF's target
+        swapping, in continuous space. Where both targets lie beyond the blocker (its e_ij to each is the
+        smaller: two robots entering a one-lane corridor at a corner, the one behind cutting the corner
+        into the one ahead), no swap helps: the robot behind backs away from its blocker for YIELD_STEPS
+        steps (``_step``), so that the one ahead can go on."""
+        p, a = self.p, self.assignment
+        stalled = (self.stalled > p.handoff_after) & ~parked & active[:, None]
+        changed = []
+        for b in np.flatnonzero(stalled.sum(axis=1) >= 2):
+            ids = np.flatnonzero(stalled[b])
+            rel = x[b, ids][None] - x[b, ids][:, None]  # (S, S, 2): from robot s to robot t
+            d = np.linalg.norm(rel, axis=-1)
+            way = self.waypoints[b, ids] - x[b, ids]
+            ahead = np.einsum("std,sd->st", rel, way) > 0
+            d = np.where(ahead & (d < 4 * p.radius) & (d > 0), d, np.inf)
+            blocker = np.where(np.isfinite(d.min(axis=1)), np.argmin(d, axis=1), -1)
+            seen = np.zeros(len(ids), bool)
+            for s in range(len(ids)):
+                path, k = [], s
+                while k >= 0 and not seen[k]:
+                    seen[k] = True
+                    path.append(k)
+                    k = blocker[k]
+                if k < 0 or k not in path:
+                    continue
+                members = np.array(path[path.index(k):])
+                cycle, by = ids[members], ids[blocker[members]]
+                for i, k in zip(cycle, by):  # before the targets go round: whose blocker is ahead on both ways
+                    if all(pair_cost(b, k, j) < pair_cost(b, i, j) for j in (a[b, i], a[b, k])):
+                        self.yield_until[b, i], self.yield_to[b, i] = self.steps + YIELD_STEPS, k
+                a[b, cycle] = a[b, by]
+                self.frozen_until[b] = self.steps + p.handoff_after
+                self.stalled[b, cycle] = 0
+                self.best_togo[b, cycle] = np.inf
+                changed += [(b, int(i)) for i in cycle]
+        return changed
 
 
 def _parked_kept(c: np.ndarray, x: np.ndarray, targets: np.ndarray, reach: float) -> np.ndarray:
