@@ -240,10 +240,10 @@ bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs R
 	$(PY) benchmarks/bench_models.py
 
 MOVINGAI_DIR ?= ../shared/maps/movingai
-movingai: $(DATA)/movingai/report.md ## Benchmark on MovingAI maps (MOVINGAI_DIR): windows at 5, 15, 50 robots and whole maps at 5, 15; expert / default GNN / greedy
+movingai: $(DATA)/movingai/report.md ## Benchmark on MovingAI maps (MOVINGAI_DIR): windows at 5, 15, 50 robots, whole maps and one-lane mazes and rooms at 5, 15; expert / default GNN / greedy
 
 $(DATA)/movingai/report.md: benchmarks/bench_movingai.py $(SHIPPED) $(wildcard $(MOVINGAI_DIR)/*.map) | $(STAMP)
-	$(PY) benchmarks/bench_movingai.py --maps-dir $(MOVINGAI_DIR) --checkpoint $(SHIPPED) --whole-maps 5,15 --out $(@D)
+	$(PY) benchmarks/bench_movingai.py --maps-dir $(MOVINGAI_DIR) --checkpoint $(SHIPPED) --whole-maps 5,15 --lanes 10 --out $(@D)
 
 SCALE_CHECKPOINT ?= $(SHIPPED)
 scale: $(DATA)/scale/scale.json ## Scale scenarios (configs/scale.yaml): expert / SCALE_CHECKPOINT (default: the disk default) / greedy at 100, 300, 1000 robots; cost per step against N

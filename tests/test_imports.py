@@ -281,6 +281,20 @@ def test_polygons_plain_list_form_and_cw_ring(tmp_path):
     assert ring_area(ring) == pytest.approx(100.0)
 
 
+def test_an_imported_polygon_keeps_no_edge_too_short_for_orca(tmp_path):
+    """Two vertices 1e-200 apart make a valid polygon whose edge ORCA cannot use (its squared length is 0):
+    the importer merges them, and the obstacle is the same square."""
+    from stages.scenes.imports import SHORT_EDGE
+
+    path = tmp_path / "short.json"
+    square = [[0, 0], [10, 0], [10, 10], [0, 10]]  # at the origin: 10 + 1e-200 would just be 10
+    tiny = square[:1] + [[1e-200, 1e-200]] + square[1:]
+    path.write_text(json.dumps({"width": 50, "height": 50, "obstacles": [tiny]}))
+    (ring,) = import_any(path)[0].obstacles
+    edges = np.linalg.norm(np.roll(ring, -1, axis=0) - ring, axis=1)
+    assert edges.min() >= SHORT_EDGE and ring_area(ring) == pytest.approx(100.0)
+
+
 def test_polygons_inner_ring_obstacle_fills_its_pocket(tmp_path):
     path = tmp_path / "ring.yaml"
     outer = [[10, 10], [90, 10], [90, 90], [10, 90]]

@@ -31,6 +31,22 @@ def normalize_ring(ring: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(ring)
 
 
+def drop_short_edges(ring: np.ndarray, tol: float) -> np.ndarray:
+    """The ring without the vertices that end an edge shorter than ``tol``: ORCA divides by an obstacle edge's
+    squared length, which is 0 below about 1e-154 (NaN velocities), and so short an edge means nothing.
+    Shapes: ring (n, 2) -> (m, 2), m <= n, the order kept."""
+    keep = np.ones(len(ring), bool)
+    last = 0
+    for k in range(1, len(ring)):
+        if np.hypot(*(ring[k] - ring[last])) < tol:
+            keep[k] = False
+        else:
+            last = k
+    if keep.sum() > 1 and np.hypot(*(ring[last] - ring[0])) < tol:
+        keep[last] = False  # the closing edge
+    return np.ascontiguousarray(ring[keep])
+
+
 def polygon_rings(geom) -> list[np.ndarray]:
     """Exterior rings (CCW, not closed) of every polygon part of ``geom``.
 

@@ -30,7 +30,9 @@ from shapely.geometry import Polygon, box
 
 from stages.artefacts import MapData, map_id
 from stages.errors import GnnnavError
-from stages.geometry.polygons import normalize_ring, polygon_rings, validate_ring
+from stages.geometry.polygons import drop_short_edges, normalize_ring, polygon_rings, ring_area, validate_ring
+
+SHORT_EDGE = 1e-6  # map units: an imported polygon's edges shorter than this are merged away (drop_short_edges)
 
 # MovingAI terrain: 0 passable, 1 blocked, 2 not a terrain character.
 _TERRAIN = np.full(256, 2, np.uint8)
@@ -398,6 +400,7 @@ def _polygons(path: Path, data) -> list[MapData]:
                 raise GnnnavError(f"{where}.obstacles[{k}]: expected a list of [x, y] number pairs")
             parts.append(validate_ring(normalize_ring(arr), f"{where}.obstacles[{k}]").intersection(room))
         rings = _hole_free(shapely.union_all(parts), room) if parts else []
+        rings = [r for r in (drop_short_edges(r, SHORT_EDGE) for r in rings) if len(r) >= 3 and abs(ring_area(r)) > 1e-9]
         covered = shapely.union_all([Polygon(r) for r in rings]) if rings else Polygon()
         _require_free(path, i, room.difference(covered).area)
         out.append(MapData(map_id(i), width, height, "imported", 0, rings, {"source": path.name, "format": "polygons"}))
