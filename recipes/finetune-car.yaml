@@ -22,6 +22,7 @@ capt:
   handoff_cone: 60.0     # a stalled car swaps targets only with a parked car ahead on its way, not one beside it (README)
   carry_costs: false     # configs/car.yaml's expert with carried costs and held hidden nodes taught the GNN less:
   hold_hidden: false     # 15-car validation 0.51 and 0.54 against 0.62 (README, Car-like robots)
+  unjam: false           # as configs/car.yaml
 scenario:
   comm_range: 700.0
   sensing_range: 80.0
