@@ -12,10 +12,10 @@ report (OUT/report.md, OUT/movingai.json) gives SR per scene and robot count wit
 ``--whole-maps 5,15`` runs every map whole as well (under OUT/whole/, its own horizon: 3 x 15 900 / 3 steps for
 the 530-cell map).
 
-``--lanes K`` adds K seeded one-lane mazes (``maze`` grids with one-cell corridors) and K room maps with
-one-cell doors (``rooms``, ``door`` 1), 32 cells each (under OUT/lanes/, at ``--lane-robots``): a corridor
-30 units wide admits one robot of radius 10 at a time, so robots meeting in one must give way
-(``capt.unjam``). Their horizon is 3 x the longest start-to-target path of the instances' optimal
+``--lanes K`` adds K seeded grids of 32 cells of each LANES family (under OUT/lanes/, at ``--lane-robots``):
+one-lane mazes, rooms with one-cell doors (7 x 7 and 3 x 3-cell rooms) and random grids with a fifth of
+the cells blocked. A passage one cell (30 units) wide admits one robot of radius 10 at a time, so robots
+meeting in one must give way (``capt.unjam``). Their horizon is 3 x the longest start-to-target path of the instances' optimal
 assignments (a maze's paths run to many times its side), over a step's length.
 
 Usage: python benchmarks/bench_movingai.py [--maps-dir DIR] [--sizes 32,48,64] [--windows 2] [--whole 84]
@@ -65,18 +65,25 @@ def scenes(maps_dir: Path, sizes, count: int, whole: int, seed: int, out: Path) 
     return files
 
 
+# The one-lane families of --lanes: name, generator kind, GridMapsConfig (32 cells; the benchmark map they are like)
+LANES = (("maze1", "maze", {"corridor": 1}),  # maze-32-32-1 style: one-cell corridors
+         ("rooms1", "rooms", {"door": 1}),  # 7 x 7-cell rooms, one-cell doors
+         ("rooms3", "rooms", {"room": 3, "door": 1, "extra_doors": 0.5}),  # like room-32-32-4: 3 x 3-cell rooms
+         ("random20", "random", {"blocked": 0.2}))  # like random-32-32-20: one-cell gaps between blocked cells
+
+
 def lane_scenes(count: int, seed: int, out: Path) -> list[Path]:
-    """``count`` one-lane mazes and ``count`` room maps with one-cell doors, 32 cells, as .map files."""
+    """``count`` grids of each of the LANES families, 32 cells, as .map files."""
     from stages.config import GridMapsConfig
     from stages.scenes.gridmaps import draw, to_movingai
 
     out.mkdir(parents=True, exist_ok=True)
-    g = GridMapsConfig(cells=32, corridor=1, door=1)
     files = []
-    for j, kind in enumerate(("maze", "rooms")):
+    for j, (name, kind, keys) in enumerate(LANES):
         rng = np.random.default_rng([seed, j])
+        g = GridMapsConfig(cells=32, **keys)
         for k in range(count):
-            files.append(out / f"{kind}1-{k:02d}.map")
+            files.append(out / f"{name}-{k:02d}.map")
             files[-1].write_text(to_movingai(draw(kind, rng, g)))
     return files
 
@@ -146,7 +153,7 @@ def main():
     ap.add_argument("--whole", type=int, default=84)
     ap.add_argument("--robots", default="5,15,50")
     ap.add_argument("--whole-maps", default="", help="robot counts on every map whole (for example 5,15; none by default)")
-    ap.add_argument("--lanes", type=int, default=0, help="one-lane mazes and room maps with one-cell doors, this many of each")
+    ap.add_argument("--lanes", type=int, default=0, help="grids with one-cell passages (LANES), this many of each family")
     ap.add_argument("--lane-robots", default="5,15")
     ap.add_argument("--episodes", type=int, default=2, help="episodes per scene and robot count")
     ap.add_argument("--checkpoint", default=None)

@@ -21,6 +21,7 @@ capt:
   handoff_cone: 60.0     # a stalled car swaps targets only with a parked car ahead on its way, not one beside it (README)
   carry_costs: true      # e_ij at most last step's plus the distance moved: a router going out of sight off a corner doubled it
   unjam: false           # cars at 15, 60 episodes: 1.000 without, 0.967 with (2 timeouts; a turning car stalls beside others)
+  enter_relays: false    # cars at 15, 60 episodes: 1.000 without, 0.983 with (a car keeps its route: pass_radius)
   hold_hidden: true      # a hidden next node stays the waypoint while the car nears it: one rocked at a corner, sent back and forth
 scenario:
   comm_range: 700.0

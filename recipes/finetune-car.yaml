@@ -23,6 +23,7 @@ capt:
   carry_costs: false     # configs/car.yaml's expert with carried costs and held hidden nodes taught the GNN less:
   hold_hidden: false     # 15-car validation 0.51 and 0.54 against 0.62 (README, Car-like robots)
   unjam: false           # as configs/car.yaml
+  enter_relays: false    # as configs/car.yaml
 scenario:
   comm_range: 700.0
   sensing_range: 80.0

@@ -201,6 +201,7 @@ class CaptConfig:
     via_hold: float = 10.0  # keep the current router while its path is at most this much longer
     handoff_after: int = 20  # stalled steps before swapping targets with a parked robot in the way (0: off)
     handoff_cone: float = 180.0  # degrees: the parked robot must lie this close to the way to the stalled one's waypoint (180: anywhere)
+    enter_relays: bool = True  # robots enter the router graph at its polyline vertices too, not only at routers
     unjam: bool = True  # stalled robots blocking one another in a cycle (head-on in a one-lane corridor) pass their targets round it (needs handoff_after > 0)
     pass_radius: float = 0.0  # a path node this close counts as passed, and the route is kept (cars: configs/car.yaml; 0: off)
     park_radius: float = 0.0  # a robot this close to its assigned target stops there (cars: configs/car.yaml; 0: off)

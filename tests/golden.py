@@ -69,6 +69,8 @@ learn:
   augment: false
   ema_decay: 0.999
 evaluate: {robots: [3, 5, 7, 9, 11, 13, 15], episodes: 100, seed: 7}
+capt:
+  enter_relays: false  # the expert the digests were recorded with: robots entered the graph at routers only
 """
 
 

@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import itertools
 
@@ -45,19 +46,25 @@ def test_assignment_equals_brute_force(scene):
         assert sum(cost[i, a[i]] for i in range(5)) == pytest.approx(best, rel=1e-12)
 
 
-def test_distances_equal_networkx_on_augmented_graph(scene):
-    """Independent reference: shapely visibility, networkx Dijkstra, robot i and target j as endpoints."""
+@pytest.mark.parametrize("enter_relays", [False, True])
+def test_distances_equal_networkx_on_augmented_graph(scene, enter_relays):
+    """Independent reference: shapely visibility, networkx Dijkstra, robot i and target j as endpoints;
+    with capt.enter_relays the robot also enters at every polyline vertex it sees, not only at routers."""
     cfg, m, g = scene
     plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
     vis_space = free_space(m.width, m.height, m.obstacles, cfg.robot.radius + cfg.orca.buffer - 0.05)
     x, t = instance(scene, 4, 11)
-    cost = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed)).distances(x[None])[0][0]
+    p = CaptParams(speed=cfg.sim.speed, enter_relays=enter_relays)
+    cost = ExpertBatch([plan], t[None], p).distances(x[None])[0][0]
     base = nx.Graph()
+    relays = {}
     for (a, b), path in zip(g.router_edges, g.edge_paths):
         nodes = [("r", int(a))] + [("p", int(a), int(b), k) for k in range(1, len(path) - 1)] + [("r", int(b))]
+        relays.update(zip(nodes[1:-1], path[1:-1]))
         for u, v, p0, p1 in zip(nodes[:-1], nodes[1:], path[:-1], path[1:]):
             base.add_edge(u, v, weight=float(np.linalg.norm(p1 - p0)))
     routers = g.router_positions
+    assert relays or not enter_relays  # the scene has polyline vertices to enter at
 
     def seen(p, q):
         return shapely.covers(vis_space, shapely.LineString([p, q]))
@@ -70,6 +77,9 @@ def test_distances_equal_networkx_on_augmented_graph(scene):
                     G.add_edge("robot", ("r", k), weight=float(np.linalg.norm(x[i] - r)))
                 if seen(t[j], r):
                     G.add_edge("target", ("r", k), weight=float(np.linalg.norm(t[j] - r)))
+            for node, q in relays.items() if enter_relays else ():
+                if seen(x[i], q):
+                    G.add_edge("robot", node, weight=float(np.linalg.norm(x[i] - q)))
             if seen(x[i], t[j]):
                 G.add_edge("robot", "target", weight=float(np.linalg.norm(x[i] - t[j])))
             ref = nx.shortest_path_length(G, "robot", "target", weight="weight")
@@ -181,6 +191,9 @@ def test_memoryless_label_does_not_depend_on_the_history(scene):
     cfg = Config()  # the shipped capt defaults: switch_margin, via_hold and hand-offs all on
     plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
     p = CaptParams.from_config(cfg)
+    # entering at routers only: with enter_relays the kept state changed no label of these six episodes
+    # (their e_ij leave no near-ties for switch_margin and via_hold to keep), so nothing would be tested
+    p = dataclasses.replace(p, enter_relays=False)
     remembered = 0
     for seed in range(6):
         ep = RO.run(cfg, [m], {m.map_id: g}, 5, [seed], 3, 120, ExpertPolicy())[0]
@@ -515,15 +528,17 @@ def test_candidate_targets_come_from_the_grid():
         assert m == 16 and list(ids) == list(np.lexsort((np.arange(len(p)), d))[:16])
 
 
-def test_crowd_costs_equal_the_dense_ones_on_the_candidates(scene, monkeypatch):
+@pytest.mark.parametrize("enter_relays", [False, True])
+def test_crowd_costs_equal_the_dense_ones_on_the_candidates(scene, monkeypatch, enter_relays):
     import stages.policies.expert as E
 
     cfg, m, g = scene
     plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
     x, t = instance(scene, 80, 5)
-    dense = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed))
+    p = CaptParams(speed=cfg.sim.speed, enter_relays=enter_relays)
+    dense = ExpertBatch([plan], t[None], p)
     cost, via = dense.distances(x[None])
-    crowd = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed))
+    crowd = ExpertBatch([plan], t[None], p)
     assert crowd.crowd and not ExpertBatch([plan], t[None, :E.CROWD_FROM - 1], CaptParams(speed=cfg.sim.speed)).crowd
     u, a = crowd.controls(x[None])
     st = crowd._crowd
@@ -539,10 +554,10 @@ def test_crowd_costs_equal_the_dense_ones_on_the_candidates(scene, monkeypatch):
     assert np.isfinite(u).all()
 
 
-def _stalled_pair(x, t, waypoints, cost, unjam=True):
+def _stalled_pair(x, t, waypoints, cost, unjam=True, moving=()):
     """An expert on an open room whose robots at x (N, 2) have stalled for longer than handoff_after, each
-    heading for its waypoint; ``cost`` (N, N): the e_ij its unjam rule reads. Returns the expert after
-    one ``_handoff`` call."""
+    heading for its waypoint, but the ``moving`` ones; ``cost`` (N, N): the e_ij its unjam rule reads.
+    Returns the expert after one ``_handoff`` call."""
     from stages.config import Config
     from tests.conftest import room
 
@@ -557,6 +572,7 @@ def _stalled_pair(x, t, waypoints, cost, unjam=True):
     ex.waypoints = np.asarray(waypoints, float)[None]
     ex.stalled[:] = 6
     ex.best_togo[:] = 1.0
+    ex.best_togo[0, list(moving)] = np.inf  # these make progress this step
     ex._handoff(x[None], np.ones((1, N)), np.ones(1, bool), lambda b, i, j: cost[i, j])  # no progress on best_togo
     return ex
 
@@ -599,3 +615,20 @@ def test_a_robot_behind_its_blocker_on_both_ways_backs_away():
         assert not np.allclose(ex.waypoints[0, 0], x[0] + u[0, 0])
     u, _ = ex._step(x[None], x[None], ex.assignment.copy(), np.zeros((1, 2)), np.full((1, 2), -1), np.ones(1, bool))
     assert u[0, 0, 0] > 0  # done: back on its way (east, to its target)
+
+
+def test_a_robot_backing_away_makes_the_one_behind_it_back_away_too():
+    """capt.unjam: the robot it would back into backs away as well, and the one behind that, but a
+    parked robot stays (three in a one-lane corridor: the middle one backing into the third stood still)."""
+    x = np.array([[100.0, 150.0], [121.0, 150.0], [79.0, 150.0], [58.0, 150.0], [200.0, 250.0]])
+    t = np.array([[250.0, 150.0], [260.0, 150.0], [270.0, 150.0], [58.0, 150.0], [280.0, 250.0]])  # robot 3 on its target
+    way = np.array([[121.0, 150.0], [100.0, 160.0], [100.0, 150.0], [58.0, 150.0], [280.0, 250.0]])
+    cost = np.full((5, 5), 200.0)
+    cost[1, :2] = [129.0, 139.0]
+    cost[0, :2] = [150.0, 160.0]  # robot 1 is ahead of robot 0 on both ways
+    ex = _stalled_pair(x, t, way, cost, moving=[2])  # robot 2 just came up behind: no hand-off with robot 3
+    giving = ex.yield_until[0] > ex.steps
+    assert giving.tolist() == [True, False, True, False, False]
+    assert ex.yield_to[0, 0] == 1 and ex.yield_to[0, 2] == 0
+    u, _ = ex._step(x[None], x[None], ex.assignment.copy(), np.zeros((1, 5)), np.full((1, 5), -1), np.ones(1, bool))
+    assert np.allclose(u[0, [0, 2]], [[-ex.p.speed, 0.0]] * 2)

@@ -12,6 +12,13 @@ Choices where the paper is silent (all in the ``capt`` config section):
   through another robot's or target's node (robots move; relaying through them
   would make e_ij depend on where unrelated robots happen to be);
 * ``direct_edges``: a robot that sees a target may drive straight to it;
+* ``enter_relays``: a robot enters the graph at any node it sees, the routers' polyline vertices
+  too, not only at routers. The lookahead heads past the first router for a vertex further on
+  when it sees one; moving there, a robot could lose sight of that router, and with routers as
+  the only entries its e_ij jumped to another route's (472 -> 675 units in a one-cell corridor of a
+  random grid), sending it back: it rocked between the two for good. Entering at the vertex it
+  heads for keeps its e_ij. On the paper's test maps it raised the expert's SR from 0.993 / 0.990
+  to 1.000 / 1.000 at 5 / 15 robots (300 episodes), and it lowers about half of all e_ij there;
 * ``lookahead``: the robot heads for the farthest of the next nodes on its path
   that it sees (string pulling, also past a node it does not see); this also moves a robot standing exactly on a
   router on to the next one instead of "heading" to its own position;
@@ -121,6 +128,7 @@ class CaptParams:
     keep_parked: bool = False
     handoff_cone: float = 180.0  # degrees (capt.handoff_cone)
     unjam: bool = False  # stalled robots blocking one another in a cycle pass their targets round (capt.unjam)
+    enter_relays: bool = False  # a robot may enter the graph at a polyline vertex too (capt.enter_relays)
     carry_costs: bool = False
     hold_hidden: bool = False
 
@@ -130,7 +138,7 @@ class CaptParams:
         return CaptParams(config.step_length, e.direct_edges, e.lookahead, e.reassign_every, e.square_weight, e.switch_margin,
                           e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance, e.pass_radius,
                           park_radius=e.park_radius, handoff_cone=e.handoff_cone, carry_costs=e.carry_costs,
-                          hold_hidden=e.hold_hidden, unjam=e.unjam)
+                          hold_hidden=e.hold_hidden, unjam=e.unjam, enter_relays=e.enter_relays)
 
 
 class ExpertBatch:
@@ -151,7 +159,9 @@ class ExpertBatch:
         self.edge_off = np.cumsum([0] + [len(pl.edges) for pl in plans]).astype(np.int64)
         self.nodes = np.ascontiguousarray(np.concatenate([pl.nodes for pl in plans]))
         self.edges = np.ascontiguousarray(np.concatenate([pl.edges for pl in plans]))
-        self.n_routers = np.array([pl.n_routers for pl in plans], np.int64)
+        # the nodes a robot may enter the graph at: the routers, or (enter_relays) every node, the routers'
+        # polyline vertices too (the kernels try the first n_entries nodes)
+        self.n_entries = np.array([len(pl.nodes) if p.enter_relays else pl.n_routers for pl in plans], np.int64)
         self.grid_meta = np.stack([pl.grid.meta for pl in plans])
         self.grid_start = np.concatenate([pl.grid.start for pl in plans])
         self.grid_items = np.concatenate([pl.grid.items for pl in plans])
@@ -218,7 +228,7 @@ class ExpertBatch:
         moved = np.any(x != last_x, axis=-1)
         cost[moved] = np.inf
         via[moved] = -2
-        _batch_costs(x, self.targets, self.nodes, self.node_off, self.n_routers, self.edges, self.edge_off, self.grids(),
+        _batch_costs(x, self.targets, self.nodes, self.node_off, self.n_entries, self.edges, self.edge_off, self.grids(),
                      self.to_target, self.p.direct, active, moved, cost, via)
         self._last = (x.copy(), cost, via)
         return cost.copy(), via.copy()
@@ -340,7 +350,7 @@ class ExpertBatch:
             e, meta, gs, gi = _environment(b, self.edges, self.edge_off, self.grids())
             o, G = self.node_off[b], self.node_off[b + 1]
             tm, ts, ti = st["grids"][b]
-            _crowd_costs(x[b], self.targets[b], tm, ts, ti, forced[b], rows[b], self.nodes[o:G], self.n_routers[b], self.to_target[o:G],
+            _crowd_costs(x[b], self.targets[b], tm, ts, ti, forced[b], rows[b], self.nodes[o:G], self.n_entries[b], self.to_target[o:G],
                          e, meta, gs, gi, self.p.direct, st["cand"][b], st["cost"][b], st["via"][b])
             st["x"][b][rows[b]] = x[b][rows[b]]
 
@@ -483,13 +493,31 @@ class ExpertBatch:
                 cycle, by = ids[members], ids[blocker[members]]
                 for i, k in zip(cycle, by):  # before the targets go round: whose blocker is ahead on both ways
                     if all(pair_cost(b, k, j) < pair_cost(b, i, j) for j in (a[b, i], a[b, k])):
-                        self.yield_until[b, i], self.yield_to[b, i] = self.steps + YIELD_STEPS, k
+                        self._give_way(b, i, k, x[b], parked[b])
                 a[b, cycle] = a[b, by]
                 self.frozen_until[b] = self.steps + p.handoff_after
                 self.stalled[b, cycle] = 0
                 self.best_togo[b, cycle] = np.inf
                 changed += [(b, int(i)) for i in cycle]
         return changed
+
+
+    def _give_way(self, b: int, i: int, k: int, x: np.ndarray, parked: np.ndarray) -> None:
+        """Robot i of environment b backs away from robot k for YIELD_STEPS steps, and so, in turn, does each
+        robot it would back into: the nearest one within 4 radii ahead in its way back, unless parked
+        (three robots in a one-lane corridor: the middle one backing into the third stood still).
+        Shapes: x (N, 2), parked (N,)."""
+        chain = {i}
+        while True:
+            self.yield_until[b, i], self.yield_to[b, i] = self.steps + YIELD_STEPS, k
+            rel = x - x[i]
+            d = np.linalg.norm(rel, axis=1)
+            behind = (rel @ (x[i] - x[k]) > 0) & (d < 4 * self.p.radius) & ~parked
+            behind[list(chain)] = False
+            if not behind.any():
+                return
+            i, k = int(np.argmin(np.where(behind, d, np.inf))), i
+            chain.add(i)
 
 
 def _parked_kept(c: np.ndarray, x: np.ndarray, targets: np.ndarray, reach: float) -> np.ndarray:
