@@ -35,7 +35,7 @@ IMPORT_KEYS := robot imports
 ROUTERS_KEYS := robot routers
 RENDER_KEYS := render
 # stages.config.SIMULATION, and nm: N_M's weights and shield when sim.modulator is learned
-SIM_KEYS := robot car scenario sim orca capt nm
+SIM_KEYS := robot car scenario sim orca capt gnn nm
 ROLLOUT_KEYS := $(SIM_KEYS) rollout
 LEARN_KEYS := $(SIM_KEYS) learn
 EVAL_KEYS := $(SIM_KEYS) evaluate

@@ -329,6 +329,16 @@ class NMConfig:
 
 
 @dataclass
+class GnnConfig:
+    """Run-time rules of the GNN's controller (stages/policies/gnn.py), beside the network: what a robot
+    does that no layer decides."""
+
+    give_way: bool = True  # robots stalled in one-lane passages make room for one another (stages/policies/giveway.py)
+    give_way_after: int = 20  # steps a robot must have stood (moved under STILL) before it asks
+    give_way_steps: int = 10  # steps a robot asked backs away
+
+
+@dataclass
 class ExecConfig:
     """Where the stages that are parallel over independent items run (stages/exec/): here, one task
     after another, or on Dask workers. It never changes an artefact, so no artefact hashes it."""
@@ -359,6 +369,7 @@ class Config:
     render: RenderConfig = field(default_factory=RenderConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
     nm: NMConfig = field(default_factory=NMConfig)
+    gnn: GnnConfig = field(default_factory=GnnConfig)
     exec: ExecConfig = field(default_factory=ExecConfig)
 
     @property
@@ -402,7 +413,7 @@ class Config:
 
 
 # What an artefact depends on, for its config_sha256.
-SIMULATION = ("robot", "car", "scenario", "sim", "orca", "capt")  # any rollout (a learned modulator: its checkpoint is an input)
+SIMULATION = ("robot", "car", "scenario", "sim", "orca", "capt", "gnn")  # any rollout (a learned modulator: its checkpoint is an input)
 LEARNING = SIMULATION + ("learn",)  # datasets and checkpoints
 
 # Keys of configs written before the sections were split (gnnnav 0.1), where they went (gnnnav 0.2).
@@ -553,6 +564,7 @@ RANGES = {
     LidarConfig: {"beams": _COUNT, "range": _NONNEG},
     NMConfig: {"hidden": _COUNT, "layers": _COUNT, "perturb": _FRACTION, "record": (lambda v: 0 < v <= 1, "a number in (0, 1]"),
                "epochs": _COUNT, "lr": _POSITIVE, "batch": _COUNT, "seed": _SEED},
+    GnnConfig: {"give_way_after": _COUNT, "give_way_steps": _COUNT},
     ExecConfig: {"workers": _NONNEG, "retries": _NONNEG, "chunk": _COUNT, "timeout": _POSITIVE},
 }
 

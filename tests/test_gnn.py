@@ -585,3 +585,34 @@ def test_the_compiled_even_odd_test_is_the_array_one():
     expected = (((a[:, 1] > py) != (b[:, 1] > py)) & (px < x_cross)).sum(axis=1) % 2 == 0
     got = _outside(pts, np.ascontiguousarray(plan.edges))
     assert np.array_equal(got, expected) and got.any() and not got.all()
+
+
+def test_give_way_a_parked_robot_moves_on_and_head_on_the_lower_index_backs_away():
+    """gnn.give_way: after ``after`` steps standing, a robot with a parked robot ahead within 4 radii has it
+    back away from it at full speed; of two stalled robots each ahead of the other, the lower index backs
+    away; a robot beside a stalled one (not toward its waypoint), or a moving one, asks nothing."""
+    from stages.policies.giveway import GiveWay
+
+    x = np.array([[[100.0, 150.0], [121.0, 150.0], [300.0, 150.0], [300.0, 171.0], [500.0, 150.0], [521.0, 150.0]]])
+    way = np.array([[[200.0, 150.0], [20.0, 150.0], [400.0, 150.0], [300.0, 300.0], [600.0, 150.0], [400.0, 150.0]]])
+    parked = np.array([[False, False, False, False, False, True]])
+    on = np.ones(1, bool)
+
+    def run(steps, xs):
+        g = GiveWay(1, 6, after=5, steps=3, radius=10.0, speed=3.0)
+        for k in range(steps):
+            u = np.full((1, 6, 2), 0.5)
+            g.apply(u, xs(k), way, parked, on)
+        return u
+
+    u = run(6, lambda k: x)
+    assert np.allclose(u[0, 0], [-3.0, 0.0]) and np.allclose(u[0, 1], 0.5)  # 0 and 1 head-on: 0 backs away
+    assert np.allclose(u[0, 5], [3.0, 0.0]) and np.allclose(u[0, 4], 0.5)  # 5 parked ahead of 4 moves on
+    assert np.allclose(u[0, 2:4], 0.5)  # 3 is beside 2's way, and 3's way has nobody ahead
+    assert np.allclose(run(5, lambda k: x), 0.5)  # not yet standing long enough
+    moving = np.array([[1.0, 0.0]] * 6)
+    assert np.allclose(run(6, lambda k: x + k * moving), 0.5)
+    assert np.allclose(run(10, lambda k: x)[0, 0], [-3.0, 0.0])  # still standing after give_way_steps: asked again
+    gone = x.copy()
+    gone[0, 1] = [200.0, 150.0]  # robot 1 got past
+    assert np.allclose(run(10, lambda k: x if k < 6 else gone)[0, 0], 0.5)  # robot 0 back on its own way

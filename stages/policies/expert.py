@@ -94,6 +94,7 @@ from scipy.sparse.csgraph import dijkstra
 from stages.geometry.points import clip_norm
 from stages.geometry.spatial import knn_points, point_grid
 from stages.geometry.visibility import segment_free_grid, visibility_matrix
+from stages.policies.giveway import back_away, chain
 from stages.scenes.plan import MapPlan
 
 BIG = 1e12  # finite stand-in for "no path" in the assignment
@@ -285,11 +286,7 @@ class ExpertBatch:
                          self.closest, active, self.waypoints)
         self.steps += 1
         u = clip_norm(self.waypoints - x, p.speed)
-        giving = (self.yield_until >= self.steps) & active[:, None]
-        if giving.any():  # the waypoint, the label, stays the path's
-            b, i = np.nonzero(giving)
-            away = x[b, i] - x[b, self.yield_to[b, i]]
-            u[b, i] = p.speed * away / np.maximum(np.linalg.norm(away, axis=-1, keepdims=True), 1e-9)
+        back_away(u, x, self.yield_until, self.yield_to, self.steps, p.speed, active)  # the waypoint, the label, stays the path's
         if p.park_radius > 0:
             u[np.linalg.norm(np.take_along_axis(self.targets, self.assignment[..., None], axis=1) - x, axis=-1) < p.park_radius] = 0.0
         u[~active] = 0.0
@@ -503,21 +500,10 @@ class ExpertBatch:
 
 
     def _give_way(self, b: int, i: int, k: int, x: np.ndarray, parked: np.ndarray) -> None:
-        """Robot i of environment b backs away from robot k for YIELD_STEPS steps, and so, in turn, does each
-        robot it would back into: the nearest one within 4 radii ahead in its way back, unless parked
-        (three robots in a one-lane corridor: the middle one backing into the third stood still).
-        Shapes: x (N, 2), parked (N,)."""
-        chain = {i}
-        while True:
-            self.yield_until[b, i], self.yield_to[b, i] = self.steps + YIELD_STEPS, k
-            rel = x - x[i]
-            d = np.linalg.norm(rel, axis=1)
-            behind = (rel @ (x[i] - x[k]) > 0) & (d < 4 * self.p.radius) & ~parked
-            behind[list(chain)] = False
-            if not behind.any():
-                return
-            i, k = int(np.argmin(np.where(behind, d, np.inf))), i
-            chain.add(i)
+        """Robot i of environment b backs away from robot k for YIELD_STEPS steps, and so does each robot it
+        would back into (``giveway.chain``). Shapes: x (N, 2), parked (N,)."""
+        for j, frm in chain(x, i, k, parked, 4 * self.p.radius):
+            self.yield_until[b, j], self.yield_to[b, j] = self.steps + YIELD_STEPS, frm
 
 
 def _parked_kept(c: np.ndarray, x: np.ndarray, targets: np.ndarray, reach: float) -> np.ndarray:

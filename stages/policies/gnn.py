@@ -15,6 +15,7 @@ from scipy.spatial import cKDTree
 from stages.geometry.points import clip_norm
 from stages.nn.graphs import gnn_routers, node_types, pair_edges, reach_flags, robot_edge_pairs, target_edges
 from stages.nn.model import NavGNN, label_to_displacement
+from stages.policies.giveway import GiveWay
 from stages.scenes.plan import MapPlan
 
 
@@ -54,6 +55,8 @@ class GNNController:
         self.steps = 0
         self.rounds = [[] for _ in range(B)]  # per environment, per round: (robot_router, robot_target) pairs, waypoints
         self.costs = []  # per round of the batch: seconds, the robots' largest and mean in-degree (senders heard)
+        g = config.gnn
+        self.give_way = GiveWay(B, N, g.give_way_after, g.give_way_steps, config.robot.radius, self.speed) if g.give_way else None
 
     @torch.no_grad()
     def communicate(self, x: np.ndarray) -> None:
@@ -115,6 +118,8 @@ class GNNController:
             # (a car cannot drive onto a point off its axis); its own position and output, and a target it senses
             t = np.take_along_axis(self.targets, nearest[..., None], axis=1)
             u[(dist < self.park) & (np.linalg.norm(self.hold - t, axis=-1) < self.tol)] = 0.0
+        if self.give_way is not None:
+            self.give_way.apply(u, x, self.hold, dist < self.tol, active)
         return u, nearest
 
 
