@@ -616,3 +616,23 @@ def test_give_way_a_parked_robot_moves_on_and_head_on_the_lower_index_backs_away
     gone = x.copy()
     gone[0, 1] = [200.0, 150.0]  # robot 1 got past
     assert np.allclose(run(10, lambda k: x if k < 6 else gone)[0, 0], 0.5)  # robot 0 back on its own way
+
+
+def test_give_way_neighbours_come_from_the_k_d_tree_as_from_a_scan():
+    """giveway.near (the k-d tree query give_way's work is bounded by) returns exactly the robots closer than
+    ``reach``, in index order, as a scan of all N would; and chain gives the same backing robots with a tree
+    built once or per call."""
+    from scipy.spatial import cKDTree
+
+    from stages.policies.giveway import chain, near
+
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0, 300, (400, 2))
+    tree = cKDTree(x)
+    for i in range(0, 400, 7):
+        j, rel = near(x, i, 40.0, tree)
+        scan = np.flatnonzero(np.linalg.norm(x - x[i], axis=1) < 40.0)
+        assert np.array_equal(j, scan) and np.allclose(rel, x[scan] - x[i])
+    x = np.array([[0.0, 0.0], [21.0, 0.0], [42.0, 0.0], [63.0, 1.0], [30.0, 30.0]])  # a row; 4 is off it
+    parked = np.array([False, False, False, False, False])
+    assert chain(x, 1, 0, parked, 40.0) == chain(x, 1, 0, parked, 40.0, cKDTree(x)) == [(1, 0), (2, 1), (3, 2)]

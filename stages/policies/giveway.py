@@ -14,31 +14,44 @@ travelling robots stalled head-on, each ahead of the other, settle it by their i
 away, and the route field, solved afresh next round from positions no longer tied, sends them apart.
 What a robot uses is its own position history, its neighbours' positions (sensing, d_s = 80 > 4 radii)
 and each neighbour's stall flag and waypoint direction (three numbers over one link): bounded by the
-robots within 4 radii, whatever N.
+robots within 4 radii, whatever N; so is the work, which finds those neighbours with a k-d tree (``near``).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 STILL = 2.0  # units a robot must have moved over the last give_way_after steps not to count as stalled
 
 
-def chain(x: np.ndarray, giver: int, away_from: int, parked: np.ndarray, reach: float) -> list[tuple[int, int]]:
+def near(x: np.ndarray, i: int, reach: float, tree: cKDTree) -> tuple[np.ndarray, np.ndarray]:
+    """The robots closer than ``reach`` to robot i (itself included), in index order, and their offsets from it:
+    a k-d tree query, so the work is bounded by the robots within reach, not N. Shapes: x (N, 2) ->
+    (K,) indices, (K, 2) x[j] - x[i]."""
+    j = np.sort(np.asarray(tree.query_ball_point(x[i], reach), np.int64))
+    rel = x[j] - x[i]
+    keep = np.linalg.norm(rel, axis=1) < reach
+    return j[keep], rel[keep]
+
+
+def chain(x: np.ndarray, giver: int, away_from: int, parked: np.ndarray, reach: float,
+          tree: cKDTree | None = None) -> list[tuple[int, int]]:
     """The robots that back away: ``giver`` from ``away_from``, then the nearest robot within ``reach`` ahead
-    in its way back (not parked, not already in the chain) from it, and so on.
+    in its way back (not parked, not already in the chain) from it, and so on. ``tree``: a k-d tree of x
+    (built here when not given).
     Shapes: x (N, 2), parked (N,) -> [(robot, the robot it backs away from)]."""
+    tree = cKDTree(x) if tree is None else tree
     out, seen = [], {away_from}
     while True:
         out.append((giver, away_from))
         seen.add(giver)
-        rel = x - x[giver]
-        d = np.linalg.norm(rel, axis=1)
-        behind = (rel @ (x[giver] - x[away_from]) > 0) & (d < reach) & ~parked
-        behind[list(seen)] = False
+        j, rel = near(x, giver, reach, tree)
+        behind = (rel @ (x[giver] - x[away_from]) > 0) & ~parked[j] & ~np.isin(j, list(seen))
         if not behind.any():
             return out
-        giver, away_from = int(np.argmin(np.where(behind, d, np.inf))), giver
+        d = np.linalg.norm(rel, axis=1)
+        giver, away_from = int(j[np.argmin(np.where(behind, d, np.inf))]), giver
 
 
 def back_away(u: np.ndarray, x: np.ndarray, until: np.ndarray, away_from: np.ndarray, step: int, speed: float,
@@ -76,21 +89,20 @@ class GiveWay:
 
     def _settle(self, b: int, x: np.ndarray, waypoints: np.ndarray, parked: np.ndarray, stalled: np.ndarray) -> None:
         way = waypoints - x
+        tree = cKDTree(x)
         for i in np.flatnonzero(stalled):
             if self.until[b, i] >= self.t:
                 continue  # already giving way (asked by another this step)
-            rel = x - x[i]
-            d = np.linalg.norm(rel, axis=1)
-            d[i] = np.inf
-            ahead = (rel @ way[i] > 0) & (d < self.reach)
+            j, rel = near(x, i, self.reach, tree)
+            ahead = (rel @ way[i] > 0) & (j != i)
             if not ahead.any():
                 continue
-            k = int(np.argmin(np.where(ahead, d, np.inf)))
+            k = int(j[np.argmin(np.where(ahead, np.linalg.norm(rel, axis=1), np.inf))])
             if parked[k]:
                 giver, other = k, i
             elif stalled[k] and (x[i] - x[k]) @ way[k] > 0:  # head-on: each ahead of the other
                 giver, other = min(i, k), max(i, k)
             else:
                 continue
-            for j, frm in chain(x, giver, other, parked, self.reach):
+            for j, frm in chain(x, giver, other, parked, self.reach, tree):
                 self.until[b, j], self.away_from[b, j] = self.t + self.steps, frm
