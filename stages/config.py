@@ -336,6 +336,9 @@ class GnnConfig:
     give_way: bool = True  # robots stalled in one-lane passages make room for one another (stages/policies/giveway.py)
     give_way_after: int = 20  # steps a robot must have stood (moved under STILL) before it asks
     give_way_steps: int = 10  # steps a robot asked backs away
+    follow_field: bool = True  # a robot lost (stayed within 2 radii for lost_rounds rounds, on no target) follows its route field's best sender (stages/policies/lost.py)
+    lost_rounds: int = 5  # rounds a robot must have stayed put to count as lost
+    follow_rounds: int = 3  # rounds a lost robot follows the field
 
 
 @dataclass
@@ -564,7 +567,7 @@ RANGES = {
     LidarConfig: {"beams": _COUNT, "range": _NONNEG},
     NMConfig: {"hidden": _COUNT, "layers": _COUNT, "perturb": _FRACTION, "record": (lambda v: 0 < v <= 1, "a number in (0, 1]"),
                "epochs": _COUNT, "lr": _POSITIVE, "batch": _COUNT, "seed": _SEED},
-    GnnConfig: {"give_way_after": _COUNT, "give_way_steps": _COUNT},
+    GnnConfig: {"give_way_after": _COUNT, "give_way_steps": _COUNT, "lost_rounds": _COUNT, "follow_rounds": _COUNT},
     ExecConfig: {"workers": _NONNEG, "retries": _NONNEG, "chunk": _COUNT, "timeout": _POSITIVE},
 }
 

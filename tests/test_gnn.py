@@ -636,3 +636,43 @@ def test_give_way_neighbours_come_from_the_k_d_tree_as_from_a_scan():
     x = np.array([[0.0, 0.0], [21.0, 0.0], [42.0, 0.0], [63.0, 1.0], [30.0, 30.0]])  # a row; 4 is off it
     parked = np.array([False, False, False, False, False])
     assert chain(x, 1, 0, parked, 40.0) == chain(x, 1, 0, parked, 40.0, cKDTree(x)) == [(1, 0), (2, 1), (3, 2)]
+
+
+def test_best_senders_name_the_router_on_the_way_to_the_free_target():
+    """``two_targets``: robot 0's best route field sender (as a position) is the router on the way to the free
+    target, whichever of the two is free."""
+    from stages.policies.gnn import best_senders
+
+    for free_target, way in ((0, 0), (1, 1)):
+        pos, types, edges, is_robot = two_targets(free_target)
+        g = RoundGraphs.build(pos[None].numpy(), types[None].numpy(), is_robot.numpy(), edges.numpy(), 10.0, 8)
+        best = best_senders(g, pos[:2].numpy()[None].astype(np.float64), 1.0)
+        assert np.allclose(best[0, 0], pos[2 + way].numpy())
+    # a sender nearer than min_distance leads nowhere: robot 0 is 11.2 from either router (the occupied target it
+    # hears has no router edge here, so it knows no way)
+    assert np.isnan(best_senders(g, pos[:2].numpy()[None].astype(np.float64), 12.0)[0, 0]).all()
+
+
+def test_a_lost_robot_follows_the_field_for_follow_rounds_and_a_moving_or_parked_one_never():
+    """gnn.follow_field: a travelling robot whose round starts stayed within LOST_RADIUS for lost_rounds rounds
+    takes its best sender as its waypoint for follow_rounds rounds, then the network's again; a robot that
+    moves, one on a target, and one whose senders know no way keep the network's waypoint."""
+    from stages.policies.lost import FieldFallback
+
+    x = np.zeros((1, 4, 2))
+    hold = np.full((1, 4, 2), 5.0)
+    best = np.full((1, 4, 2), 100.0)
+    best[0, 3] = np.nan
+    travelling = np.array([[True, True, False, True]])
+    ff = FieldFallback(1, 4, lost_rounds=3, follow_rounds=2)
+    moving = np.array([0.0, 30.0, 0.0, 0.0])[None, :, None]
+    followed = [0.0, 0.0, 0.0, 0.0, 30.0, 60.0, 60.0, 60.0, 60.0]  # robot 0 moves while it follows, then stands again
+    got = []
+    for k, at in enumerate(followed):
+        xk = x + k * moving
+        xk[0, 0] = at
+        got.append(ff.update(xk, hold, best, travelling))
+    assert all(np.array_equal(g[0, 1:], hold[0, 1:]) for g in got)  # moving, parked, no way known
+    # lost at the 4th round start, follows 2 rounds; having moved, judged afresh: lost again 3 rounds after it stopped
+    assert [bool(np.array_equal(g[0, 0], best[0, 0])) for g in got] == [False, False, False, True, True, False, False,
+                                                                          False, True]

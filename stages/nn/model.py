@@ -448,10 +448,15 @@ class NavGNN(nn.Module):
 
     def step(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None):
         """One communication round: new hidden states and every node's N_u output (zero on non-robot rows)."""
+        h, out, _ = self.round(h, pos, types, is_robot, edge_index, scale, passes)
+        return h, out
+
+    def round(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None):
+        """``step``, and the round's graph (its route field inputs: ``RoundGraphs.head_x``)."""
         g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes, self.route_target,
                               self.route_rounds)
         h, out = self.unroll(h, g, passes)
-        return h, torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, out[0])
+        return h, torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, out[0]), g
 
 
 def waypoint_label(waypoints: np.ndarray, x: np.ndarray, reach: float) -> np.ndarray:

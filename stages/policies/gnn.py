@@ -16,6 +16,7 @@ from stages.geometry.points import clip_norm
 from stages.nn.graphs import gnn_routers, node_types, pair_edges, reach_flags, robot_edge_pairs, target_edges
 from stages.nn.model import NavGNN, label_to_displacement
 from stages.policies.giveway import GiveWay
+from stages.policies.lost import FieldFallback
 from stages.scenes.plan import MapPlan
 
 
@@ -57,11 +58,12 @@ class GNNController:
         self.costs = []  # per round of the batch: seconds, the robots' largest and mean in-degree (senders heard)
         g = config.gnn
         self.give_way = GiveWay(B, N, g.give_way_after, g.give_way_steps, config.robot.radius, self.speed) if g.give_way else None
+        self.fallback = FieldFallback(B, N, g.lost_rounds, g.follow_rounds) if g.follow_field and model.route_passes else None
 
     @torch.no_grad()
     def communicate(self, x: np.ndarray) -> None:
         start = time.perf_counter()
-        pos, types, edges, heard = [], [], [], []
+        pos, types, edges, heard, travelling = [], [], [], [], []
         N = x.shape[1]
         for b, (p, (routers, router_edges)) in enumerate(zip(self.plans, self.routers)):
             M = len(routers)
@@ -69,15 +71,18 @@ class GNNController:
                                       self.model.locality)
             heard.append((rr, rt))
             rf, tf = reach_flags(x[b], self.targets[b], self.tol)
+            travelling.append(~rf)
             pos.append(np.concatenate([x[b], routers, self.targets[b]]).astype(np.float32))
             types.append(node_types(N, M, rf, tf))
             edges.append(pair_edges(N, M, router_edges, rr, self.target_pairs[b], rt) + self.offsets[b])
         self.model.eval()
-        self.h, out = self.model.step(self.h, torch.from_numpy(np.concatenate(pos)), torch.from_numpy(np.concatenate(types)),
+        self.h, out, g = self.model.round(self.h, torch.from_numpy(np.concatenate(pos)), torch.from_numpy(np.concatenate(types)),
                                       self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale,
                                       self.model.warmup_passes if self.steps == 0 else None)
         w = out[self.robot_rows].numpy().astype(np.float64).reshape(x.shape)
         self.hold = x + label_to_displacement(w, self.L)
+        if self.fallback is not None:
+            self.hold = self.fallback.update(x, self.hold, best_senders(g, x, self.config.robot.radius), np.stack(travelling))
         if N < TRACE_ROBOTS:
             for log, (rr, rt), hold in zip(self.rounds, heard, self.hold):
                 log.append((rr, rt, hold))
@@ -121,6 +126,25 @@ class GNNController:
         if self.give_way is not None:
             self.give_way.apply(u, x, self.hold, dist < self.tol, active)
         return u, nearest
+
+
+def best_senders(g, x: np.ndarray, min_distance: float) -> np.ndarray:
+    """Each robot's best route field sender as a position: of the senders farther than ``min_distance`` that know
+    a way, the least route excess, then the farthest (on one shortest way, the farthest is the furthest along it;
+    a router the robot stands on leads nowhere); NaN where none. Shapes: g a one-round RoundGraphs of the batch,
+    x (B, N, 2) -> (B, N, 2)."""
+    excess, known = g.head_x[:, -2].numpy(), g.head_x[:, -1].numpy()
+    dst, rel = g.head_dst.numpy(), g.head_rel.numpy().astype(np.float64)
+    n = x.shape[0] * x.shape[1]
+    far = np.hypot(rel[:, 0], rel[:, 1])
+    score = np.where((known > 0) & (far > min_distance), excess, np.inf)
+    order = np.lexsort((np.arange(len(dst)), -far, score, dst))  # per robot: least excess, farthest, first edge
+    first = order[np.r_[True, dst[order][1:] != dst[order][:-1]]]
+    best = np.full((n, 2), np.nan)
+    ok = np.isfinite(score[first])
+    flat = x.reshape(n, 2)
+    best[dst[first[ok]]] = flat[dst[first[ok]]] + rel[first[ok]]
+    return best.reshape(x.shape)
 
 
 class GNNPolicy:
