@@ -118,13 +118,13 @@ def run_set(files, out: Path, counts, episodes: int, seed: int, cfg, conf, check
     maps = read_maps(out / "maps.h5")
     names = {m.map_id: m.attrs["source"].removesuffix(".map") for m in maps}
     horizon = min(cfg.sim.max_steps, math.ceil(3 * max(max(m.width, m.height) for m in maps) / cfg.step_length))
-    result = {"checkpoint": checkpoint, "horizon": horizon, "scenes": len(files), "seed": seed, "cells": {}}
+    result = {"checkpoint": checkpoint, "scenes": len(files), "seed": seed, "cells": {}}
     for n in counts:
         inst = out / f"instances-{n}.h5"
         gnnnav("instances", "generate", *conf, "--maps", out / "maps.h5", "--robots", n, "--episodes", episodes * len(maps),
                "--seed", seed, "--out", inst)
         if by_paths:
-            horizon = result["horizon"] = path_horizon(cfg, out / "maps.h5", out / "routers.h5", inst)
+            horizon = path_horizon(cfg, out / "maps.h5", out / "routers.h5", inst)
         gnnnav("evaluate", *conf, "--checkpoint", checkpoint, "--maps", out / "maps.h5", "--routers", out / "routers.h5",
                "--instances", inst, "--horizon", horizon, "--out", out / f"eval-{n}")
         cells = defaultdict(dict)
@@ -137,7 +137,7 @@ def run_set(files, out: Path, counts, episodes: int, seed: int, cfg, conf, check
                 cells[scene][policy] = {"sr": float(np.mean([e.success for e in es])), "episodes": len(es),
                                         "failures": {f: sum(e.failure == f for e in es) for f in ("collision", "deadlock", "timeout")}}
         metrics = json.loads((out / f"eval-{n}" / "metrics.json").read_text())
-        result["cells"][n] = {"scenes": cells, "all": {p: {k: metrics["policies"][p][str(n)][k] for k in ("success_rate", "success_rate_se")}
+        result["cells"][n] = {"horizon": horizon, "scenes": cells, "all": {p: {k: metrics["policies"][p][str(n)][k] for k in ("success_rate", "success_rate_se")}
                                                        for p in ("expert", "gnn", "greedy")}}
         s = result["cells"][n]["all"]
         print(f"N={n:<3} SR expert {s['expert']['success_rate']:.3f} ± {s['expert']['success_rate_se']:.3f}   GNN "
@@ -192,12 +192,12 @@ def main():
 def report(result, head: bool = True) -> str:
     counts = list(result["cells"])
     lines = ([f"# MovingAI benchmark: expert and GNN ({result['checkpoint']})", ""] if head else []) + [
-             f"{result['scenes']} scenes, horizon {result['horizon']}, instance seed {result['seed']} "
-             "(`python benchmarks/bench_movingai.py`). SR over all scenes (± SE):", "",
-             "| robots | expert | GNN | greedy |", "|---|---|---|---|"]
+             f"{result['scenes']} scenes, instance seed {result['seed']} "
+             "(`python benchmarks/bench_movingai.py`). SR over all scenes (± SE), H the horizon in steps:", "",
+             "| robots | H | expert | GNN | greedy |", "|---|---|---|---|---|"]
     for n in counts:
         s = result["cells"][n]["all"]
-        lines.append(f"| {n} | " + " | ".join(f"{s[p]['success_rate']:.3f} ± {s[p]['success_rate_se']:.3f}" for p in ("expert", "gnn", "greedy")) + " |")
+        lines.append(f"| {n} | {result['cells'][n]['horizon']} | " + " | ".join(f"{s[p]['success_rate']:.3f} ± {s[p]['success_rate_se']:.3f}" for p in ("expert", "gnn", "greedy")) + " |")
     lines += ["", "Per scene: SR of the expert / the GNN (expert failures: deadlock d, timeout t, collision c).", "",
               "| scene | " + " | ".join(f"N = {n}" for n in counts) + " |", "|---|" + "---|" * len(counts)]
     for scene in sorted({s for n in counts for s in result["cells"][n]["scenes"]}):

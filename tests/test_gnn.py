@@ -630,9 +630,10 @@ def test_give_way_neighbours_come_from_the_k_d_tree_as_from_a_scan():
     x = rng.uniform(0, 300, (400, 2))
     tree = cKDTree(x)
     for i in range(0, 400, 7):
-        j, rel = near(x, i, 40.0, tree)
+        j, rel, d = near(x, i, 40.0, tree)
         scan = np.flatnonzero(np.linalg.norm(x - x[i], axis=1) < 40.0)
         assert np.array_equal(j, scan) and np.allclose(rel, x[scan] - x[i])
+        assert np.allclose(d, np.linalg.norm(x[scan] - x[i], axis=1))
     x = np.array([[0.0, 0.0], [21.0, 0.0], [42.0, 0.0], [63.0, 1.0], [30.0, 30.0]])  # a row; 4 is off it
     parked = np.array([False, False, False, False, False])
     assert chain(x, 1, 0, parked, 40.0) == chain(x, 1, 0, parked, 40.0, cKDTree(x)) == [(1, 0), (2, 1), (3, 2)]

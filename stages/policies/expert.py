@@ -498,7 +498,6 @@ class ExpertBatch:
                 changed += [(b, int(i)) for i in cycle]
         return changed
 
-
     def _give_way(self, b: int, i: int, k: int, x: np.ndarray, parked: np.ndarray) -> None:
         """Robot i of environment b backs away from robot k for YIELD_STEPS steps, and so does each robot it
         would back into (``giveway.chain``). Shapes: x (N, 2), parked (N,)."""

@@ -25,14 +25,15 @@ from scipy.spatial import cKDTree
 STILL = 2.0  # units a robot must have moved over the last give_way_after steps not to count as stalled
 
 
-def near(x: np.ndarray, i: int, reach: float, tree: cKDTree) -> tuple[np.ndarray, np.ndarray]:
-    """The robots closer than ``reach`` to robot i (itself included), in index order, and their offsets from it:
-    a k-d tree query, so the work is bounded by the robots within reach, not N. Shapes: x (N, 2) ->
-    (K,) indices, (K, 2) x[j] - x[i]."""
+def near(x: np.ndarray, i: int, reach: float, tree: cKDTree) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The robots closer than ``reach`` to robot i (itself included), in index order, their offsets from it and
+    their distances: a k-d tree query, so the work is bounded by the robots within reach, not N. Shapes: x (N, 2)
+    -> (K,) indices, (K, 2) x[j] - x[i], (K,) distances."""
     j = np.sort(np.asarray(tree.query_ball_point(x[i], reach), np.int64))
     rel = x[j] - x[i]
-    keep = np.linalg.norm(rel, axis=1) < reach
-    return j[keep], rel[keep]
+    d = np.linalg.norm(rel, axis=1)
+    keep = d < reach
+    return j[keep], rel[keep], d[keep]
 
 
 def chain(x: np.ndarray, giver: int, away_from: int, parked: np.ndarray, reach: float,
@@ -46,11 +47,10 @@ def chain(x: np.ndarray, giver: int, away_from: int, parked: np.ndarray, reach: 
     while True:
         out.append((giver, away_from))
         seen.add(giver)
-        j, rel = near(x, giver, reach, tree)
+        j, rel, d = near(x, giver, reach, tree)
         behind = (rel @ (x[giver] - x[away_from]) > 0) & ~parked[j] & ~np.isin(j, list(seen))
         if not behind.any():
             return out
-        d = np.linalg.norm(rel, axis=1)
         giver, away_from = int(j[np.argmin(np.where(behind, d, np.inf))]), giver
 
 
@@ -93,11 +93,11 @@ class GiveWay:
         for i in np.flatnonzero(stalled):
             if self.until[b, i] >= self.t:
                 continue  # already giving way (asked by another this step)
-            j, rel = near(x, i, self.reach, tree)
+            j, rel, d = near(x, i, self.reach, tree)
             ahead = (rel @ way[i] > 0) & (j != i)
             if not ahead.any():
                 continue
-            k = int(j[np.argmin(np.where(ahead, np.linalg.norm(rel, axis=1), np.inf))])
+            k = int(j[np.argmin(np.where(ahead, d, np.inf))])
             if parked[k]:
                 giver, other = k, i
             elif stalled[k] and (x[i] - x[k]) @ way[k] > 0:  # head-on: each ahead of the other
