@@ -99,7 +99,7 @@ def path_horizon(cfg, maps_path: Path, routers_path: Path, inst_path: Path) -> i
     maps = {m.map_id: m for m in read_maps(maps_path)}
     graphs = read_routers(routers_path)
     longest = 0.0
-    for map_id, starts, targets in read_instances(inst_path)[0].by_episode().values():
+    for map_id, starts, targets, _ in read_instances(inst_path)[0].by_episode().values():
         plan = plan_map(maps[map_id], graphs[map_id], cfg.robot.radius, cfg.orca.buffer)
         cost = ExpertBatch([plan], targets[None], CaptParams.from_config(cfg)).distances(starts[None])[0][0]
         rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, BIG))

@@ -55,7 +55,7 @@ from stages.geometry.points import clip_norm
 from stages.geometry.polygons import configuration_space
 from stages.nn.graphs import Locality, comm_edges, robot_edges
 from stages.scenes.plan import MapPlan, plan_map
-from stages.sim.instances import instance_rng, sample_instance
+from stages.sim.instances import instance_rng, sample_instance, start_headings
 from stages.sim.modulators import modulator_for
 from stages.sim.loop import physics_step
 from stages.sim.models import robot_model
@@ -158,12 +158,12 @@ class NavEnv:
             self._spaces[m.map_id] = configuration_space(m.width, m.height, m.obstacles, c, m.map_id)[0]
         return m
 
-    def _instance(self, episode: int) -> tuple[MapData, np.ndarray, np.ndarray]:
+    def _instance(self, episode: int) -> tuple[MapData, np.ndarray, np.ndarray, np.ndarray | None]:
         m = self._map_of(episode)
         c = self.config
         starts, targets = sample_instance(self._spaces[m.map_id], self.robots, c.robot.radius, c.robot.margin,
                                           instance_rng(self.seed, self.robots, episode))
-        return m, starts, targets
+        return m, starts, targets, start_headings(c, self.robot, self.seed, self.robots, episode)
 
     def reset(self, episodes: list[int] | None = None, seed: int | None = None) -> np.ndarray:
         """Start a batch: environment b plays episode ``episodes[b]`` (default: the next ``num_envs``
@@ -182,10 +182,11 @@ class NavEnv:
         self._next_episode = max(episodes) + 1
         drawn = [self._instance(e) for e in episodes]
         self.episodes = episodes
-        self.env_maps = [m for m, _, _ in drawn]
-        self.targets = np.stack([t for _, _, t in drawn])
+        self.env_maps = [m for m, _, _, _ in drawn]
+        self.targets = np.stack([t for _, _, t, _ in drawn])
         B, N = len(episodes), self.robots
-        self._state = self.robot.initial_state(np.stack([s for _, s, _ in drawn]))
+        headings = None if drawn[0][3] is None else np.stack([h for _, _, _, h in drawn])
+        self._state = self.robot.initial_state(np.stack([s for _, s, _, _ in drawn]), headings)
         self.velocities = np.zeros((B, N, 2))
         self.running = np.ones(B, bool)
         self.steps = np.zeros(B, np.int64)
@@ -210,9 +211,9 @@ class NavEnv:
         for b in envs:
             e = self._next_episode
             self._next_episode += 1
-            m, starts, targets = self._instance(e)
+            m, starts, targets, headings = self._instance(e)
             self.episodes[b], self.env_maps[b], self.targets[b] = e, m, targets
-            self._state[b] = self.robot.initial_state(starts[None])[0]
+            self._state[b] = self.robot.initial_state(starts[None], None if headings is None else headings[None])[0]
             self.velocities[b] = 0.0
             self.running[b], self.steps[b], self.collisions[b] = True, 0, 0
         self._rebuild()

@@ -69,6 +69,7 @@ class ScenarioConfig:
     horizon_train: int = 500  # H during training
     horizon_eval: int = 600  # H at test time
     comm_interval: int = 20  # H0
+    start_heading: Literal["random", "zero"] = "random"  # robots with a heading (cars) start facing a seeded random direction, or +x; a disk has none
 
 
 @dataclass

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from stages.artefacts.instances import read_instances
 from stages.config import Config
 from tests.conftest import box_ring, room
 
@@ -133,6 +134,49 @@ def test_car_config_is_checked(tmp_path, invoke):
         (tmp_path / "c.yaml").write_text(text)
         r = invoke("maps", "generate", "--config", tmp_path / "c.yaml", "--count", "1", "--out", tmp_path / "m.h5")
         assert r.exit_code == 2 and fragment in r.output, r.output
+
+
+def test_cars_start_at_seeded_random_headings_that_touch_nothing():
+    """scenario.start_heading random (the default): headings come from a stream of their own, so the starts and
+    targets are those of start_heading zero; the same seed gives the same headings; no start pose overlaps
+    another car or an obstacle (a car fits its planning disk at any heading); a disk gets none."""
+    from stages.sim.instances import generate
+    from stages.sim.models import robot_model
+
+    maps = [room([box_ring(100, 100, 140, 200), box_ring(200, 40, 260, 80)]), room([box_ring(60, 150, 240, 170)], mid="000001")]
+    cfg, zero = car_config(), car_config()
+    zero.scenario.start_heading = "zero"
+    rand, again, other = (generate(cfg, maps, 15, list(range(40)), s) for s in (3, 3, 4))
+    flat = generate(zero, maps, 15, list(range(40)), 3)
+    assert flat.headings is None and np.array_equal(rand.starts, flat.starts) and np.array_equal(rand.targets, flat.targets)
+    assert rand.headings.shape == (40, 15) and np.array_equal(rand.headings, again.headings)
+    assert not np.allclose(rand.headings, other.headings)
+    assert np.all((rand.headings >= -np.pi) & (rand.headings < np.pi)) and np.std(rand.headings) > 1.5  # uniform: 1.81
+    robot = robot_model(cfg)
+    for mid in ("000000", "000001"):
+        b = [i for i, m in enumerate(rand.map_ids) if m == mid]
+        judge = robot.collision_judge([maps[int(mid)]] * len(b))
+        assert judge.step(rand.starts[b], None, rand.headings[b]).sum() == 0
+    assert generate(Config(), maps, 15, [0], 3).headings is None
+
+
+def test_a_car_rollout_starts_at_its_instances_headings(tmp_path, invoke):
+    """Given instances' headings are where the cars start; a rollout from --seed starts at the same seeded ones."""
+    from stages.artefacts import read_rollouts
+
+    (tmp_path / "c.yaml").write_text("robot: {model: car, radius: 14.0}\nsim: {modulator: car-orca}\n")
+    cfg = ["--config", tmp_path / "c.yaml"]
+    assert invoke("maps", "generate", "--count", "1", "--out", tmp_path / "m.h5", *cfg).exit_code == 0
+    assert invoke("routers", "build", "--maps", tmp_path / "m.h5", "--out", tmp_path / "r.h5", *cfg).exit_code == 0
+    r = invoke("instances", "generate", "--maps", tmp_path / "m.h5", "--robots", 4, "--episodes", 2, "--seed", 5, "--out", tmp_path / "i.h5", *cfg)
+    assert r.exit_code == 0, r.output
+    common = ["--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--horizon", 1, *cfg]
+    assert invoke("expert", "rollout", *common, "--instances", tmp_path / "i.h5", "--out", tmp_path / "a.h5").exit_code == 0
+    assert invoke("expert", "rollout", *common, "--robots", 4, "--episodes", 2, "--seed", 5, "--out", tmp_path / "b.h5").exit_code == 0
+    inst, _ = read_instances(tmp_path / "i.h5")
+    (a, _), (b, _) = read_rollouts(tmp_path / "a.h5"), read_rollouts(tmp_path / "b.h5")
+    for k in range(2):
+        assert np.array_equal(a[k].headings[0], inst.headings[k]) and np.array_equal(b[k].headings[0], inst.headings[k])
 
 
 @pytest.mark.slow

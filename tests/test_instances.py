@@ -119,6 +119,21 @@ def test_your_own_starts_and_targets_from_yaml(maze, invoke, tmp_path):
     assert r.exit_code == 2 and "episodes[0].starts[0] / targets[0]: start (1, 1) is within an obstacle's clearance" in r.output
 
 
+def test_your_own_headings_are_kept_and_checked(maze, invoke, tmp_path):
+    (x0, y0), (x1, y1) = FREE[0], FREE[40]
+    ep = f"  - starts: [[{(x0 + .5) * 30}, {(23.5 - y0) * 30}]]\n    targets: [[{(x1 + .5) * 30}, {(23.5 - y1) * 30}]]\n"
+    (tmp_path / "mine.yaml").write_text("episodes:\n" + ep + "    headings: [1.5]\n")
+    r = invoke("instances", "import", tmp_path / "mine.yaml", "--maps", maze / "m.h5", "--out", tmp_path / "i.h5")
+    assert r.exit_code == 0, r.output
+    assert np.array_equal(read_instances(tmp_path / "i.h5")[0].headings, [[1.5]])
+    for text, fragment in [("episodes:\n" + ep + "    headings: [1.5, 2]\n", "episodes[0].headings: expected 1 numbers (radians"),
+                           ("episodes:\n" + ep + "    headings: [1.5]\n" + ep, "episodes[1].headings: give headings in every episode or in none")]:
+        (tmp_path / "bad.yaml").write_text(text)
+        r = invoke("instances", "import", tmp_path / "bad.yaml", "--maps", maze / "m.h5", "--out", tmp_path / "j.h5")
+        assert r.exit_code == 2 and fragment in r.output, r.output
+        assert not (tmp_path / "j.h5").exists()
+
+
 def test_instances_of_other_maps_or_robots_are_refused(maze, invoke, tmp_path, config_file):
     r = invoke("instances", "generate", "--maps", maze / "m.h5", "--robots", 2, "--episodes", 1, "--out", tmp_path / "i.h5")
     assert r.exit_code == 0

@@ -8,6 +8,8 @@ simulate, readable with plain h5py.
     map_id       (E,) str, the map of each episode (a map of the maps file)
     starts       (E, N, 2) float64, map units
     targets      (E, N, 2) float64, map units; unlabeled: any robot may end on any target
+    headings     (E, N) float64 radians, optional: the robots' initial headings (cars); without it a
+                 rollout draws them as ``scenario.start_heading`` says (stages.sim.instances.start_headings)
 """
 
 from __future__ import annotations
@@ -24,21 +26,24 @@ INSTANCES = Schema("gnnnav/instances", 1, "gnnnav instances generate (or gnnnav 
 
 @dataclass
 class InstanceSet:
-    """Episodes' starts and targets. Shapes: episodes (E,), map_ids (E,), starts and targets (E, N, 2)."""
+    """Episodes' starts and targets. Shapes: episodes (E,), map_ids (E,), starts and targets (E, N, 2),
+    headings (E, N) or None."""
 
     episodes: np.ndarray
     map_ids: list[str]
     starts: np.ndarray
     targets: np.ndarray
     source: str
+    headings: np.ndarray | None = None
 
     @property
     def robots(self) -> int:
         return int(self.starts.shape[1])
 
-    def by_episode(self) -> dict[int, tuple[str, np.ndarray, np.ndarray]]:
-        """episode id -> (map id, starts (N, 2), targets (N, 2))."""
-        return {int(e): (m, s, t) for e, m, s, t in zip(self.episodes, self.map_ids, self.starts, self.targets)}
+    def by_episode(self) -> dict[int, tuple[str, np.ndarray, np.ndarray, np.ndarray | None]]:
+        """episode id -> (map id, starts (N, 2), targets (N, 2), headings (N,) or None)."""
+        h = [None] * len(self.episodes) if self.headings is None else list(self.headings)
+        return {int(e): (m, s, t, hh) for e, m, s, t, hh in zip(self.episodes, self.map_ids, self.starts, self.targets, h)}
 
 
 def write_instances(path, inst: InstanceSet, config, maps_path) -> None:
@@ -56,6 +61,8 @@ def write_instances(path, inst: InstanceSet, config, maps_path) -> None:
         f.create_dataset("map_id", data=np.array(inst.map_ids, dtype=object), dtype=h5py.string_dtype())
         f.create_dataset("starts", data=np.asarray(inst.starts, np.float64))
         f.create_dataset("targets", data=np.asarray(inst.targets, np.float64))
+        if inst.headings is not None:
+            f.create_dataset("headings", data=np.asarray(inst.headings, np.float64))
 
 
 def read_instances(path) -> tuple[InstanceSet, dict]:
@@ -70,6 +77,7 @@ def read_instances(path) -> tuple[InstanceSet, dict]:
             map_ids = [m.decode() if isinstance(m, bytes) else str(m) for m in f["map_id"][()]]
             starts = np.asarray(read_array(f, "starts", where), np.float64)
             targets = np.asarray(read_array(f, "targets", where), np.float64)
+            headings = np.asarray(read_array(f, "headings", where), np.float64) if "headings" in f else None
             attrs = {k: _attr_plain(v) for k, v in f.attrs.items()}
         except (OSError, KeyError, ValueError) as e:
             raise GnnnavError(f"{where}: corrupt or truncated HDF5 data: {str(e).splitlines()[0]}") from None
@@ -85,5 +93,7 @@ def read_instances(path) -> tuple[InstanceSet, dict]:
             raise GnnnavError(f"{where}/{name}: holds non-finite coordinates")
     if starts.shape != targets.shape or len(map_ids) != E:
         raise GnnnavError(f"{where}: starts {starts.shape}, targets {targets.shape} and map_id ({len(map_ids)},) disagree")
+    if headings is not None and (headings.shape != starts.shape[:2] or not np.isfinite(headings).all()):
+        raise GnnnavError(f"{where}/headings: expected {starts.shape[:2]} finite angles (radians), got shape {headings.shape}")
     source = str(attrs.get("source", ""))
-    return InstanceSet(episodes, map_ids, starts, targets, source), attrs
+    return InstanceSet(episodes, map_ids, starts, targets, source, headings), attrs

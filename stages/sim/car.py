@@ -31,8 +31,8 @@ def slip(delta: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class CarRobot(RobotModel):
-    """Kinematic bicycle. Cars start at rest facing +x (theta = 0). Frozen: the car modulator caches
-    its trackable speeds per car."""
+    """Kinematic bicycle. Cars start at rest facing their instance's headings (+x without them).
+    Frozen: the car modulator caches its trackable speeds per car."""
 
     length: float
     width: float
@@ -43,14 +43,16 @@ class CarRobot(RobotModel):
     name: str = "car"
     state_size: int = 3
     control_size: int = 2
+    oriented = True
 
     @staticmethod
     def from_config(config) -> "CarRobot":
         c = config.car
         return CarRobot(c.length, c.width, c.wheelbase, c.max_steer, config.sim.speed, c.reverse_speed * config.sim.speed)
 
-    def initial_state(self, positions: np.ndarray) -> np.ndarray:
-        return np.concatenate([positions, np.zeros(positions.shape[:-1] + (1,))], axis=-1)
+    def initial_state(self, positions: np.ndarray, headings: np.ndarray | None = None) -> np.ndarray:
+        th = np.zeros(positions.shape[:-1]) if headings is None else np.broadcast_to(headings, positions.shape[:-1])
+        return np.concatenate([positions, th[..., None]], axis=-1)
 
     def position(self, state: np.ndarray) -> np.ndarray:
         return state[..., :2]

@@ -38,18 +38,34 @@ def episode_name(robots: int, episode: int) -> str:
     return f"n{robots:03d}-{episode:06d}"
 
 
+HEADINGS = 1  # appended to an instance's seed key: headings have a stream of their own, so starts and targets stay the seed's
+
+
+def start_headings(config, robot, seed: int, robots: int, episode: int) -> np.ndarray | None:
+    """Initial headings (N,) of a seeded episode: uniform in [-pi, pi) from ``SeedSequence([seed, N, e,
+    HEADINGS])`` when ``scenario.start_heading`` is random and the robot model is oriented (a car); None
+    (facing +x) otherwise. Any heading is free of overlaps: a car's planning radius is at least its
+    circumscribed radius (config check), starts are 2 r + margin apart and r + margin from obstacles."""
+    if config.scenario.start_heading != "random" or not robot.oriented:
+        return None
+    rng = np.random.default_rng(np.random.SeedSequence([seed, robots, episode, HEADINGS]))
+    return rng.uniform(-np.pi, np.pi, robots)
+
 
 
 # --- instances as an artefact (stages.artefacts.instances): generated, from MovingAI .scen, a user's own ---------
 
 
 def generate(config, maps, robots: int, episodes: list[int], seed: int, spaces=None):
-    """The seeded instances a rollout draws without ``--instances``: episode e on map ``e % len(maps)``."""
+    """The seeded instances a rollout draws without ``--instances``: episode e on map ``e % len(maps)``,
+    with the headings ``start_headings`` draws (none for disks, or with ``scenario.start_heading: zero``)."""
     from stages.artefacts.instances import InstanceSet
     from stages.geometry.polygons import configuration_space
+    from stages.sim.models import robot_model
 
     spaces = {} if spaces is None else spaces
-    starts, targets, ids = [], [], []
+    robot = robot_model(config)
+    starts, targets, ids, headings = [], [], [], []
     for e in episodes:
         m = maps[e % len(maps)]
         if m.map_id not in spaces:
@@ -58,7 +74,9 @@ def generate(config, maps, robots: int, episodes: list[int], seed: int, spaces=N
         starts.append(s)
         targets.append(t)
         ids.append(m.map_id)
-    return InstanceSet(np.asarray(episodes, np.int64), ids, np.stack(starts), np.stack(targets), f"generated: seed {seed}")
+        headings.append(start_headings(config, robot, seed, robots, e))
+    return InstanceSet(np.asarray(episodes, np.int64), ids, np.stack(starts), np.stack(targets), f"generated: seed {seed}",
+                       None if headings[0] is None else np.stack(headings))
 
 
 def check_instance(config, m, starts: np.ndarray, targets: np.ndarray, rows: list[str], space=None) -> None:
@@ -167,8 +185,10 @@ def from_user(config, path, maps, robots: int | None = None):
           - map: "000000"          # a map id of the maps file (optional with one map)
             starts: [[x, y], ...]  # map units
             targets: [[x, y], ...] # as many as starts; unlabeled
+            headings: [th, ...]    # optional: initial headings of the robots (cars), radians from +x
 
-    Every episode needs the same number of robots (``robots``, if given, must match)."""
+    Every episode needs the same number of robots (``robots``, if given, must match); headings are given
+    for every episode or for none (then a rollout draws them as ``scenario.start_heading`` says)."""
     from pathlib import Path
 
     import yaml
@@ -184,11 +204,12 @@ def from_user(config, path, maps, robots: int | None = None):
     if not isinstance(eps, list) or not eps:
         raise GnnnavError(f"{path}: expected a mapping with 'episodes': a non-empty list of {{map, starts, targets}}")
     by_id = {m.map_id: m for m in maps}
-    starts, targets, ids = [], [], []
+    starts, targets, ids, headings = [], [], [], []
     for k, ep in enumerate(eps):
         where = f"{path}: episodes[{k}]"
-        if not isinstance(ep, dict) or not {"starts", "targets"} <= set(ep) or set(ep) - {"map", "starts", "targets"}:
-            raise GnnnavError(f"{where}: expected a mapping with keys starts, targets and (optional with one map) map")
+        if not isinstance(ep, dict) or not {"starts", "targets"} <= set(ep) or set(ep) - {"map", "starts", "targets", "headings"}:
+            raise GnnnavError(f"{where}: expected a mapping with keys starts, targets, (optional with one map) map "
+                              "and (optional) headings")
         mid = str(ep["map"]) if "map" in ep else (maps[0].map_id if len(maps) == 1 else None)
         if mid not in by_id:
             raise GnnnavError(f"{where}.map: " + (f"{mid!r} is not a map id of the maps file ({', '.join(list(by_id)[:6])})"
@@ -207,7 +228,19 @@ def from_user(config, path, maps, robots: int | None = None):
         if len(s) != len(t) or len(s) != n:
             raise GnnnavError(f"{where}: {len(s)} starts and {len(t)} targets; every episode needs {n} of each")
         check_instance(config, by_id[mid], s, t, [f"{where}.starts[{i}] / targets[{i}]" for i in range(len(s))])
+        if ("headings" in ep) != ("headings" in eps[0]):
+            raise GnnnavError(f"{where}.headings: give headings in every episode or in none (episodes[0] "
+                              f"{'has' if 'headings' in eps[0] else 'has none'})")
+        if "headings" in ep:
+            try:
+                h = np.array(ep["headings"], np.float64)
+            except (TypeError, ValueError):
+                h = np.zeros(0)
+            if h.shape != (len(s),) or not np.isfinite(h).all():
+                raise GnnnavError(f"{where}.headings: expected {len(s)} numbers (radians from +x), one per start")
+            headings.append(h)
         starts.append(s)
         targets.append(t)
         ids.append(mid)
-    return InstanceSet(np.arange(len(eps), dtype=np.int64), ids, np.stack(starts), np.stack(targets), f"user: {path.name}")
+    return InstanceSet(np.arange(len(eps), dtype=np.int64), ids, np.stack(starts), np.stack(targets), f"user: {path.name}",
+                       np.stack(headings) if headings else None)

@@ -37,12 +37,13 @@ class Controller(Protocol):
 
 @dataclass
 class Instance:
-    """One episode's start. Shapes: starts, targets (N, 2)."""
+    """One episode's start. Shapes: starts, targets (N, 2), headings (N,) or None (facing +x)."""
 
     episode: int
     map: MapData
     starts: np.ndarray
     targets: np.ndarray
+    headings: np.ndarray | None = None
 
 
 @dataclass
@@ -76,7 +77,9 @@ def simulate(envs: list[Instance], robot: RobotModel, modulator: Modulator, cont
     B, N = len(envs), len(envs[0].starts)
     targets = np.stack([e.targets for e in envs])
     judge = robot.collision_judge([e.map for e in envs])
-    state = robot.initial_state(np.stack([e.starts for e in envs]))
+    headings = None if all(e.headings is None for e in envs) else \
+        np.stack([np.zeros(N) if e.headings is None else e.headings for e in envs])
+    state = robot.initial_state(np.stack([e.starts for e in envs]), headings)
     vel = np.zeros((B, N, 2))
     running = np.ones(B, bool)
     end = np.full(B, H)

@@ -26,10 +26,12 @@ class RobotModel(ABC):
     name: str
     state_size: int
     control_size: int
+    oriented = False  # has a heading of its own, which instances may draw (scenario.start_heading)
 
     @abstractmethod
-    def initial_state(self, positions: np.ndarray) -> np.ndarray:
-        """Robots at rest at ``positions`` (B, N, 2) -> state (B, N, state_size)."""
+    def initial_state(self, positions: np.ndarray, headings: np.ndarray | None = None) -> np.ndarray:
+        """Robots at rest at ``positions`` (B, N, 2) facing ``headings`` (B, N) radians (None: +x; a
+        model that is not ``oriented`` ignores them) -> state (B, N, state_size)."""
 
     @abstractmethod
     def position(self, state: np.ndarray) -> np.ndarray:
@@ -80,7 +82,7 @@ class DiskRobot(RobotModel):
     def from_config(config) -> "DiskRobot":
         return DiskRobot(config.robot.radius, config.sim.speed)
 
-    def initial_state(self, positions: np.ndarray) -> np.ndarray:
+    def initial_state(self, positions: np.ndarray, headings: np.ndarray | None = None) -> np.ndarray:
         return positions.copy()
 
     def position(self, state: np.ndarray) -> np.ndarray:

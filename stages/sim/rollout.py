@@ -14,7 +14,7 @@ from stages.artefacts import Episode, MapData, RouterGraph
 from stages.errors import GnnnavError
 from stages.geometry.polygons import configuration_space
 from stages.scenes.plan import MapPlan, plan_map
-from stages.sim.instances import instance_rng, sample_instance
+from stages.sim.instances import instance_rng, sample_instance, start_headings
 from stages.sim.loop import Controller, Instance, Limits, simulate
 from stages.sim.modulators import modulator_for
 from stages.sim.models import robot_model
@@ -37,8 +37,8 @@ def run(config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int
         policy: Policy, progress=no_progress, modulator=modulator_for, given=None) -> list[Episode]:
     """Rollouts of the given episode indices with ``robots`` robots each; ``modulator(config, maps)``
     builds each batch's modulator (default: the one ``sim.modulator`` names). ``given`` (an
-    ``InstanceSet``'s ``by_episode()``): episode e is given[e]'s map, starts and targets instead of the
-    seeded draw."""
+    ``InstanceSet``'s ``by_episode()``): episode e is given[e]'s map, starts, targets and headings instead of
+    the seeded draw; given instances without headings get the seeded ones (``start_headings``)."""
     sc = config.sim
     missing = [m.map_id for m in maps if m.map_id not in graphs]
     if missing:
@@ -59,9 +59,12 @@ def run(config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int
             if given is None:
                 starts, targets = sample_instance(spaces[m.map_id], robots, config.robot.radius, config.robot.margin,
                                                   instance_rng(seed, robots, e))
+                headings = None
             else:
-                starts, targets = given[e][1].copy(), given[e][2].copy()
-            envs.append(Instance(e, m, starts, targets))
+                starts, targets, headings = given[e][1].copy(), given[e][2].copy(), given[e][3]
+            if headings is None:
+                headings = start_headings(config, robot, seed, robots, e)
+            envs.append(Instance(e, m, starts, targets, headings))
         controller = policy.controller(config, [plans[i.map.map_id] for i in envs], np.stack([i.targets for i in envs]),
                                        [graphs[i.map.map_id] for i in envs])
         out.extend(simulate(envs, robot, modulator(config, [i.map for i in envs]), controller, limits))
