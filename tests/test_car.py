@@ -201,10 +201,11 @@ def test_expert_cars_store_headings_and_footprint_and_never_overlap(tmp_path, in
 def test_a_car_inside_a_walls_padding_backs_out_instead_of_stopping():
     """A car 14.2 from a wall (inside ORCA's padding around it), nosing toward it, wants to go on along
     the wall: every forward speed closes in and is refused (before the backing out, it stood there for
-    good). It backs out and gets there, never touching."""
+    good). It backs out and gets there, never touching (and parks: without a park radius a car circles its
+    target, and where it is at step 400 is the phase of that circle)."""
     c = car_config()
     start, goal = np.array([[285.8, 100.0]]), np.array([[270.0, 250.0]])
-    end, worst = _drive(c, room([]), start, goal, np.array([1.2]), steps=400)
+    end, worst = _drive(c, room([]), start, goal, np.array([1.2]), steps=400, park=5.0)
     assert worst.tolist() == [0, 0]
     assert np.linalg.norm(end[0] - goal[0]) < 10
 
@@ -302,3 +303,16 @@ def test_a_car_halted_by_its_swinging_nose_backs_out_with_its_wheels_straight():
     control = modulator_for(c, [m]).modulate(snap, preferred)[0]
     assert control[0, 0] < -0.1 and control[0, 1] == 0.0  # backing, wheels straight
     assert control[1, 0] == 0.0  # halted: it would close in on the first
+
+
+def test_a_car_facing_away_from_a_long_way_turns_round_instead_of_reversing_it():
+    """A car facing -x with its target 500 ahead along +x: reversing the whole way at the reverse speed (1.5 a
+    step) would take 333 steps; having reversed REVERSE_PATIENCE steps it turns round and drives the rest forward."""
+    from stages.sim.modulators.car import REVERSE_PATIENCE
+
+    c = car_config()
+    goal = np.array([[600.0, 150.0]])
+    end, worst = _drive(c, room([], 700.0, 300.0), np.array([[100.0, 150.0]]), goal, np.array([np.pi]), steps=260, park=5.0)
+    assert worst.tolist() == [0, 0]
+    assert np.linalg.norm(end[0] - goal[0]) < 5
+    assert REVERSE_PATIENCE * c.car.reverse_speed * c.sim.speed < 100  # it reverses a short way only

@@ -22,7 +22,11 @@ Where this simplifies the paper's method (measured in the README, *Car-like robo
 Added to it (``modulate``, ``safe``, ``manoeuvres``):
 
 * a K-turn when the preferred velocity is more than ``car.turn_angle`` off the axis: full lock
-  along the way the centre then moves, legs reversing when blocked;
+  along the way the centre then moves, legs reversing when blocked; and one round when the way is
+  behind the car and it has reversed toward it for ``REVERSE_PATIENCE`` steps (a car facing away
+  from a long way would reverse all of it at the reverse speed, off the rear axis at a crawl), its
+  first leg forward (in reverse a turn's legs keep the straight bound, 0.3 a step: at the turn speed
+  they rocked in tight places);
 * the velocity the car's centre actually gets is checked against ORCA's obstacle constraints
   and its speed scaled down until they accept it: a car moves along its axis, not along u;
 * a car refused every speed (it drifted into the padding around an obstacle) backs out for a few
@@ -59,6 +63,7 @@ BACK_STEPS = 8  # and for that many steps
 HOLD = 8  # steps a turn manoeuvre goes on after its reason went away
 STUCK_STEPS, STUCK_RADIUS = 30, 6.0  # a car that stayed this many steps within this radius of one point searches a manoeuvre
 LEG_PATIENCE = 20  # steps a turn's leg goes on without turning the axis closer to the wanted direction
+REVERSE_PATIENCE = 20  # steps a car reverses toward a way behind it before it turns round instead
 ARC_STEPS = 6  # steps of one arc of a manoeuvre, driven at the reverse top speed either way
 MARGIN = 1.0  # the rectangle grown by this much must clear obstacles along a manoeuvre, and the other cars' rectangles
 WAIT = 10  # steps a manoeuvre waits for a car in its way before it is dropped
@@ -134,6 +139,7 @@ class CarOrcaModulator(Modulator):
         self.turn_speed = min(car.max_speed, car.reverse_speed, np.sqrt(2 * car.turning_radius * track_error) / (p.time_horizon * self.dt))
         # per car: +1 forward, -1 reverse leg of a turn; turning; steps the turn goes on; its last angle
         self.sense, self.turning, self.left, self.alpha = None, None, None, None
+        self.reversing, self.about = None, None  # per car: steps it reversed toward a way behind it; turning round
         self.backing, self.back = None, None  # per car: steps left backing out of an obstacle's padding, and how
         self.best, self.since = None, None  # per car: the turn leg's smallest |angle| to the wanted direction, steps since
         # per car: where it has stayed near and for how long; its manoeuvre's controls, the next one, steps it waited
@@ -173,9 +179,15 @@ class CarOrcaModulator(Modulator):
             self.best, self.since = np.zeros(th.shape), np.zeros(th.shape, int)
             self.queue = np.zeros(th.shape + (max(self.depth, 1) * ARC_STEPS, 2))
             self.qpos, self.qlen, self.wait = np.zeros(th.shape, int), np.zeros(th.shape, int), np.zeros(th.shape, int)
+            self.reversing, self.about = np.zeros(th.shape, int), np.zeros(th.shape, bool)
         alpha = _wrap(np.arctan2(preferred[..., 1], preferred[..., 0]) - th)
-        wants = (np.abs(alpha) > self.turn_angle) & (np.abs(alpha) < np.pi - self.turn_angle)
-        wants &= np.linalg.norm(preferred, axis=-1) > 1e-9
+        moving = np.linalg.norm(preferred, axis=-1) > 1e-9
+        behind = moving & (np.abs(alpha) >= np.pi - self.turn_angle)
+        # reversing is for a short way back: cars facing away at the start reversed their whole route, 0.3-1.5
+        # units a step (measured, random start headings), so one that has reversed this long turns round
+        self.reversing = np.where(behind & ~self.turning, self.reversing + 1, 0)
+        self.about = (self.about | (self.reversing >= REVERSE_PATIENCE)) & behind
+        wants = (((np.abs(alpha) > self.turn_angle) & (np.abs(alpha) < np.pi - self.turn_angle)) | self.about) & moving
         # a turn goes on for HOLD steps after its last reason: backing off a corner flips the expert's
         # waypoint between the corner and the leg after it, which would end the turn every few steps
         self.left = np.where(wants, HOLD, np.maximum(self.left - 1, 0))
@@ -183,7 +195,8 @@ class CarOrcaModulator(Modulator):
         turning = self.left > 0
         alpha = np.where(wants, alpha, self.alpha)
         # a turn starts forward when the wanted direction is ahead of the axis, in reverse when behind
-        self.sense = np.where(turning & ~self.turning, np.where(np.abs(alpha) < np.pi / 2, 1.0, -1.0), self.sense)
+        # (turning round starts forward: a reverse leg is tracked at 0.3 a step, a forward one at the turn speed)
+        self.sense = np.where(turning & ~self.turning, np.where((np.abs(alpha) < np.pi / 2) | self.about, 1.0, -1.0), self.sense)
         # a leg that has not brought the axis closer to the wanted direction for LEG_PATIENCE steps reverses:
         # a target inside the full-lock circle is never faced by driving on (measured: cars circling one)
         fresh = turning & ~self.turning
