@@ -25,7 +25,7 @@ from stages.config import load_config
 from stages.nn.graphs import UNBOUNDED, Locality, robot_edges
 from stages.policies.gnn import GNNPolicy
 
-ZOO = ["models/point-assign.pt", "models/car-assign.pt", "models/point-paper.pt"]
+ZOO = ["models/point-assign.pt", "models/car-dagger.pt", "models/car-assign.pt", "models/point-paper.pt"]
 
 
 def main(paths):

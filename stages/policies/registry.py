@@ -73,7 +73,7 @@ def register_policy(name: str, builder: Callable[[PolicySpec], object]) -> None:
 # without a checkpoint. A model replaces its kind's default only when it is at least as good on every
 # benchmark the zoo keeps.
 MODELS = Path(__file__).resolve().parents[2] / "models"
-DEFAULT_MODELS = {"disk": "point-assign.pt", "car": "car-assign.pt"}
+DEFAULT_MODELS = {"disk": "point-assign.pt", "car": "car-dagger.pt"}
 
 
 def default_checkpoint(config) -> Path:
