@@ -55,7 +55,7 @@ from stages.geometry.points import clip_norm
 from stages.geometry.polygons import configuration_space
 from stages.nn.graphs import Locality, comm_edges, robot_edges
 from stages.scenes.plan import MapPlan, plan_map
-from stages.sim.instances import instance_rng, sample_instance, start_headings
+from stages.sim.instances import seeded_instance
 from stages.sim.modulators import modulator_for
 from stages.sim.loop import physics_step
 from stages.sim.models import robot_model
@@ -160,10 +160,7 @@ class NavEnv:
 
     def _instance(self, episode: int) -> tuple[MapData, np.ndarray, np.ndarray, np.ndarray | None]:
         m = self._map_of(episode)
-        c = self.config
-        starts, targets = sample_instance(self._spaces[m.map_id], self.robots, c.robot.radius, c.robot.margin,
-                                          instance_rng(self.seed, self.robots, episode))
-        return m, starts, targets, start_headings(c, self.robot, self.seed, self.robots, episode)
+        return (m, *seeded_instance(self.config, self.robot, self._spaces[m.map_id], self.seed, self.robots, episode))
 
     def reset(self, episodes: list[int] | None = None, seed: int | None = None) -> np.ndarray:
         """Start a batch: environment b plays episode ``episodes[b]`` (default: the next ``num_envs``

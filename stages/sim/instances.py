@@ -52,6 +52,12 @@ def start_headings(config, robot, seed: int, robots: int, episode: int) -> np.nd
     return rng.uniform(-np.pi, np.pi, robots)
 
 
+def seeded_instance(config, robot, space, seed: int, robots: int, episode: int):
+    """Episode ``episode``'s seeded starts, targets (N, 2) and headings (N,) or None, in ``space`` (the map's
+    configuration free space): what a rollout, ``instances generate`` and the Python env all draw."""
+    starts, targets = sample_instance(space, robots, config.robot.radius, config.robot.margin, instance_rng(seed, robots, episode))
+    return starts, targets, start_headings(config, robot, seed, robots, episode)
+
 
 # --- instances as an artefact (stages.artefacts.instances): generated, from MovingAI .scen, a user's own ---------
 
@@ -70,11 +76,11 @@ def generate(config, maps, robots: int, episodes: list[int], seed: int, spaces=N
         m = maps[e % len(maps)]
         if m.map_id not in spaces:
             spaces[m.map_id] = configuration_space(m.width, m.height, m.obstacles, config, m.map_id)[0]
-        s, t = sample_instance(spaces[m.map_id], robots, config.robot.radius, config.robot.margin, instance_rng(seed, robots, e))
+        s, t, h = seeded_instance(config, robot, spaces[m.map_id], seed, robots, e)
         starts.append(s)
         targets.append(t)
         ids.append(m.map_id)
-        headings.append(start_headings(config, robot, seed, robots, e))
+        headings.append(h)
     return InstanceSet(np.asarray(episodes, np.int64), ids, np.stack(starts), np.stack(targets), f"generated: seed {seed}",
                        None if headings[0] is None else np.stack(headings))
 

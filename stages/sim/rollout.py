@@ -14,7 +14,7 @@ from stages.artefacts import Episode, MapData, RouterGraph
 from stages.errors import GnnnavError
 from stages.geometry.polygons import configuration_space
 from stages.scenes.plan import MapPlan, plan_map
-from stages.sim.instances import instance_rng, sample_instance, start_headings
+from stages.sim.instances import seeded_instance, start_headings
 from stages.sim.loop import Controller, Instance, Limits, simulate
 from stages.sim.modulators import modulator_for
 from stages.sim.models import robot_model
@@ -57,13 +57,11 @@ def run(config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int
                 plans[m.map_id] = plan_map(m, graphs[m.map_id], config.robot.radius, config.orca.buffer)
                 spaces[m.map_id] = configuration_space(m.width, m.height, m.obstacles, config, m.map_id)[0]
             if given is None:
-                starts, targets = sample_instance(spaces[m.map_id], robots, config.robot.radius, config.robot.margin,
-                                                  instance_rng(seed, robots, e))
-                headings = None
+                starts, targets, headings = seeded_instance(config, robot, spaces[m.map_id], seed, robots, e)
             else:
                 starts, targets, headings = given[e][1].copy(), given[e][2].copy(), given[e][3]
-            if headings is None:
-                headings = start_headings(config, robot, seed, robots, e)
+                if headings is None:
+                    headings = start_headings(config, robot, seed, robots, e)
             envs.append(Instance(e, m, starts, targets, headings))
         controller = policy.controller(config, [plans[i.map.map_id] for i in envs], np.stack([i.targets for i in envs]),
                                        [graphs[i.map.map_id] for i in envs])
