@@ -337,7 +337,7 @@ class GnnConfig:
     give_way: bool = True  # robots stalled in one-lane passages make room for one another (stages/policies/giveway.py)
     give_way_after: int = 20  # steps a robot must have stood (moved under STILL) before it asks
     give_way_steps: int = 10  # steps a robot asked backs away
-    follow_field: bool = True  # a robot lost (stayed within 2 radii for lost_rounds rounds, on no target) follows its route field's best sender (stages/policies/lost.py)
+    follow_field: bool = True  # a robot lost (stayed within 2 radii for lost_rounds rounds, or in a cycle of 2 or 4 rounds, on no target) follows its route field's best sender (stages/policies/lost.py)
     lost_rounds: int = 5  # rounds a robot must have stayed put to count as lost
     follow_rounds: int = 3  # rounds a lost robot follows the field
 

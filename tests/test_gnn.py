@@ -1,3 +1,5 @@
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -6,7 +8,7 @@ torch = pytest.importorskip("torch")
 from stages.nn.graphs import edges_of, node_types
 from stages.nn.model import (EntityConv, NavGNN, PointerHead, RoundGraphs, SumMax,  # noqa: E402
                              label_to_displacement, waypoint_label, widen_route_inputs)
-from stages.nn.route import assigned_targets, distance_field, matched_targets, route_inputs  # noqa: E402
+from stages.nn.route import assigned_targets, distance_field, matched_targets, route_field, route_inputs  # noqa: E402
 
 
 def graph(N, M, rng):
@@ -205,6 +207,35 @@ def test_route_field_on_a_hand_built_line():
     into = np.flatnonzero(robot[dst])
     excess, known = route_inputs(free, robot, src, dst, rel, into, 8, 10.0)
     assert np.allclose(excess, [0.0, 2.0, 0.0]) and np.array_equal(known, [1.0, 1.0, 0.0])  # the self edge knows nothing
+
+
+def test_next_hops_on_the_hand_built_line():
+    """The line above with the robot standing on router 2 (5 units off it): router 1 relays target 0 as its next
+    hop, router 2 router 1 (not target 3, occupied), and the free target 0 none (the way ends there); the
+    positions are relative to the robot. A robot standing on router 2 that hears only router 2 goes to router 1."""
+    from stages.policies.gnn import best_senders
+
+    free = np.array([True, False, False, False, False])
+    robot = np.array([False, False, False, False, True])
+    pos = np.array([[0, 0], [10, 0], [30, 0], [60, 0], [30, 5]], np.float64)
+    src = np.array([0, 1, 1, 2, 2, 3, 0, 1, 2, 4])
+    dst = np.array([1, 0, 2, 1, 3, 2, 4, 4, 4, 4])
+    rel = (pos[src] - pos[dst]).T
+    into = np.flatnonzero(robot[dst])
+    for target in ("nearest", "assigned"):
+        inputs, hops = route_field(free, robot, src, dst, rel, into, 8, 10.0, np.zeros(5, bool), target, hops=True)
+        assert np.array_equal(inputs, route_inputs(free, robot, src, dst, rel, into, 8, 10.0, np.zeros(5, bool), target))
+        assert np.isnan(hops[0]).all() and np.isnan(hops[3]).all()  # the free target; the robot's own edge
+        assert np.allclose(hops[1], pos[0] - pos[4]) and np.allclose(hops[2], pos[1] - pos[4])
+    assert route_field(free, robot, src, dst, rel, into, 8, 10.0)[1] is None  # built only when asked
+
+    heard = into[2:3]  # the robot hears router 2 only
+    inputs, hops = route_field(free, robot, src, dst, rel, heard, 8, 10.0, hops=True)
+    g = SimpleNamespace(head_x=torch.from_numpy(inputs.T), head_dst=torch.zeros(1, dtype=torch.int64),  # what it reads of a RoundGraphs
+                        head_rel=torch.from_numpy(rel[:, heard].T), head_next=hops)
+    assert np.allclose(best_senders(g, pos[4][None, None], 6.0)[0, 0], pos[1])
+    g.head_next = None  # without next hops the router it stands on leads nowhere
+    assert np.isnan(best_senders(g, pos[4][None, None], 6.0)).all()
 
 
 def test_widened_weights_give_the_same_policy():
@@ -656,8 +687,9 @@ def test_best_senders_name_the_router_on_the_way_to_the_free_target():
 
 def test_a_lost_robot_follows_the_field_for_follow_rounds_and_a_moving_or_parked_one_never():
     """gnn.follow_field: a travelling robot whose round starts stayed within LOST_RADIUS for lost_rounds rounds
-    takes its best sender as its waypoint for follow_rounds rounds, then the network's again; a robot that
-    moves, one on a target, and one whose senders know no way keep the network's waypoint."""
+    takes its best sender as its waypoint for follow_rounds rounds, and for as long as it gets closer to it, then the
+    network's again; a robot that moves, one on a target, and one whose senders know no way keep the network's
+    waypoint."""
     from stages.policies.lost import FieldFallback
 
     x = np.zeros((1, 4, 2))
@@ -674,6 +706,28 @@ def test_a_lost_robot_follows_the_field_for_follow_rounds_and_a_moving_or_parked
         xk[0, 0] = at
         got.append(ff.update(xk, hold, best, travelling))
     assert all(np.array_equal(g[0, 1:], hold[0, 1:]) for g in got)  # moving, parked, no way known
-    # lost at the 4th round start, follows 2 rounds; having moved, judged afresh: lost again 3 rounds after it stopped
-    assert [bool(np.array_equal(g[0, 0], best[0, 0])) for g in got] == [False, False, False, True, True, False, False,
+    # lost at the 4th round start; follows while it gets closer to the sender (rounds 5 and 6, past follow_rounds),
+    # chooses afresh once it stops (round 7), then the network's; judged afresh: lost again 3 rounds after it stopped
+    assert [bool(np.array_equal(g[0, 0], best[0, 0])) for g in got] == [False, False, False, True, True, True, True,
                                                                           False, True]
+
+
+def test_a_robot_in_a_cycle_is_lost_too():
+    """gnn.follow_field: a robot going 60 units out and back every round, or out to one of two places and back, is
+    lost once each of its last lost_rounds round starts is back within 2 radii of the one 2 or 4 rounds before; one going on
+    in a line, turning back once, or creeping on 10 units a round is not."""
+    from stages.policies.lost import FieldFallback
+
+    paths = {"out and back": [0, 60] * 4, "to one of two places": [0, 60, 0, -60] * 2, "in a line": [60 * k for k in range(8)],
+             "turning back once": [0, 60, 120, 180, 120, 60, 0, -60], "creeping on": [10 * k for k in range(8)]}
+    hold, best = np.full((1, len(paths), 2), 5.0), np.full((1, len(paths), 2), 100.0)
+    travelling = np.ones((1, len(paths)), bool)
+    ff = FieldFallback(1, len(paths), lost_rounds=3, follow_rounds=2)
+    got = []
+    for k in range(8):
+        x = np.zeros((1, len(paths), 2))
+        x[0, :, 0] = [p[k] for p in paths.values()]
+        got.append([bool(np.array_equal(g, best[0, 0])) for g in ff.update(x, hold, best, travelling)[0]])
+    followed = dict(zip(paths, np.array(got).T.tolist()))
+    assert followed["out and back"].index(True) == followed["to one of two places"].index(True) == 6  # 3 + 4 round starts
+    assert not any(followed["in a line"] + followed["turning back once"] + followed["creeping on"])

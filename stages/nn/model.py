@@ -79,7 +79,7 @@ from torch import nn
 
 from stages.errors import GnnnavError
 from stages.nn.graphs import UNBOUNDED, Locality
-from stages.nn.route import route_inputs
+from stages.nn.route import route_field
 
 
 def mlp(sizes: list[int], out_act: nn.Module | None) -> nn.Sequential:
@@ -109,7 +109,8 @@ class RoundGraphs:
     The head, all rounds at once on the states stacked to (R V, H): robot_rows (R Vr,) the robots'
     rows; the edges into robots: head_src (P,) rows of R V, head_dst (P,) rows of R Vr (robots),
     head_rel (P, 2) x(s) - x(d), head_x (P, 5) as edge_x (P, 7 with route passes: the route field's
-    [excess / scale, known] appended); robot_reached (R Vr,) the robots' I_reach.
+    [excess / scale, known] appended); robot_reached (R Vr,) the robots' I_reach; head_next (P, 2) x(next hop of
+    the sender) - x(d) on its route field (``route.next_hops``; built with ``hops`` only, for ``gnn.follow_field``).
     """
 
     n_nodes: int
@@ -126,10 +127,11 @@ class RoundGraphs:
     head_rel: torch.Tensor
     head_x: torch.Tensor
     robot_reached: torch.Tensor
+    head_next: np.ndarray | None = None
 
     @classmethod
     def build(cls, pos, types, is_robot, edges, scale: float, route_passes: int = 0,
-              route_target: str = "nearest", route_rounds: int = 4) -> RoundGraphs:
+              route_target: str = "nearest", route_rounds: int = 4, hops: bool = False) -> RoundGraphs:
         """Shapes: pos (R, V, 2), types (R, V, 3), is_robot (V,), edges (2, E) rows r V + v (node v of round r);
         numpy arrays or CPU tensors. The index arithmetic on a batch's ~20k edges runs in numpy, on
         feature-major (F, E) arrays: numpy (and torch's index_select) are ~10x slower on rows of 2 to 12 numbers."""
@@ -148,11 +150,12 @@ class RoundGraphs:
         sizes = per_kind.sum(axis=1).tolist()
         by_kind = np.stack([kd == 0, kd == 1]).astype(np.float32)[:, None] * x.take(order, axis=1)[None]  # (2, 6, E)
         into_robot = np.flatnonzero(robot[dst])
-        head_x = x[:5].take(into_robot, axis=1)
+        head_x, head_next = x[:5].take(into_robot, axis=1), None
         if route_passes:
             tv = types.reshape(R * V, 3)
-            head_x = np.concatenate([head_x, route_inputs(tv[:, 2] < 0, robot, src, dst, rel, into_robot, route_passes,
-                                                          scale, tv[:, 0] > 0, route_target, route_rounds)])
+            field, head_next = route_field(tv[:, 2] < 0, robot, src, dst, rel, into_robot, route_passes, scale,
+                                           tv[:, 0] > 0, route_target, route_rounds, hops)
+            head_x = np.concatenate([head_x, field])
         t = torch.from_numpy
         return cls(
             V, R, t(2 * s + kd).split(sizes), t(2 * d + kd).split(sizes), t(d).split(sizes), per_kind[:, 0].tolist(),
@@ -160,7 +163,7 @@ class RoundGraphs:
             t(np.bincount(2 * dst + kind, minlength=2 * R * V).reshape(R, V, 2).astype(np.float32)),
             t(np.flatnonzero(robot)), t(src[into_robot]), t((np.cumsum(robot) - 1)[dst[into_robot]]),
             t(rel.take(into_robot, axis=1).T), t(np.ascontiguousarray(head_x.T)),
-            t(types.reshape(R * V, 3)[robot, 0] > 0))
+            t(types.reshape(R * V, 3)[robot, 0] > 0), head_next)
 
 
 def widen_route_inputs(weights: dict, model: NavGNN) -> dict:
@@ -451,10 +454,11 @@ class NavGNN(nn.Module):
         h, out, _ = self.round(h, pos, types, is_robot, edge_index, scale, passes)
         return h, out
 
-    def round(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None):
-        """``step``, and the round's graph (its route field inputs: ``RoundGraphs.head_x``)."""
+    def round(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None, hops: bool = False):
+        """``step``, and the round's graph (its route field inputs: ``RoundGraphs.head_x``; with ``hops`` the senders'
+        next hops, ``RoundGraphs.head_next``)."""
         g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes, self.route_target,
-                              self.route_rounds)
+                              self.route_rounds, hops)
         h, out = self.unroll(h, g, passes)
         return h, torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, out[0]), g
 

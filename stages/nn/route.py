@@ -33,6 +33,9 @@ exchange that is O(degree) numbers, ``route_rounds`` x ``route_passes`` exchange
 number of robots; ``assigned`` relays one distance per free target and every node solves the whole
 assignment (O(N) messages, O(N^3) work), which cannot reach crowds.
 
+With ``gnn.follow_field`` a node also relays its next hop, the neighbour whose number it kept (``next_hops``): a
+lost robot standing on its best sender follows the field on through it (stages/policies/lost.py).
+
 Shapes: V nodes of one graph (possibly many environments or rounds: a component never reaches another),
 E directed edges src -> dst.
 """
@@ -118,6 +121,12 @@ def assigned_targets(free, robot, reached, src, dst, length, mesh, into_robot, p
 
 def route_inputs(free, robot, src, dst, rel, into_robot, passes: int, scale: float, reached=None,
                  target: str = "nearest", rounds: int = 4) -> np.ndarray:
+    """``route_field``'s head inputs alone. Shapes: as ``route_field`` -> (2, P) float32."""
+    return route_field(free, robot, src, dst, rel, into_robot, passes, scale, reached, target, rounds)[0]
+
+
+def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: float, reached=None,
+                target: str = "nearest", rounds: int = 4, hops: bool = False):
     """The route field's two head inputs per edge into a robot (module docstring): [excess / scale clipped at
     ROUTE_CAP, known]; ROUTE_CAP and 0 where the sender knows no way, 0 and 0 on the robot's own edge.
     ``target`` "assigned": a travelling robot's excess is toward its assigned free target (``assigned_targets``);
@@ -126,15 +135,20 @@ def route_inputs(free, robot, src, dst, rel, into_robot, passes: int, scale: flo
     know no way to it); an unmatched travelling robot's toward the targets left open; a robot on a target's
     toward the nearest free target (``matched_targets``, ``rounds`` proposal rounds).
 
+    ``hops``: also each sender's next hop on the way it relays (``next_hops``; NaN throughout with "matched").
+
     Shapes: free (V,) free targets, robot (V,), reached (V,) robots on a target (with "assigned"), src/dst (E,)
-    edges, rel (2, E) x(s) - x(d), into_robot (P,) indices of the edges into robots -> (2, P) float32.
+    edges, rel (2, E) x(s) - x(d), into_robot (P,) indices of the edges into robots -> (2, P) float32, and
+    (P, 2) x(next hop of s) - x(robot) with ``hops`` (else None).
     """
     length = np.hypot(rel[0], rel[1])
     mesh = ~robot[src] & ~robot[dst] & (src != dst)  # a node's own edge adds nothing to a minimum: left out of every exchange
     s, r = src[into_robot], dst[into_robot]
+    field = col = None  # the distances each edge's sender relays (V, K) and the column per edge (P,), for hops
     if target == "assigned":
         D, claim = assigned_targets(free, robot, reached, src, dst, length, mesh, into_robot, passes)
-        ds = np.where(claim[r] >= 0, D[s, np.maximum(claim[r], 0)], D.min(axis=1)[s])
+        field, col = D, np.where(claim[r] >= 0, claim[r], D[s].argmin(axis=1) if D.size else 0)
+        ds = D[s, col]
     elif target == "matched":
         fields, claim, won = matched_targets(free, robot, reached, src, dst, length, mesh, into_robot, passes, rounds)
         Ds, Ls = np.stack([f[0] for f in fields])[:, s], np.stack([f[1] for f in fields])[:, s]  # (rounds + 1, P)
@@ -143,14 +157,50 @@ def route_inputs(free, robot, src, dst, rel, into_robot, passes: int, scale: flo
         k = np.where(won[r] >= 0, won[r], np.where(travelling, len(fields) - 1, 0))
         ds = np.where((won[r] < 0) | (Ls[k, cols] == claim[r]), Ds[k, cols], np.inf)
     else:
-        ds = distance_field(free, src[mesh], dst[mesh], length[mesh], passes)[s]
+        field = distance_field(free, src[mesh], dst[mesh], length[mesh], passes)[:, None]
+        col = np.zeros(len(s), np.int64)
+        ds = field[s, 0]
     via = np.where(robot[s], np.inf, length[into_robot] + ds)
     best = np.full(len(robot), np.inf)
     np.minimum.at(best, r, via)
     known = np.isfinite(via)
     with np.errstate(invalid="ignore"):  # inf - inf where the robot knows no way at all: masked below
         excess = np.where(known, np.minimum((via - best[r]) / scale, ROUTE_CAP), np.where(robot[s], 0.0, ROUTE_CAP))
-    return np.stack([excess, known]).astype(np.float32)
+    inputs = np.stack([excess, known]).astype(np.float32)
+    if not hops:
+        return inputs, None
+    if field is None:
+        return inputs, np.full((len(s), 2), np.nan)
+    return inputs, next_hops(field, col, s, src[mesh], dst[mesh], length[mesh], rel[:, mesh], rel[:, into_robot])
+
+
+def next_hops(D: np.ndarray, col: np.ndarray, s: np.ndarray, msrc: np.ndarray, mdst: np.ndarray, mlen: np.ndarray,
+              mrel: np.ndarray, prel: np.ndarray) -> np.ndarray:
+    """Each sender's next hop: the neighbour n through which its relayed distance came (least D[n, c] + |n s|, ties
+    the first edge), for column c of the robot the edge leads into. A node knows it from the exchange it already
+    runs (the neighbour whose number it kept), so relaying it adds one position to its message. Why: a robot that
+    stands on the best sender of its field learns nothing from that sender but its next hop, which it may not hear
+    itself (on whole MovingAI maps lost robots went out and back between such a router and a worse one for
+    thousands of steps, docs/benchmark-maps.md). Work per edge into a robot: the sender's degree.
+
+    Shapes: D (V, K) relayed distances, col (P,) the column per edge into a robot, s (P,) its sender, msrc/mdst/mlen
+    (M,) the router and target edges n -> v, mrel (2, M) x(n) - x(v), prel (2, P) x(s) - x(robot) -> (P, 2)
+    x(next hop) - x(robot), NaN where s is a free target (the way ends there) or knows no way."""
+    out = np.full((len(s), 2), np.nan)
+    order = np.argsort(mdst, kind="stable")
+    indptr = np.searchsorted(mdst[order], np.arange(len(D) + 1))
+    deg = np.diff(indptr)[s]
+    if not deg.sum():
+        return out
+    rep = np.repeat(np.arange(len(s)), deg)
+    e = order[np.repeat(indptr[s], deg) + np.arange(deg.sum()) - np.repeat(np.cumsum(deg) - deg, deg)]
+    val = D[msrc[e], col[rep]] + mlen[e]
+    first = np.lexsort((val, rep))
+    first = first[np.r_[True, rep[first][1:] != rep[first][:-1]]]
+    p, e = rep[first], e[first]
+    ok = np.isfinite(val[first]) & (D[s[p], col[p]] > 0)
+    out[p[ok]] = (mrel[:, e[ok]] + prel[:, p[ok]]).T
+    return out
 
 
 def labelled_field(open_: np.ndarray, src: np.ndarray, dst: np.ndarray, length: np.ndarray, passes: int):

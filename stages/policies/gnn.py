@@ -78,7 +78,7 @@ class GNNController:
         self.model.eval()
         self.h, out, g = self.model.round(self.h, torch.from_numpy(np.concatenate(pos)), torch.from_numpy(np.concatenate(types)),
                                       self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale,
-                                      self.model.warmup_passes if self.steps == 0 else None)
+                                      self.model.warmup_passes if self.steps == 0 else None, self.fallback is not None)
         w = out[self.robot_rows].numpy().astype(np.float64).reshape(x.shape)
         self.hold = x + label_to_displacement(w, self.L)
         if self.fallback is not None:
@@ -129,13 +129,17 @@ class GNNController:
 
 
 def best_senders(g, x: np.ndarray, min_distance: float) -> np.ndarray:
-    """Each robot's best route field sender as a position: of the senders farther than ``min_distance`` that know
-    a way, the least route excess, then the farthest (on one shortest way, the farthest is the furthest along it;
-    a router the robot stands on leads nowhere); NaN where none. Shapes: g a one-round RoundGraphs of the batch,
-    x (B, N, 2) -> (B, N, 2)."""
+    """Each robot's best route field sender as a position: of the senders that know a way, the least route excess,
+    then the farthest (on one shortest way, the farthest is the furthest along it). A sender closer than
+    ``min_distance`` stands for its next hop (``g.head_next``, where built): a router the robot stands on leads
+    nowhere itself, and its next hop may be one the robot does not hear; without a next hop it is left out.
+    NaN where none. Shapes: g a one-round RoundGraphs of the batch, x (B, N, 2) -> (B, N, 2)."""
     excess, known = g.head_x[:, -2].numpy(), g.head_x[:, -1].numpy()
     dst, rel = g.head_dst.numpy(), g.head_rel.numpy().astype(np.float64)
     n = x.shape[0] * x.shape[1]
+    if g.head_next is not None:
+        on = (np.hypot(rel[:, 0], rel[:, 1]) <= min_distance) & np.isfinite(g.head_next[:, 0])
+        rel = np.where(on[:, None], g.head_next, rel)
     far = np.hypot(rel[:, 0], rel[:, 1])
     score = np.where((known > 0) & (far > min_distance), excess, np.inf)
     order = np.lexsort((np.arange(len(dst)), -far, score, dst))  # per robot: least excess, farthest, first edge

@@ -7,9 +7,11 @@ facing a wall, the free target 250-450 units away, while its route field knew th
 ``gnn.lost_rounds`` rounds stayed within ``LOST_RADIUS`` of where it was, and that is on no target, takes for
 ``gnn.follow_rounds`` rounds the route field's best sender (the one whose way to its target is shortest) as its
 waypoint instead of the network's choice. That sender is a router or target it sees, so the straight way to it
-is free of walls, and each such hop shortens the robot's route: it is greedy descent on the field. What the
-robot uses is its own positions at the round starts and the field's numbers it received: nothing more than
-the network's own inputs.
+is free of walls, and each such hop shortens the robot's route: it is greedy descent on the field. A sender the
+robot stands on stands for its next hop (``route.next_hops``), and a sender it drives to stays its waypoint while it
+gets closer. A robot in a cycle (out and back every round, or to one of two places and back) is lost too. What the robot uses is its own
+positions at the round starts, its goal, and the field's numbers it received: the network's own inputs and one
+position more per sender.
 """
 
 from __future__ import annotations
@@ -29,14 +31,35 @@ class FieldFallback:
         self.lost_rounds, self.follow_rounds = lost_rounds, follow_rounds
         self.starts: list[np.ndarray] = []
         self.until = np.full((B, N), -1, np.int64)
+        self.goal = np.full((B, N, 2), np.nan)  # the sender (or next hop) a following robot drives to
         self.round = 0
 
     def update(self, x: np.ndarray, hold: np.ndarray, best: np.ndarray, travelling: np.ndarray) -> np.ndarray:
         self.round += 1
-        self.starts = (self.starts + [x.copy()])[-(self.lost_rounds + 1):]
-        if len(self.starts) > self.lost_rounds:
-            spread = np.max([np.linalg.norm(s - x, axis=-1) for s in self.starts], axis=0)
-            lost = (spread < LOST_RADIUS) & travelling & (self.until < self.round)
+        L = self.lost_rounds
+        self.starts = (self.starts + [x.copy()])[-(2 * L + 1):]
+        if len(self.starts) > L:
+            s = np.stack(self.starts)
+            spread = np.max(np.linalg.norm(s[-(L + 1):] - x, axis=-1), axis=0)
+            lost = spread < LOST_RADIUS
+            if len(s) >= L + 4:
+                # or in a cycle: each of the last L round starts away from the one before but back within LOST_RADIUS
+                # of the one 2 or 4 rounds before (on whole MovingAI maps lost robots went 60 units out and back
+                # every round, or out to one of two places and back, for thousands of steps); a robot turning back
+                # once retraces its way, which is no cycle
+                back = np.minimum(np.linalg.norm(s[-L:] - s[-L - 2:-2], axis=-1), np.linalg.norm(s[-L:] - s[-L - 4:-4], axis=-1))
+                away = np.linalg.norm(s[-L:] - s[-L - 1:-1], axis=-1)
+                lost |= (back.max(axis=0) < LOST_RADIUS) & (away.min(axis=0) >= LOST_RADIUS)
+            lost &= travelling & (self.until < self.round)
             self.until[lost] = self.round + self.follow_rounds - 1
-        follow = (self.until >= self.round) & travelling & np.isfinite(best[..., 0])
-        return np.where(follow[..., None], best, hold)
+        follow = (self.until >= self.round) & travelling
+        # A goal the robot has not reached but got closer to over the last round stays its waypoint, and its leg
+        # does not expire: a next hop taken from the router it stood on may be out of its hearing on the way (a
+        # router edge longer than d_l), and turning back to that router, again the best it hears, made a cycle.
+        before = np.linalg.norm(self.goal - (self.starts[-2] if len(self.starts) > 1 else x), axis=-1)
+        to_goal = np.linalg.norm(self.goal - x, axis=-1)
+        with np.errstate(invalid="ignore"):
+            keep = follow & (to_goal >= LOST_RADIUS) & (to_goal < before - 1.0)
+        self.until[keep] = np.maximum(self.until[keep], self.round + 1)
+        self.goal = np.where((follow & ~keep)[..., None], best, np.where(follow[..., None], self.goal, np.nan))
+        return np.where(np.isfinite(self.goal[..., :1]), self.goal, hold)
