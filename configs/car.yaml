@@ -29,6 +29,9 @@ scenario:
   horizon_train: 500
   horizon_eval: 600
   comm_interval: 20
+gnn:
+  round_interval: 10     # the GNN's rounds every 10 steps, not every H0 = 20 (its data's): a car's waypoint goes stale as
+                         # it turns (car-dagger.pt, 15 cars, 300 episodes: 0.813 -> 0.890; docs/cars.md)
 maps:
   width: 700.0
   height: 700.0

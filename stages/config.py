@@ -340,6 +340,7 @@ class GnnConfig:
     follow_field: bool = True  # a robot lost (stayed within 2 radii for lost_rounds rounds, or in a cycle of 2 or 4 rounds, on no target) follows its route field's best sender (stages/policies/lost.py)
     lost_rounds: int = 5  # rounds a robot must have stayed put to count as lost
     follow_rounds: int = 3  # rounds a lost robot follows the field
+    round_interval: int = 0  # steps between the controller's rounds; 0: scenario.comm_interval (H0, the training data's). configs/car.yaml: 10
 
 
 @dataclass
@@ -568,7 +569,8 @@ RANGES = {
     LidarConfig: {"beams": _COUNT, "range": _NONNEG},
     NMConfig: {"hidden": _COUNT, "layers": _COUNT, "perturb": _FRACTION, "record": (lambda v: 0 < v <= 1, "a number in (0, 1]"),
                "epochs": _COUNT, "lr": _POSITIVE, "batch": _COUNT, "seed": _SEED},
-    GnnConfig: {"give_way_after": _COUNT, "give_way_steps": _COUNT, "lost_rounds": _COUNT, "follow_rounds": _COUNT},
+    GnnConfig: {"give_way_after": _COUNT, "give_way_steps": _COUNT, "lost_rounds": _COUNT, "follow_rounds": _COUNT,
+                "round_interval": _NONNEG},
     ExecConfig: {"workers": _NONNEG, "retries": _NONNEG, "chunk": _COUNT, "timeout": _POSITIVE},
 }
 

@@ -172,6 +172,7 @@ def test_dataset_provenance_covers_the_simulation_sections():
     ("capt: {handoff_cone: 0}", "capt.handoff_cone: expected degrees in (0, 180]"),
     ("gnn: {give_way_after: 0}", "gnn.give_way_after: expected an integer >= 1"),
     ("gnn: {follow_rounds: 0}", "gnn.follow_rounds: expected an integer >= 1"),
+    ("gnn: {round_interval: -1}", "gnn.round_interval: expected 0 or more"),
     ("orca: {time_horizon: 0}", "orca.time_horizon: expected a positive number"),
     ("render: {dpi: 0}", "render.dpi: expected an integer >= 1"),
 ])

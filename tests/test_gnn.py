@@ -561,6 +561,28 @@ def test_a_crowd_round_keeps_its_costs_and_no_dense_trace():
     assert NavGNN(16, 1, 1, 1, 100.0, 700.0, 1, "pointer", c.label_reach, route_passes=8, route_target="assigned").sender_bytes() is None
 
 
+def test_gnn_round_interval_sets_how_often_the_controller_communicates_and_outputs_keep_the_model_s_reach():
+    """gnn.round_interval 10 under H0 = 20: a round at steps 0, 10, 20, ...; a robot's waypoint is decoded at the
+    label reach the model was trained with (its ``reach``), so it is the same point whatever the interval."""
+    from stages.policies.gnn import GNNController
+
+    c, m, g, plan, x, targets = crowd_scene(8, 1400.0)
+    torch.manual_seed(0)
+    model = NavGNN(16, 1, 1, 1, 100.0, 700.0, 1, "pointer", c.label_reach)
+    holds = {}
+    for interval in (0, 10):
+        c.gnn.round_interval = interval
+        ctl = GNNController(model, c, [plan], targets[None], [g])
+        rounds = []
+        for step in range(40):
+            before = len(ctl.costs)
+            ctl.controls(x[None], np.ones(1, bool))
+            rounds += [step] if len(ctl.costs) > before else []
+        holds[interval] = ctl.rounds[0][0][2]
+        assert rounds == list(range(0, 40, interval or c.scenario.comm_interval))
+    assert c.scenario.comm_interval == 20 and np.array_equal(holds[0], holds[10])
+
+
 def test_with_bounded_locality_a_robot_s_output_ignores_a_target_outside_its_neighbourhood():
     """One round from the initial state: a robot's output depends on the nodes it hears (its k nearest
     targets, its routers). Moving a target it does not hear leaves it unchanged; unbounded, the robot

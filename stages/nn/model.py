@@ -409,6 +409,7 @@ class NavGNN(nn.Module):
         self.route_passes, self.route_target, self.route_rounds = route_passes, route_target, route_rounds  # stages.nn.route
         self.hidden, self.passes, self.position_scale, self.sense_range = hidden, passes, position_scale, sense_range
         self.warmup_passes = warmup_passes  # exchanges before the first move (round 0)
+        self.reach = reach  # L of the labels it was trained on (waypoint_label): its outputs are decoded at it
         self.head_kind = head
         self.conv = EntityConv(hidden, layers, aggregate)
         if head == "pointer":

@@ -23,8 +23,8 @@ from stages.scenes.plan import MapPlan
 TRACE_ROBOTS = 64  # robots per environment from which a rollout records no trace (GNNController.trace)
 
 class GNNController:
-    """Decentralized policy: every H0 steps one GNN round on the communication graph
-    built from current positions; each robot then drives toward the waypoint its own
+    """Decentralized policy: every H0 steps (``gnn.round_interval`` where set) one GNN round on the communication
+    graph built from current positions; each robot then drives toward the waypoint its own
     N_u output names, for H0 steps (ORCA modulates every step, in the simulator).
 
     A robot's output depends only on its own hidden state, i.e. on what reached it
@@ -38,8 +38,8 @@ class GNNController:
         self.sense_range = model.sense_range
         self.targets = targets
         self.target_trees = [cKDTree(t) for t in targets]
-        self.H0 = config.scenario.comm_interval
-        self.L = config.label_reach
+        self.H0 = config.gnn.round_interval or config.scenario.comm_interval
+        self.L = model.reach  # the label reach it was trained with, whatever this config's H0
         self.speed = config.step_length
         self.tol = config.reach_tolerance
         self.park = config.capt.park_radius
