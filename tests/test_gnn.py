@@ -223,14 +223,16 @@ def test_next_hops_on_the_hand_built_line():
     rel = (pos[src] - pos[dst]).T
     into = np.flatnonzero(robot[dst])
     for target in ("nearest", "assigned"):
-        inputs, hops = route_field(free, robot, src, dst, rel, into, 8, 10.0, np.zeros(5, bool), target, hops=True)
+        inputs, hops = route_field(free, robot, src, dst, rel, into, 8, 10.0, np.zeros(5, bool), target, hops=100.0)
         assert np.array_equal(inputs, route_inputs(free, robot, src, dst, rel, into, 8, 10.0, np.zeros(5, bool), target))
         assert np.isnan(hops[0]).all() and np.isnan(hops[3]).all()  # the free target; the robot's own edge
         assert np.allclose(hops[1], pos[0] - pos[4]) and np.allclose(hops[2], pos[1] - pos[4])
     assert route_field(free, robot, src, dst, rel, into, 8, 10.0)[1] is None  # built only when asked
+    near = route_field(free, robot, src, dst, rel, into, 8, 10.0, hops=6.0)[1]  # of the senders within 6 only
+    assert np.allclose(near[2], pos[1] - pos[4]) and np.isnan(near[[0, 1, 3]]).all()
 
     heard = into[2:3]  # the robot hears router 2 only
-    inputs, hops = route_field(free, robot, src, dst, rel, heard, 8, 10.0, hops=True)
+    inputs, hops = route_field(free, robot, src, dst, rel, heard, 8, 10.0, hops=6.0)
     g = SimpleNamespace(head_x=torch.from_numpy(inputs.T), head_dst=torch.zeros(1, dtype=torch.int64),  # what it reads of a RoundGraphs
                         head_rel=torch.from_numpy(rel[:, heard].T), head_next=hops)
     assert np.allclose(best_senders(g, pos[4][None, None], 6.0)[0, 0], pos[1])

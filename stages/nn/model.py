@@ -110,7 +110,8 @@ class RoundGraphs:
     rows; the edges into robots: head_src (P,) rows of R V, head_dst (P,) rows of R Vr (robots),
     head_rel (P, 2) x(s) - x(d), head_x (P, 5) as edge_x (P, 7 with route passes: the route field's
     [excess / scale, known] appended); robot_reached (R Vr,) the robots' I_reach; head_next (P, 2) x(next hop of
-    the sender) - x(d) on its route field (``route.next_hops``; built with ``hops`` only, for ``gnn.follow_field``).
+    the sender) - x(d) on its route field for senders within ``hops`` of d (``route.next_hops``; NaN for the others;
+    built with ``hops`` only, for ``gnn.follow_field``).
     """
 
     n_nodes: int
@@ -131,7 +132,7 @@ class RoundGraphs:
 
     @classmethod
     def build(cls, pos, types, is_robot, edges, scale: float, route_passes: int = 0,
-              route_target: str = "nearest", route_rounds: int = 4, hops: bool = False) -> RoundGraphs:
+              route_target: str = "nearest", route_rounds: int = 4, hops: float = 0.0) -> RoundGraphs:
         """Shapes: pos (R, V, 2), types (R, V, 3), is_robot (V,), edges (2, E) rows r V + v (node v of round r);
         numpy arrays or CPU tensors. The index arithmetic on a batch's ~20k edges runs in numpy, on
         feature-major (F, E) arrays: numpy (and torch's index_select) are ~10x slower on rows of 2 to 12 numbers."""
@@ -455,9 +456,9 @@ class NavGNN(nn.Module):
         h, out, _ = self.round(h, pos, types, is_robot, edge_index, scale, passes)
         return h, out
 
-    def round(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None, hops: bool = False):
-        """``step``, and the round's graph (its route field inputs: ``RoundGraphs.head_x``; with ``hops`` the senders'
-        next hops, ``RoundGraphs.head_next``)."""
+    def round(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None, hops: float = 0.0):
+        """``step``, and the round's graph (its route field inputs: ``RoundGraphs.head_x``; with ``hops`` > 0 the next
+        hops of the senders that close to their robot, ``RoundGraphs.head_next``)."""
         g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes, self.route_target,
                               self.route_rounds, hops)
         h, out = self.unroll(h, g, passes)

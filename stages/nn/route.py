@@ -126,7 +126,7 @@ def route_inputs(free, robot, src, dst, rel, into_robot, passes: int, scale: flo
 
 
 def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: float, reached=None,
-                target: str = "nearest", rounds: int = 4, hops: bool = False):
+                target: str = "nearest", rounds: int = 4, hops: float = 0.0):
     """The route field's two head inputs per edge into a robot (module docstring): [excess / scale clipped at
     ROUTE_CAP, known]; ROUTE_CAP and 0 where the sender knows no way, 0 and 0 on the robot's own edge.
     ``target`` "assigned": a travelling robot's excess is toward its assigned free target (``assigned_targets``);
@@ -135,7 +135,8 @@ def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: floa
     know no way to it); an unmatched travelling robot's toward the targets left open; a robot on a target's
     toward the nearest free target (``matched_targets``, ``rounds`` proposal rounds).
 
-    ``hops``: also each sender's next hop on the way it relays (``next_hops``; NaN throughout with "matched").
+    ``hops`` > 0: also the next hop on the way it relays (``next_hops``) of each sender within that distance of the
+    robot (a lost robot uses the next hop of a sender it stands on only); NaN for the others, and with "matched".
 
     Shapes: free (V,) free targets, robot (V,), reached (V,) robots on a target (with "assigned"), src/dst (E,)
     edges, rel (2, E) x(s) - x(d), into_robot (P,) indices of the edges into robots -> (2, P) float32, and
@@ -147,7 +148,7 @@ def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: floa
     field = col = None  # the distances each edge's sender relays (V, K) and the column per edge (P,), for hops
     if target == "assigned":
         D, claim = assigned_targets(free, robot, reached, src, dst, length, mesh, into_robot, passes)
-        field, col = D, np.where(claim[r] >= 0, claim[r], D[s].argmin(axis=1) if D.size else 0)
+        field, col = D, np.where(claim[r] >= 0, claim[r], D[s].argmin(axis=1))
         ds = D[s, col]
     elif target == "matched":
         fields, claim, won = matched_targets(free, robot, reached, src, dst, length, mesh, into_robot, passes, rounds)
@@ -169,9 +170,12 @@ def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: floa
     inputs = np.stack([excess, known]).astype(np.float32)
     if not hops:
         return inputs, None
-    if field is None:
-        return inputs, np.full((len(s), 2), np.nan)
-    return inputs, next_hops(field, col, s, src[mesh], dst[mesh], length[mesh], rel[:, mesh], rel[:, into_robot])
+    out = np.full((len(s), 2), np.nan)
+    if field is not None:
+        near = np.flatnonzero(length[into_robot] <= hops)
+        out[near] = next_hops(field, col[near], s[near], src[mesh], dst[mesh], length[mesh], rel[:, mesh],
+                              rel[:, into_robot[near]])
+    return inputs, out
 
 
 def next_hops(D: np.ndarray, col: np.ndarray, s: np.ndarray, msrc: np.ndarray, mdst: np.ndarray, mlen: np.ndarray,

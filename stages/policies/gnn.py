@@ -78,7 +78,8 @@ class GNNController:
         self.model.eval()
         self.h, out, g = self.model.round(self.h, torch.from_numpy(np.concatenate(pos)), torch.from_numpy(np.concatenate(types)),
                                       self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale,
-                                      self.model.warmup_passes if self.steps == 0 else None, self.fallback is not None)
+                                      self.model.warmup_passes if self.steps == 0 else None,
+                                      self.config.robot.radius if self.fallback is not None else 0.0)  # best_senders' reach
         w = out[self.robot_rows].numpy().astype(np.float64).reshape(x.shape)
         self.hold = x + label_to_displacement(w, self.L)
         if self.fallback is not None:

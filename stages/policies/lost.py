@@ -8,10 +8,10 @@ facing a wall, the free target 250-450 units away, while its route field knew th
 ``gnn.follow_rounds`` rounds the route field's best sender (the one whose way to its target is shortest) as its
 waypoint instead of the network's choice. That sender is a router or target it sees, so the straight way to it
 is free of walls, and each such hop shortens the robot's route: it is greedy descent on the field. A sender the
-robot stands on stands for its next hop (``route.next_hops``), and a sender it drives to stays its waypoint while it
-gets closer. A robot in a cycle (out and back every round, or to one of two places and back) is lost too. What the robot uses is its own
-positions at the round starts, its goal, and the field's numbers it received: the network's own inputs and one
-position more per sender.
+robot stands on stands for its next hop (``route.next_hops``), and a sender it drives to stays its waypoint while
+it gets closer. A robot in a cycle (out and back every round, or to one of two places and back) is lost too. What
+the robot uses is its own positions at the round starts, its goal, and the field's numbers it received: the
+network's own inputs and one position more per sender.
 """
 
 from __future__ import annotations
