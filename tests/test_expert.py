@@ -577,6 +577,25 @@ def _stalled_pair(x, t, waypoints, cost, unjam=True, moving=()):
     return ex
 
 
+def test_a_parked_robot_on_the_way_hands_off_and_the_robot_taking_its_place_backs_off():
+    """capt.unjam: a stalled robot hands off to a parked robot that stands on its straight way to its waypoint
+    beyond the 4 radii (here 45 units: one parked in the mouth of a one-cell door), not to one as far beside the
+    way, nor without unjam; and it backs away from the parked one for YIELD_STEPS steps, so that one can leave."""
+    from stages.policies.expert import YIELD_STEPS
+
+    def expert(parked_at, unjam=True):
+        x = np.array([[100.0, 150.0], parked_at])
+        t = np.array([[250.0, 150.0], parked_at])  # robot 1 on its target
+        return _stalled_pair(x, t, [[250.0, 150.0], parked_at], np.full((2, 2), 100.0), unjam=unjam)
+
+    ex = expert([145.0, 150.0])
+    assert ex.assignment[0].tolist() == [1, 0]
+    assert ex.yield_until[0].tolist() == [ex.steps + YIELD_STEPS, 0] and ex.yield_to[0, 0] == 1
+    assert expert([145.0, 150.0], unjam=False).assignment[0].tolist() == [0, 1]
+    assert expert([130.0, 185.0]).assignment[0].tolist() == [0, 1]  # 46 away, 35 beside the way
+    assert expert([190.0, 150.0]).assignment[0].tolist() == [0, 1]  # on the way, but 90 away
+
+
 def test_robots_head_on_pass_their_targets_round():
     """capt.unjam: two stalled robots each with the other ahead, toward its waypoint (head-on in a one-lane
     corridor), swap targets; three in a cycle rotate them, each taking its blocker's; the swap is made whatever

@@ -66,7 +66,12 @@ Choices where the paper is silent (all in the ``capt`` config section):
   cycle pass their targets round it, and one whose blocker is ahead on both ways backs away for
   YIELD_STEPS steps (``_unjam``). In one-lane corridors (one-cell mazes, one-cell doors) two robots
   met head-on at a corner and stood there for good: the graph distance ties the swap that would
-  part them, so Eq. 1 never makes it;
+  part them, so Eq. 1 never makes it. With it a hand-off also takes a parked robot that stands on the
+  stalled one's straight way to its waypoint up to WAY_REACH radii off (one parked in the mouth of a
+  one-cell door kept a robot rocking 45 units short of it, outside the few radii, for 6 000 steps), and
+  the robot that takes the parked one's target backs away from it for YIELD_STEPS steps (it pressed the
+  parked one into the corner of a one-lane maze, 1.5 units too far in to turn into the corridor it had
+  to leave by);
 
 Router-router edges are the routers file's polylines; their interior vertices
 join the graph as pass-through nodes, so each hop is a straight drivable segment.
@@ -106,6 +111,7 @@ CROWD_FROM = 64  # robots per environment from which the sparse (crowd) assignme
 CANDIDATES = 16  # nearest targets per robot in a crowd (plus its assigned one)
 SPARSE_BIG = 1e7  # a candidate without a path (its assigned target only; others are left out)
 YIELD_STEPS = 10  # steps a robot behind its blocker backs away (capt.unjam)
+WAY_REACH = 8  # radii: with capt.unjam a parked robot this near that stands on a stalled robot's way hands off too (d_s = 80)
 
 
 @dataclass
@@ -433,6 +439,8 @@ class ExpertBatch:
                 continue
             d = np.linalg.norm(x[b] - x[b, i], axis=1)
             near = parked[b] & (d < 4 * p.radius)
+            if p.unjam and self.waypoints is not None:
+                near |= parked[b] & _on_the_way(x[b], i, self.waypoints[b, i], 2 * p.radius, WAY_REACH * p.radius)
             if p.handoff_cone < 180.0 and self.waypoints is not None:
                 way, rel = self.waypoints[b, i] - x[b, i], x[b] - x[b, i]
                 cos = rel @ way / (np.linalg.norm(rel, axis=1) * np.linalg.norm(way) + 1e-9)
@@ -442,6 +450,8 @@ class ExpertBatch:
                 continue
             k = near[np.argmin(d[near])]
             a[b, i], a[b, k] = a[b, k], a[b, i]
+            if p.unjam:  # the robot that takes k's place backs off, so that k can leave it (and turn a corner)
+                self._give_way(b, i, k, x[b], parked[b])
             swapped += [(b, i), (b, k)]
             self.frozen_until[b] = self.steps + p.handoff_after
             self.stalled[b, [i, k]] = 0
@@ -503,6 +513,15 @@ class ExpertBatch:
         would back into (``giveway.chain``). Shapes: x (N, 2), parked (N,)."""
         for j, frm in chain(x, i, k, parked, 4 * self.p.radius):
             self.yield_until[b, j], self.yield_to[b, j] = self.steps + YIELD_STEPS, frm
+
+
+def _on_the_way(x: np.ndarray, i: int, waypoint: np.ndarray, width: float, reach: float) -> np.ndarray:
+    """(N,) bool: the robots that stand on robot i's straight way to its waypoint, within ``width`` of the segment,
+    ahead of it and nearer than ``reach``. Shapes: x (N, 2), waypoint (2,)."""
+    way, rel = waypoint - x[i], x - x[i]
+    t = np.clip(rel @ way / max(float(way @ way), 1e-9), 0.0, 1.0)
+    off = np.linalg.norm(rel - t[:, None] * way, axis=1)
+    return (off < width) & (np.linalg.norm(rel, axis=1) < reach) & (rel @ way > 0)
 
 
 def _parked_kept(c: np.ndarray, x: np.ndarray, targets: np.ndarray, reach: float) -> np.ndarray:
