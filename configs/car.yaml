@@ -30,6 +30,7 @@ scenario:
   horizon_eval: 600
   comm_interval: 20
 gnn:
+  hold_parked: false     # 15 cars, car-dagger.pt, 300 episodes: 0.890 without, 0.883 with (paired -0.007 +- 0.016; docs/scale.md)
   round_interval: 10     # the GNN's rounds every 10 steps, not every H0 = 20 (its data's): a car's waypoint goes stale as
                          # it turns (car-dagger.pt, 15 cars, 300 episodes: 0.813 -> 0.890; docs/cars.md)
 maps:

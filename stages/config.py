@@ -341,6 +341,7 @@ class GnnConfig:
     lost_rounds: int = 5  # rounds a robot must have stayed put to count as lost
     follow_rounds: int = 3  # rounds a lost robot follows the field
     round_interval: int = 0  # steps between the controller's rounds; 0: scenario.comm_interval (H0, the training data's). configs/car.yaml: 10
+    hold_parked: bool = True  # a robot on a target (that target's nearest robot, within reach) stays there unless give_way asks it to move (stages/policies/gnn.py)
 
 
 @dataclass

@@ -71,6 +71,8 @@ learn:
 evaluate: {robots: [3, 5, 7, 9, 11, 13, 15], episodes: 100, seed: 7}
 capt:
   enter_relays: false  # the expert the digests were recorded with: robots entered the graph at routers only
+gnn:
+  hold_parked: false  # the GNN controller the digests were recorded with: the network may send a robot off its target
 """
 
 

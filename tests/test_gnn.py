@@ -211,8 +211,9 @@ def test_route_field_on_a_hand_built_line():
 
 def test_next_hops_on_the_hand_built_line():
     """The line above with the robot standing on router 2 (5 units off it): router 1 relays target 0 as its next
-    hop, router 2 router 1 (not target 3, occupied), and the free target 0 none (the way ends there); the
-    positions are relative to the robot. A robot standing on router 2 that hears only router 2 goes to router 1."""
+    hop, router 2 router 1 (not target 3, occupied), and the free target 0 none (the way ends there), with each
+    route_target; the positions are relative to the robot. A robot standing on router 2 that hears only router 2
+    goes to router 1."""
     from stages.policies.gnn import best_senders
 
     free = np.array([True, False, False, False, False])
@@ -222,7 +223,7 @@ def test_next_hops_on_the_hand_built_line():
     dst = np.array([1, 0, 2, 1, 3, 2, 4, 4, 4, 4])
     rel = (pos[src] - pos[dst]).T
     into = np.flatnonzero(robot[dst])
-    for target in ("nearest", "assigned"):
+    for target in ("nearest", "assigned", "matched"):
         inputs, hops = route_field(free, robot, src, dst, rel, into, 8, 10.0, np.zeros(5, bool), target, hops=100.0)
         assert np.array_equal(inputs, route_inputs(free, robot, src, dst, rel, into, 8, 10.0, np.zeros(5, bool), target))
         assert np.isnan(hops[0]).all() and np.isnan(hops[3]).all()  # the free target; the robot's own edge
@@ -583,6 +584,27 @@ def test_gnn_round_interval_sets_how_often_the_controller_communicates_and_outpu
         holds[interval] = ctl.rounds[0][0][2]
         assert rounds == list(range(0, 40, interval or c.scenario.comm_interval))
     assert c.scenario.comm_interval == 20 and np.array_equal(holds[0], holds[10])
+
+
+def test_hold_parked_keeps_each_target_s_nearest_robot_within_reach_on_it():
+    """gnn.hold_parked: a robot within reach of a target that no other robot is nearer to stands still whatever the
+    network says; a second robot within reach of the same target, and robots on none, drive as told."""
+    from stages.policies.gnn import GNNController
+
+    c, m, g, plan, x, targets = crowd_scene(8, 1400.0)
+    x = x.copy()
+    x[:3] = targets[:3]
+    x[3] = targets[0] + np.array([0.0, 8.0])  # within reach of target 0 too, but robot 0 is nearer
+    assert np.linalg.norm(x[4:, None] - targets[None], axis=-1).min() > c.reach_tolerance
+    torch.manual_seed(0)
+    model = NavGNN(16, 1, 1, 1, 100.0, 700.0, 1, "pointer", c.label_reach)
+    moves = {}
+    for hold in (False, True):
+        c.gnn.hold_parked, c.gnn.give_way = hold, False
+        u, _ = GNNController(model, c, [plan], targets[None], [g]).controls(x[None], np.ones(1, bool))
+        moves[hold] = np.linalg.norm(u[0], axis=1) > 0
+    assert moves[False][:3].any()  # the untrained network sends robots off their targets
+    assert not moves[True][:3].any() and np.array_equal(moves[True][3:], moves[False][3:])
 
 
 def test_with_bounded_locality_a_robot_s_output_ignores_a_target_outside_its_neighbourhood():

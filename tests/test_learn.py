@@ -607,6 +607,7 @@ def test_with_park_radius_the_gnn_stops_a_robot_whose_waypoint_is_on_the_target_
 
     c, ms, gs, plans = small
     c = copy.deepcopy(c)
+    c.gnn.hold_parked = False  # robot 0 is within reach of its target: gnn.hold_parked holds it whatever its output
     m = ms[0]
     x = np.array([[[100.0, 100.0], [300.0, 300.0]]])
     targets = np.array([[[103.0, 100.0], [500.0, 300.0]]])

@@ -136,7 +136,8 @@ def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: floa
     toward the nearest free target (``matched_targets``, ``rounds`` proposal rounds).
 
     ``hops`` > 0: also the next hop on the way it relays (``next_hops``) of each sender within that distance of the
-    robot (a lost robot uses the next hop of a sender it stands on only); NaN for the others, and with "matched".
+    robot (a lost robot uses the next hop of a sender it stands on only); NaN for the others. With "matched" a
+    sender's next hop is on the field of the proposal round the robot's way is read from.
 
     Shapes: free (V,) free targets, robot (V,), reached (V,) robots on a target (with "assigned"), src/dst (E,)
     edges, rel (2, E) x(s) - x(d), into_robot (P,) indices of the edges into robots -> (2, P) float32, and
@@ -157,6 +158,8 @@ def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: floa
         travelling = robot[r] & ~reached[r]
         k = np.where(won[r] >= 0, won[r], np.where(travelling, len(fields) - 1, 0))
         ds = np.where((won[r] < 0) | (Ls[k, cols] == claim[r]), Ds[k, cols], np.inf)
+        if hops:  # the field of the round each robot's way is read from, one column per round
+            field, col = np.stack([f[0] for f in fields], axis=1), k
     else:
         field = distance_field(free, src[mesh], dst[mesh], length[mesh], passes)[:, None]
         col = np.zeros(len(s), np.int64)

@@ -124,9 +124,23 @@ class GNNController:
             # (a car cannot drive onto a point off its axis); its own position and output, and a target it senses
             t = np.take_along_axis(self.targets, nearest[..., None], axis=1)
             u[(dist < self.park) & (np.linalg.norm(self.hold - t, axis=-1) < self.tol)] = 0.0
+        if self.config.gnn.hold_parked:
+            # The network learned to vacate targets from the expert's reassignments, which shift parked robots along;
+            # in crowds robots left targets that no one then took (50 robots on MovingAI windows: 0.714 -> 1.000)
+            u[self._parked(x)] = 0.0
         if self.give_way is not None:
             self.give_way.apply(u, x, self.hold, dist < self.tol, active)
         return u, nearest
+
+    def _parked(self, x: np.ndarray) -> np.ndarray:
+        """(B, N) bool: each target's nearest robot where it is within reach of it (``gnn.hold_parked``). A robot knows
+        it from its own sensing: a robot nearer to a target within reach is within 2 reach of it, well inside d_s.
+        Shapes: x (B, N, 2)."""
+        out = np.zeros(x.shape[:2], bool)
+        for b, (xb, t) in enumerate(zip(x, self.targets)):
+            d, i = cKDTree(xb).query(t)
+            out[b, i[d < self.tol]] = True
+        return out
 
 
 def best_senders(g, x: np.ndarray, min_distance: float) -> np.ndarray:
