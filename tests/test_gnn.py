@@ -209,6 +209,26 @@ def test_route_field_on_a_hand_built_line():
     assert np.allclose(excess, [0.0, 2.0, 0.0]) and np.array_equal(known, [1.0, 1.0, 0.0])  # the self edge knows nothing
 
 
+def test_relax_by_dijkstra_is_the_exchanges_bit_for_bit():
+    """route.relax works a column out by Dijkstra from its zeros: on random graphs (repeated edges, zero lengths, several
+    zeros a column, unreached nodes) it equals the nodes' exchanges exactly, also where ``passes`` binds (ways of more
+    edges than that: those columns are exchanged)."""
+    from stages.nn.route import _exchanges, relax
+
+    rng = np.random.default_rng(5)
+    bound = 0
+    for trial in range(60):
+        V, E, K = int(rng.integers(2, 40)), int(rng.integers(0, 120)), int(rng.integers(1, 5))
+        src, dst = rng.integers(0, V, E), rng.integers(0, V, E)
+        length = np.round(rng.uniform(0, 50, E), 1) * (rng.random(E) > 0.05)  # some zero-length edges
+        d = np.where(rng.random((V, K)) < 0.08, 0.0, np.inf)
+        for passes in (0, 1, 3, 64):
+            want = _exchanges(d.copy(), src, dst, length, passes)
+            assert np.array_equal(relax(d, src, dst, length, passes), want)
+            bound += passes == 3 and not np.array_equal(want, _exchanges(d.copy(), src, dst, length, 64))
+    assert bound  # some graphs had ways longer than 3 edges
+
+
 def test_next_hops_on_the_hand_built_line():
     """The line above with the robot standing on router 2 (5 units off it): router 1 relays target 0 as its next
     hop, router 2 router 1 (not target 3, occupied), and the free target 0 none (the way ends there), with each

@@ -58,7 +58,52 @@ def distance_field(free: np.ndarray, src: np.ndarray, dst: np.ndarray, length: n
 def relax(d: np.ndarray, src: np.ndarray, dst: np.ndarray, length: np.ndarray, passes: int) -> np.ndarray:
     """Up to ``passes`` Bellman-Ford exchanges of K distances at once, stopping once nothing changes: each
     column ends as every node's shortest way (of at most ``passes`` edges) to that column's zeros.
+
+    What the nodes compute is the exchanges; here a column is worked out by Dijkstra from its zeros (scipy), which
+    gives the same numbers, bit for bit (the same sums along the same ways), wherever every node's shortest way has
+    at most ``passes`` edges. A column where one has more (the bound binds) is relaxed exchange by exchange. Why:
+    the assigned field has one column per free target, and the exchanges over (edges x columns) arrays cost 83 s of a
+    97 s round at 1000 robots (docs/scale.md).
     Shapes: d (V, K) float64 starts (0 or inf), src/dst/length (E,) -> (V, K)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    V, K = d.shape
+    out = np.array(d, np.float64)
+    if not passes or not len(src):
+        return out
+    # one edge per (src, dst), the shortest: a sparse matrix would sum repeated entries
+    key = src.astype(np.int64) * V + dst
+    order = np.lexsort((length, key))
+    keep = order[np.r_[True, key[order][1:] != key[order][:-1]]]
+    graph = csr_matrix((length[keep].astype(np.float64), (src[keep], dst[keep])), shape=(V, V))
+    bound = []
+    for k in range(K):
+        zeros = np.flatnonzero(out[:, k] == 0)
+        if not len(zeros):
+            continue
+        dist, pred, _ = dijkstra(graph, indices=zeros, min_only=True, return_predecessors=True)
+        if _depth(pred) > passes:
+            bound.append(k)
+        out[:, k] = dist
+    if bound:
+        out[:, bound] = _exchanges(np.array(d[:, bound], np.float64), src, dst, length, passes)
+    return out
+
+
+def _depth(pred: np.ndarray) -> int:
+    """The most edges from a shortest-path tree's root to any node (pointer doubling). Shapes: pred (V,) int,
+    negative at roots and unreached nodes."""
+    root = pred < 0
+    anc = np.where(root, np.arange(len(pred)), pred)
+    depth = (~root).astype(np.int64)
+    while not root[anc].all():
+        depth, anc = depth + depth[anc], anc[anc]
+    return int(depth.max()) if len(depth) else 0
+
+
+def _exchanges(d: np.ndarray, src: np.ndarray, dst: np.ndarray, length: np.ndarray, passes: int) -> np.ndarray:
+    """``relax`` as the nodes run it: ``passes`` exchanges of all columns, stopping once nothing changes."""
     d = torch.from_numpy(d)
     s, w = torch.from_numpy(src), torch.from_numpy(length.astype(np.float64))[:, None]
     t = torch.from_numpy(dst)[:, None].expand(-1, d.shape[1])
