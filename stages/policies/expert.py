@@ -439,12 +439,13 @@ class ExpertBatch:
                 continue
             d = np.linalg.norm(x[b] - x[b, i], axis=1)
             near = parked[b] & (d < 4 * p.radius)
-            if p.unjam and self.waypoints is not None:
-                near |= parked[b] & _on_the_way(x[b], i, self.waypoints[b, i], 2 * p.radius, WAY_REACH * p.radius)
-            if p.handoff_cone < 180.0 and self.waypoints is not None:
+            if self.waypoints is not None:
                 way, rel = self.waypoints[b, i] - x[b, i], x[b] - x[b, i]
-                cos = rel @ way / (np.linalg.norm(rel, axis=1) * np.linalg.norm(way) + 1e-9)
-                near &= cos > np.cos(np.radians(p.handoff_cone))
+                if p.unjam:
+                    near |= parked[b] & _on_the_way(rel, d, way, 2 * p.radius, WAY_REACH * p.radius)
+                if p.handoff_cone < 180.0:
+                    cos = rel @ way / (d * np.linalg.norm(way) + 1e-9)
+                    near &= cos > np.cos(np.radians(p.handoff_cone))
             near = np.flatnonzero(near)
             if len(near) == 0:
                 continue
@@ -515,13 +516,13 @@ class ExpertBatch:
             self.yield_until[b, j], self.yield_to[b, j] = self.steps + YIELD_STEPS, frm
 
 
-def _on_the_way(x: np.ndarray, i: int, waypoint: np.ndarray, width: float, reach: float) -> np.ndarray:
-    """(N,) bool: the robots that stand on robot i's straight way to its waypoint, within ``width`` of the segment,
-    ahead of it and nearer than ``reach``. Shapes: x (N, 2), waypoint (2,)."""
-    way, rel = waypoint - x[i], x - x[i]
+def _on_the_way(rel: np.ndarray, d: np.ndarray, way: np.ndarray, width: float, reach: float) -> np.ndarray:
+    """(N,) bool: the robots that stand on a robot's straight way to its waypoint, within ``width`` of the segment,
+    ahead of it and nearer than ``reach``. Shapes: rel (N, 2) the robots' positions from it, d (N,) their distances,
+    way (2,) its waypoint from it."""
     t = np.clip(rel @ way / max(float(way @ way), 1e-9), 0.0, 1.0)
     off = np.linalg.norm(rel - t[:, None] * way, axis=1)
-    return (off < width) & (np.linalg.norm(rel, axis=1) < reach) & (rel @ way > 0)
+    return (off < width) & (d < reach) & (rel @ way > 0)
 
 
 def _parked_kept(c: np.ndarray, x: np.ndarray, targets: np.ndarray, reach: float) -> np.ndarray:
