@@ -62,10 +62,12 @@ all: $(foreach s,$(SETS),$(DATA)/checks/$(s).json $(DATA)/render/$(s).png) \
 	@cat $(DATA)/eval/shipped/table.txt
 	@echo "== end to end: the default disk model with the learned modulator $(SHIPPED_NM) instead of ORCA, same instances ($(DATA)/eval/e2e/)"
 	@cat $(DATA)/eval/e2e/table.txt
+	@echo "== end to end, N_M alone (--no-shield, the paper's end-to-end mode), same instances ($(DATA)/eval/e2e-alone/)"
+	@cat $(DATA)/eval/e2e-alone/table.txt
 	@echo "router checks:  $(DATA)/checks/*.json"
 	@echo "expert metrics: $(foreach s,$(ROLL_SETS),$(DATA)/metrics/$(s).json)"
 	@echo "GNN:            $(DATA)/model/ (checkpoint.pt, train_log.jsonl, loss.png)"
-	@echo "evaluation:     $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/) $(DATA)/eval/shipped/ $(DATA)/eval/e2e/ (gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt)"
+	@echo "evaluation:     $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/) $(DATA)/eval/shipped/ $(DATA)/eval/e2e/ $(DATA)/eval/e2e-alone/ (gnn.h5, expert.h5, greedy.h5, metrics.json, table.txt)"
 	@echo "pictures:       $(foreach s,$(SETS),$(DATA)/render/$(s).png) $(foreach s,$(ROLL_SETS),$(DATA)/render/$(s)-rollouts.png $(DATA)/render/$(s)-rollouts.gif)"
 	@echo "cars:           $(DATA)/car/expert.gif (the expert driving car-like robots, $(CAR_CONFIG)); gnnnav metrics $(DATA)/car/expert.h5"
 	@echo "report:         $(DATA)/report/report.md"
@@ -124,10 +126,14 @@ $(DATA)/eval/e2e/metrics.json: $(SHIPPED) $(SHIPPED_NM) $(DATA)/maps/test.h5 $(D
 	$(GNNNAV) evaluate --config $(CONFIG) --checkpoint $< --modulator-checkpoint $(word 2,$^) --maps $(word 3,$^) --routers $(word 4,$^) \
 	  --out $(@D)
 
+$(DATA)/eval/e2e-alone/metrics.json: $(SHIPPED) $(SHIPPED_NM) $(DATA)/maps/test.h5 $(DATA)/routers/test.h5 $(call stamps,$(CONFIG),$(EVAL_KEYS)) ## The same, N_M alone (no shield: the paper's end-to-end mode)
+	$(GNNNAV) evaluate --config $(CONFIG) --checkpoint $< --modulator-checkpoint $(word 2,$^) --no-shield --maps $(word 3,$^) \
+	  --routers $(word 4,$^) --out $(@D)
+
 $(DATA)/report/report.md: $(foreach s,$(EVAL_SETS),$(DATA)/eval/$(s)/metrics.json) $(DATA)/eval/sweep/sweep.json $(DATA)/eval/shipped/metrics.json \
-                          $(DATA)/eval/e2e/metrics.json ## Markdown report: Tables II-V beside the paper's, d_l sweep, the shipped model, plots, GIFs
+                          $(DATA)/eval/e2e/metrics.json $(DATA)/eval/e2e-alone/metrics.json ## Markdown report: Tables II-V beside the paper's, d_l sweep, the shipped model, plots, GIFs
 	$(GNNNAV) report --config $(CONFIG) --eval seen=$(DATA)/eval/train --eval unseen=$(DATA)/eval/test --eval irregular=$(DATA)/eval/irregular \
-	  --eval shipped-unseen=$(DATA)/eval/shipped --eval end-to-end=$(DATA)/eval/e2e --eval partial-analytic=$(DATA)/eval/shipped \
+	  --eval shipped-unseen=$(DATA)/eval/shipped --eval end-to-end=$(DATA)/eval/e2e --eval end-to-end-alone=$(DATA)/eval/e2e-alone --eval partial-analytic=$(DATA)/eval/shipped \
 	  --sweep $(DATA)/eval/sweep --out $(@D)
 
 $(DATA)/metrics/%.json: $(DATA)/rollouts/%.h5 ## SR / RR / path length / collisions of rollouts %

@@ -25,6 +25,8 @@ ModulatorOpt = typer.Option(None, "--modulator", help="orca or learned (N_M; nee
                             "default: sim.modulator).", show_default=False)
 ModulatorCkptOpt = typer.Option(None, "--modulator-checkpoint", help="N_M's weights (.pt, gnnnav modulator train) for "
                                 "--modulator learned.", show_default=False)
+ShieldOpt = typer.Option(None, "--shield/--no-shield", help="With --modulator learned: nm.shield, the analytic shield on N_M's "
+                         "velocities (default: nm.shield; --no-shield is N_M alone).", show_default=False)
 WorkersOpt = typer.Option(None, "--workers", help="LocalCluster worker processes (default: exec.workers, 0 = one per core).",
                           show_default=False)
 InstancesOpt = typer.Option(None, "--instances", help="Instances file (gnnnav instances import / generate): run exactly its "
@@ -97,9 +99,12 @@ def executor(cfg: Config, name: str | None, scheduler: str | None, workers: int 
     return executor_for(ec, say=lambda msg: typer.echo(msg, err=True))
 
 
-def with_modulator(cfg: Config, name: str | None, checkpoint: Path | None) -> tuple[Config, dict]:
-    """The config with --modulator / --modulator-checkpoint applied, and the inputs to record (N_M's weights)."""
+def with_modulator(cfg: Config, name: str | None, checkpoint: Path | None, shield: bool | None = None) -> tuple[Config, dict]:
+    """The config with --modulator / --modulator-checkpoint / --shield applied, and the inputs to record (N_M's weights)."""
     from dataclasses import replace
+
+    if shield is not None:
+        cfg = replace(cfg, nm=replace(cfg.nm, shield=shield))
 
     if name is not None and name not in ("orca", "learned"):
         raise GnnnavError(f"--modulator: expected orca or learned, got '{name}'")

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out_dir, config,
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, ShieldOpt, WorkersOpt, check_out_dir, config,
                                default_model, executor, handle_errors, parse_shard, progress, torch_threads, warn_horizon,
                                with_modulator)
 from gnnnav_cli.learn import given_episodes, run_options
@@ -38,6 +38,7 @@ def evaluate(
     instances_path: Optional[Path] = InstancesOpt,
     modulator_name: Optional[str] = ModulatorOpt,
     modulator_checkpoint: Optional[Path] = ModulatorCkptOpt,
+    shield: Optional[bool] = ShieldOpt,
     executor_name: Optional[str] = ExecutorOpt,
     scheduler: Optional[str] = SchedulerOpt,
     workers: Optional[int] = WorkersOpt,
@@ -51,7 +52,7 @@ def evaluate(
 
     from stages.artefacts.belong import check_inputs
 
-    cfg, nm_input = with_modulator(config(config_path), modulator_name, modulator_checkpoint)
+    cfg, nm_input = with_modulator(config(config_path), modulator_name, modulator_checkpoint, shield)
     checkpoint = default_model(cfg) if checkpoint is None else checkpoint
     check_out_dir(out, [checkpoint, maps_path, routers_path, modulator_checkpoint, cfg.nm.checkpoint or None, instances_path],
                   EVALUATION_FILES)
@@ -102,10 +103,8 @@ def run_id(summary: dict, cfg=None) -> str:
     """What makes an evaluation itself (inputs, scenarios, shard and the simulation config), hashed: every file
     of one evaluation folder carries it, so a reader can tell a folder mixing two runs. Deterministic: the
     same evaluation rerun has the same id."""
-    from stages.config import SIMULATION
-
     keys = ("horizon", "seed", "robots", "comm_range", "episodes_per_count", "shard", "inputs", "merged_from")
-    sim = {"config": sha256_json(cfg.sections(*SIMULATION))} if cfg is not None else {}
+    sim = {"config": sha256_json(cfg.simulation())} if cfg is not None else {}
     return sha256_json({k: summary.get(k) for k in keys} | sim)[:16]
 
 

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out, config,
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, ShieldOpt, WorkersOpt, check_out, config,
                                handle_errors)
 from stages.artefacts import atomic_write_text, merge_shards, read_maps, read_rollouts, read_routers
 from stages.artefacts.belong import check_inputs
@@ -32,6 +32,7 @@ def rollout(
     instances_path: Optional[Path] = InstancesOpt,
     modulator_name: Optional[str] = ModulatorOpt,
     modulator_checkpoint: Optional[Path] = ModulatorCkptOpt,
+    shield: Optional[bool] = ShieldOpt,
     executor_name: Optional[str] = ExecutorOpt,
     scheduler: Optional[str] = SchedulerOpt,
     workers: Optional[int] = WorkersOpt,
@@ -41,7 +42,7 @@ def rollout(
     from gnnnav_cli.learn import run_rollouts
 
     run_rollouts(config_path, maps_path, routers_path, out, "expert", None, robots, episodes, seed, horizon, shard,
-                 (executor_name, scheduler, workers), (modulator_name, modulator_checkpoint), instances_path)
+                 (executor_name, scheduler, workers), (modulator_name, modulator_checkpoint, shield), instances_path)
 
 
 @rollouts_app.command("merge")

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, WorkersOpt, check_out, check_out_dir,
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, ShieldOpt, WorkersOpt, check_out, check_out_dir,
                                check_seed, config, default_model, executor, handle_errors, parse_shard, progress, torch_threads, warn_horizon,
                                with_modulator)
 from stages.artefacts import read_maps, read_rollouts, read_routers, sha256_file, sha256_json, write_rollouts
@@ -49,6 +49,7 @@ def dagger(
                                               "(fine-tuning a model on other maps), not from fresh ones."),
     modulator_name: Optional[str] = ModulatorOpt,
     modulator_checkpoint: Optional[Path] = ModulatorCkptOpt,
+    shield: Optional[bool] = ShieldOpt,
     executor_name: Optional[str] = ExecutorOpt,
     scheduler: Optional[str] = SchedulerOpt,
     workers: Optional[int] = WorkersOpt,
@@ -59,7 +60,7 @@ def dagger(
     Resumable: a run folder with a checkpoint continues after its last round."""
     from stages.learn.dagger import dagger as run_dagger
 
-    cfg, _ = with_modulator(config(config_path), modulator_name, modulator_checkpoint)  # the end-to-end mode's second phase
+    cfg, _ = with_modulator(config(config_path), modulator_name, modulator_checkpoint, shield)  # the end-to-end mode's second phase
     check_out_dir(out, [maps_path, routers_path, start_from, modulator_checkpoint])
     rounds = cfg.learn.rounds if rounds is None else rounds
     if rounds < 0:
@@ -112,7 +113,6 @@ def build_dataset(
 ):
     """Down-sample rollouts every H0 steps into a GNN dataset (positions, comm edges, labels)."""
     from stages.artefacts import write_dataset
-    from stages.config import LEARNING
     from stages.learn.dataset import dataset_attrs, dataset_episode
 
     cfg = config(config_path)
@@ -126,7 +126,7 @@ def build_dataset(
     if missing:
         raise GnnnavError(f"{maps_path}: no map {missing[0]}, which the rollouts use")
     data = [dataset_episode(e, plans[e.map_id], graphs[e.map_id], cfg, 0) for e in progress(eps, len(eps), "dataset")]
-    write_dataset(out, data, sha256_json(cfg.sections(*LEARNING)), {"rollouts": str(rollouts), "maps": str(maps_path), "routers": str(routers_path)},
+    write_dataset(out, data, sha256_json(cfg.simulation() | cfg.sections("learn")), {"rollouts": str(rollouts), "maps": str(maps_path), "routers": str(routers_path)},
                   dataset_attrs(cfg))
     typer.echo(f"wrote {len(data)} episodes to {out}")
 
@@ -147,6 +147,7 @@ def rollout(
     instances_path: Optional[Path] = InstancesOpt,
     modulator_name: Optional[str] = ModulatorOpt,
     modulator_checkpoint: Optional[Path] = ModulatorCkptOpt,
+    shield: Optional[bool] = ShieldOpt,
     executor_name: Optional[str] = ExecutorOpt,
     scheduler: Optional[str] = SchedulerOpt,
     workers: Optional[int] = WorkersOpt,
@@ -154,7 +155,7 @@ def rollout(
 ):
     """Roll out a policy in the expert's simulator on the same seeded instances (same rollouts schema)."""
     run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard,
-                 (executor_name, scheduler, workers), (modulator_name, modulator_checkpoint), instances_path)
+                 (executor_name, scheduler, workers), (modulator_name, modulator_checkpoint, shield), instances_path)
 
 
 def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shard, defaults=None):
@@ -177,9 +178,9 @@ def run_options(cfg, robots, episodes, seed, horizon, default_horizon: int, shar
 
 
 def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, robots, episodes, seed, horizon, shard,
-                 where=(None, None, None), mod=(None, None), instances_path=None) -> None:
+                 where=(None, None, None), mod=(None, None, None), instances_path=None) -> None:
     """Shared by `gnnnav rollout` and `gnnnav expert rollout` (``where``: --executor, --scheduler, --workers;
-    ``mod``: --modulator, --modulator-checkpoint; ``instances_path``: --instances, whose episodes replace
+    ``mod``: --modulator, --modulator-checkpoint, --shield; ``instances_path``: --instances, whose episodes replace
     --robots / --episodes / --seed)."""
     from stages.exec import rollout_tasks
     from stages.policies import PolicySpec
@@ -233,6 +234,4 @@ def given_episodes(instances_path, robots, episodes, seed, shard) -> tuple[list[
 
 def rollout_hash(cfg, horizon: int, policy: str) -> str:
     """config_sha256 of a rollouts file: what the simulation depends on, the horizon and the policy."""
-    from stages.config import SIMULATION
-
-    return sha256_json(cfg.sections(*SIMULATION) | {"horizon": horizon, "policy": policy})
+    return sha256_json(cfg.simulation() | {"horizon": horizon, "policy": policy})

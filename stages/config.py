@@ -323,6 +323,8 @@ class NMConfig:
     layers: int = 3  # hidden layers of the MLP
     perturb: float = 0.5  # share of recorded steps whose preferred velocity is redrawn at random (diversity)
     record: float = 0.05  # share of (step, robot) pairs kept as samples
+    safety: float = 300.0  # weight of the loss on closing speed along a beam beyond the shield's rule (stages/learn/modulator.py); 0: L2 alone
+    safety_clearance: float = 2.0  # units that rule keeps free beyond the radius in the loss (the shield keeps 0.5; 4 deadlocked: docs/end-to-end.md)
     epochs: int = 30
     lr: float = 0.001
     batch: int = 512
@@ -416,6 +418,14 @@ class Config:
     def sections(self, *names: str) -> dict:
         """The named sections' effective settings, for provenance hashing."""
         return {n: dataclasses.asdict(getattr(self, n)) for n in names}
+
+    def simulation(self) -> dict:
+        """What any rollout depends on (``SIMULATION``), and with a learned modulator whether its shield is on
+        (its weights are an input): a run with --no-shield never passes for one with it."""
+        out = self.sections(*SIMULATION)
+        if self.sim.modulator == "learned":
+            out["nm_shield"] = self.nm.shield
+        return out
 
 
 # What an artefact depends on, for its config_sha256.
@@ -569,7 +579,7 @@ RANGES = {
     RenderConfig: {"max_maps": _COUNT, "dpi": _COUNT},
     LidarConfig: {"beams": _COUNT, "range": _NONNEG},
     NMConfig: {"hidden": _COUNT, "layers": _COUNT, "perturb": _FRACTION, "record": (lambda v: 0 < v <= 1, "a number in (0, 1]"),
-               "epochs": _COUNT, "lr": _POSITIVE, "batch": _COUNT, "seed": _SEED},
+               "safety": _NONNEG, "safety_clearance": _NONNEG, "epochs": _COUNT, "lr": _POSITIVE, "batch": _COUNT, "seed": _SEED},
     GnnConfig: {"give_way_after": _COUNT, "give_way_steps": _COUNT, "lost_rounds": _COUNT, "follow_rounds": _COUNT,
                 "round_interval": _NONNEG},
     ExecConfig: {"workers": _NONNEG, "retries": _NONNEG, "chunk": _COUNT, "timeout": _POSITIVE},

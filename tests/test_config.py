@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from stages.config import Config, load_config
+from stages.config import SIMULATION, Config, load_config
 from stages.errors import GnnnavError
 
 
@@ -18,7 +18,7 @@ def test_defaults_load_and_shipped_configs_are_valid():
         assert c.robot.clearance == c.robot.radius + c.robot.margin
         assert {"train", "test", "irregular"} <= set(c.maps.sets)
     for name in ("configs/generalize.yaml", "recipes/finetune.yaml", "recipes/finetune-route.yaml", "recipes/finetune-assign.yaml",
-                 "configs/scale.yaml"):
+                 "configs/scale.yaml", "recipes/modulator.yaml"):
         assert load_config(name).maps.sets  # valid, and with their named map sets
     car, ft = load_config("configs/car.yaml"), load_config("recipes/finetune-car.yaml")
     # the car fine-tune trains the very car of configs/car.yaml, on its training maps, labelled by its expert
@@ -153,6 +153,19 @@ def test_dataset_provenance_covers_the_simulation_sections():
     c.orca.buffer = 1.0
     hashes = {sha256_json(x.sections(*LEARNING)) for x in (a, b, c)}
     assert len(hashes) == 3
+
+
+def test_the_shield_of_a_learned_modulator_is_part_of_what_a_rollout_depends_on():
+    from stages.artefacts import sha256_json
+
+    runs = {}
+    for modulator in ("orca", "learned"):
+        for shield in (True, False):
+            c = Config()
+            c.sim.modulator, c.nm.shield = modulator, shield
+            runs[modulator, shield] = sha256_json(c.simulation())
+    assert runs["orca", True] == runs["orca", False] == sha256_json(Config().sections(*SIMULATION))  # ORCA: unchanged
+    assert runs["learned", True] != runs["learned", False]
 
 
 @pytest.mark.parametrize("text, fragment", [

@@ -68,8 +68,9 @@ def test_a_config_change_reruns_only_the_commands_that_read_it(tree):
     data["evaluate"]["episodes"] += 1
     (tree / "c.yaml").write_text(yaml.safe_dump(data))
     ran = commands(tree)
-    # the three sets, the d_l sweep, the shipped model and end to end; nothing upstream (maps, routers, rollouts, dagger)
-    assert ran == ["evaluate"] * 6 + ["report"]
+    # the three sets, the d_l sweep, the shipped model and end to end (N_M with and without the shield); nothing
+    # upstream (maps, routers, rollouts, dagger)
+    assert ran == ["evaluate"] * 7 + ["report"]
     assert commands(tree) == ran  # a dry run changed nothing: the same commands are still due
 
 

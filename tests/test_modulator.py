@@ -71,6 +71,58 @@ def test_the_recorder_labels_with_orca_from_the_same_snapshot():
     assert store["scan"][0].shape == (2, 8)
 
 
+def test_a_driving_nm_moves_the_robots_while_orca_labels():
+    from stages.learn.modulator import Recorder
+
+    m = room([box_ring(120, 120, 180, 180)])
+    cfg = Config()
+    orca = OrcaModulator.for_maps(cfg, [m])
+    lidar = Lidar([m], 8, 80.0, radius=10.0)
+    still = net(8)
+    with torch.no_grad():
+        for p in still.parameters():
+            p.zero_()  # this N_M answers 0 to everything
+    store = {k: [] for k in ("preferred", "velocity", "heading", "scan", "previous", "label")}
+    rec = Recorder(orca, lidar, np.random.default_rng(0), 0.0, 1.0, cfg.sim.speed, store,
+                   LearnedModulator(still, lidar, cfg.sim.speed, 10.0, shield=False))
+    x = np.array([[[40.0, 150.0], [90.0, 150.0]]])
+    pref = np.array([[[3.0, 0.0], [-3.0, 0.0]]])
+    v = rec.modulate(snapshot(x), pref)
+    assert (v == 0).all()  # the robots move as the driver says
+    assert np.allclose(store["label"][0], orca.modulate(snapshot(x), pref)[0]) and np.abs(store["label"][0]).max() > 1
+
+
+def test_the_safety_loss_is_the_shields_rule_and_teaches_it():
+    from stages.learn.modulator import Excess, train_nm, unsafe_share
+    from stages.sim.modulators.learned import allowed_closing
+
+    scan = np.random.default_rng(1).uniform(0, 80, (5, 3, 16))
+    assert np.allclose(allowed_closing(scan, 10.0), allowed_closing(torch.tensor(scan), 10.0).numpy())
+    assert (allowed_closing(scan, 10.0) >= 0).all()
+    # A robot 15 from a wall ahead along beam 0 (allowed (15 - 10.5) / 2 = 2.25), labelled to go at it at 3.
+    K, reach, speed = 16, 80.0, 3.0
+    free = np.full(K, reach)
+    free[0] = 15.0  # beam 0 and, through the neighbours' rule, beams 15 and 1 see it
+    f = features(np.array([[[speed, 0.0]]]), np.zeros((1, 1, 2)), np.zeros((1, 1)), free[None, None], free[None, None], speed, reach)
+    x, y = torch.from_numpy(f[0]).repeat(64, 1), torch.tensor([[1.0, 0.0]]).repeat(64, 1)
+    excess = Excess(K, reach, 10.0, speed)
+    assert excess(y[:1], x[:1]).item() == pytest.approx((1 - 0.75) ** 2 + 2 * (np.cos(np.pi / 8) - 0.75) ** 2)
+    assert excess(-y[:1], x[:1]).item() == 0  # away from the wall: nothing
+    wider = Excess(K, reach, 10.0, speed, clearance=4.5)  # nm.safety_clearance: allowed (15 - 14.5) / 2 along beam 0
+    assert wider(y[:1], x[:1]).item() == pytest.approx((1 - 0.25 / 3) ** 2 + 2 * (np.cos(np.pi / 8) - 0.25 / 3) ** 2)
+    closing = {}
+    for safety in (0.0, 50.0):
+        cfg = Config()
+        cfg.nm.safety, cfg.nm.batch = safety, 16
+        model = net(K)
+        train_nm(cfg, x, y, model, torch.optim.Adam(model.parameters(), lr=0.01), excess, 0, 40, lambda it, n, d: it)
+        with torch.no_grad():
+            closing[safety] = model(x[:1])[0, 0].item() * speed
+        assert unsafe_share(model, x, y, excess)[1] == 1.0  # the label itself breaks the rule
+    assert closing[0.0] == pytest.approx(3.0, abs=0.1)  # L2 alone: ORCA's 3
+    assert 2.25 <= closing[50.0] < 2.4  # with the loss: just within the rule
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """A tiny modulator dataset and N_M from the CLI on two generated maps."""
@@ -119,6 +171,38 @@ def test_cli_rollouts_with_the_learned_modulator(trained):
     assert r.exit_code == 2 and "not a readable checkpoint" in r.output
     r = run("expert", "rollout", *common, "--modulator", "rvo", "--out", d / "bad.h5")
     assert r.exit_code == 2 and "expected orca or learned" in r.output
+
+
+def test_cli_dataset_driven_by_an_nm_and_rollouts_without_the_shield(trained):
+    import h5py
+
+    from stages.artefacts import read_rollouts
+
+    d, run = trained
+    base = ["modulator", "dataset", "--maps", d / "m.h5", "--routers", d / "r.h5", "--samples", "600", "--robots", "3"]
+    r = run(*base, "--drive", d / "nm.pt", "--out", d / "driven.h5")
+    assert r.exit_code == 0 and "moved by N_M" in r.output, r.output
+    with h5py.File(d / "driven.h5") as f:
+        assert f.attrs["driver"] == "learned" and len(f["samples/label"]) == 600
+    assert h5_digest(d / "driven.h5") != h5_digest(d / "md.h5")  # other states: the robots moved otherwise
+    r = run(*base, "--drive", d / "m.h5", "--out", d / "bad.h5")
+    assert r.exit_code == 2 and "not a readable checkpoint" in r.output and not (d / "bad.h5").exists()
+    common = ["--maps", d / "m.h5", "--routers", d / "r.h5", "--robots", "3", "--episodes", "2", "--horizon", "40",
+              "--modulator-checkpoint", d / "nm.pt"]
+    hashes = []
+    for flag in ("--shield", "--no-shield"):
+        r = run("expert", "rollout", *common, flag, "--out", d / f"e{flag}.h5")
+        assert r.exit_code == 0, r.output
+        hashes.append(read_rollouts(d / f"e{flag}.h5")[1]["config_sha256"])
+    assert hashes[0] != hashes[1]  # a run without the shield never passes for one with it
+    train = ["modulator", "train", "--dataset", d / "md.h5", "--dataset", d / "driven.h5", "--epochs", "1"]
+    r = run(*train, "--safety", "5", "--out", d / "safe.pt")
+    assert r.exit_code == 0 and "closing faster than the shield allows" in r.output, r.output
+    assert torch.load(d / "safe.pt", weights_only=False)["meta"]["safety"] == 5.0
+    r = run(*train, "--safety", "50", "--out", d / "safe.pt")
+    assert r.exit_code == 2 and "another nm.safety" in r.output
+    r = run(*train, "--safety", "-1", "--out", d / "neg.pt")
+    assert r.exit_code == 2 and "--safety: expected a number >= 0" in r.output and not (d / "neg.pt").exists()
 
 
 def test_the_shield_keeps_a_robot_off_a_wall_and_off_a_robot():

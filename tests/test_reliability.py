@@ -449,7 +449,7 @@ def test_nan_never_flows_through_a_modulator_dataset_training_or_checkpoint(file
     import torch
 
     from stages.errors import GnnnavError
-    from stages.learn.modulator import train_nm
+    from stages.learn.modulator import Excess, train_nm
     from stages.sim.modulators.learned import NMNet, save_nm
 
     scans = np.full((40, 8), 50.0, np.float32)
@@ -464,7 +464,7 @@ def test_nan_never_flows_through_a_modulator_dataset_training_or_checkpoint(file
     opt = torch.optim.Adam(net.parameters())
     saved = []
     with pytest.raises(GnnnavError, match="N_M epoch 1: the loss is nan"):
-        train_nm(Config(), torch.zeros(20, 4 + 2 * 8), torch.zeros(20, 2), net, opt, 0, 2, lambda it, n, d: it,
+        train_nm(Config(), torch.zeros(20, 4 + 2 * 8), torch.zeros(20, 2), net, opt, Excess(8, 80.0, 10.0, 3.0), 0, 2, lambda it, n, d: it,
                  lambda e, loss: saved.append(e))
     assert saved == []  # no checkpoint of NaN weights
     save_nm(tmp_path / "nan-nm.pt", net, opt, {"beams": 8, "hidden": 16, "layers": 1, "range": 80.0, "speed": 3.0, "radius": 10.0})

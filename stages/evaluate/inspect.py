@@ -82,6 +82,8 @@ def _nm_rows(path) -> list[tuple[str, str]]:
             ("network", f"{net!r}, {sum(p.numel() for p in net.parameters())} parameters"),
             ("lidar", f"{m['beams']} beams, range {m['range']:g}; robot radius {m['radius']:g}, speed {m['speed']:g}"),
             ("trained", f"{m['epoch'] + 1} epochs on {m['samples']} samples, loss {m['loss']:.5f}"),
+            ("loss", f"L2 + {m.get('safety', 0.0):g} x closing beyond the shield's rule (clearance {m.get('safety_clearance', 0.5):g})"
+             if m.get("safety") else "L2 to ORCA's answers"),
             ("held-out |N_M - ORCA|", f"median {m['heldout_median']:.3f}, p95 {m['heldout_p95']:.3f}")]
 
 

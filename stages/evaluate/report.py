@@ -28,13 +28,16 @@ PAPER = {
         "TO": (1.190, 1.314, 1.443, 1.559, 1.712, 1.836, 2.118)}),
 }
 # Table II (section VII-A): the two modes, trained and tested with the same robot count (the RR the text
-# gives only as 0.970-0.993 per mode; TO not reported). Labels end-to-end / partial-analytic.
+# gives only as 0.970-0.993 per mode; TO not reported). Labels end-to-end (N_M with nm.shield), end-to-end-alone
+# (N_M alone, nm.shield false: the paper's mode) / partial-analytic.
 _NONE = (None,) * 7
-PAPER["end-to-end"] = ("Table II: end-to-end mode (learned modulator N_M)", {
+PAPER["end-to-end"] = ("Table II: end-to-end mode (learned modulator N_M, with our shield)", {
     "SR": (0.856, 0.815, 0.764, 0.678, 0.676, 0.801, 0.721), "RR": _NONE, "TO": _NONE})
+PAPER["end-to-end-alone"] = ("Table II: end-to-end mode (learned modulator N_M alone, as in the paper: --no-shield)",
+                             PAPER["end-to-end"][1])
 PAPER["partial-analytic"] = ("Table II: partial-analytic mode (ORCA)", {
     "SR": (0.908, 0.912, 0.873, 0.759, 0.840, 0.908, 0.922), "RR": _NONE, "TO": _NONE})
-TABLE_II = ("end-to-end", "partial-analytic")
+TABLE_II = ("end-to-end", "end-to-end-alone", "partial-analytic")
 # `make all` also evaluates the shipped paper-scale model on its (small) test set.
 PAPER["shipped-unseen"] = ("models/point-paper.pt on the unseen regular maps (paper: Table IV)", PAPER["unseen"][1])
 # Fig. 7 (section VII-D): car-like robots, trained and tested with cars on regular maps. The paper gives one

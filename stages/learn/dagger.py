@@ -27,7 +27,6 @@ import torch
 
 from stages.artefacts import dataset_rounds, read_dataset, sha256_file, sha256_json, write_dataset
 from stages.artefacts.checkpoint import load_checkpoint, save_checkpoint
-from stages.config import LEARNING
 from stages.errors import GnnnavError
 from stages.learn.dataset import dataset_attrs, dataset_episode
 from stages.learn.log import plot_log, read_log, write_log
@@ -180,7 +179,7 @@ class _Run:
 
     def store(self, episodes: list[dict], append: bool) -> None:
         c = self.config
-        write_dataset(self.data_path, episodes, sha256_json(c.sections(*LEARNING)), {}, dataset_attrs(c), append=append,
+        write_dataset(self.data_path, episodes, sha256_json(c.simulation() | c.sections("learn")), {}, dataset_attrs(c), append=append,
                       input_sha256={"maps": self.maps_sha})
 
     def resume(self, rounds: int) -> int:

@@ -8,6 +8,16 @@ crossing and wall-bound requests the expert alone seldom makes), applies ORCA to
 the same snapshot, and keeps a share ``nm.record`` of the active robots' (input, ORCA output)
 pairs. The robots then move with ORCA's answer, so the recorded states are collision-free
 states near walls, corners and other robots, as an episode visits them.
+
+With a driver (an N_M checkpoint, ``gnnnav modulator dataset --drive``) the robots move with that
+N_M's answer instead (no shield) and ORCA still labels every recorded state: DAgger for N_M, whose
+own small errors near contact lead it to states ORCA's rollouts never visit (robots closer than
+ORCA lets them come, or touching), and it learns ORCA's way out of them.
+
+Training is L2 on ORCA's answers plus ``nm.safety`` times the squared excess of N_M's closing speed
+along each beam over the shield's ``allowed_closing`` (with ``nm.safety_clearance`` kept free instead
+of the shield's 0.5): the network itself learns the rule the shield enforces, so that an error near
+contact errs on the slow side.
 """
 
 from __future__ import annotations
@@ -20,19 +30,20 @@ from stages.policies.expert import ExpertPolicy
 from stages.sim import rollout as ro
 from stages.sim.lidar import Lidar
 from stages.sim.modulators.base import Modulator, Snapshot
-from stages.sim.modulators.learned import NMNet, features
+from stages.sim.modulators.learned import CLEARANCE, LearnedModulator, NMNet, allowed_closing, features
 from stages.sim.modulators.orca import OrcaModulator
 
 
 class Recorder(Modulator):
-    """ORCA, recording (state, ORCA's output) samples into ``store`` (a dict of lists)."""
+    """ORCA, recording (state, ORCA's output) samples into ``store`` (a dict of lists); the robots move
+    with ORCA's output, or with ``driver``'s (an N_M) when one is given."""
 
     name = "orca"
 
     def __init__(self, orca: OrcaModulator, lidar: Lidar, rng: np.random.Generator, perturb: float, record: float,
-                 speed: float, store: dict):
-        self.orca, self.lidar, self.rng, self.perturb, self.record, self.speed, self.store = (
-            orca, lidar, rng, perturb, record, speed, store)
+                 speed: float, store: dict, driver: LearnedModulator | None = None):
+        self.orca, self.lidar, self.rng, self.perturb, self.record, self.speed, self.store, self.driver = (
+            orca, lidar, rng, perturb, record, speed, store, driver)
         self.previous = None
 
     def modulate(self, snapshot: Snapshot, preferred: np.ndarray) -> np.ndarray:
@@ -49,14 +60,15 @@ class Recorder(Modulator):
         for name, a in (("preferred", pref), ("velocity", snapshot.velocity), ("heading", snapshot.heading), ("scan", scan),
                         ("previous", previous), ("label", v)):
             self.store[name].append(np.asarray(a[keep], np.float32))
-        return v
+        return v if self.driver is None else self.driver.respond(snapshot, pref, scan, previous)
 
 
 def collect(config, maps, graphs, robots: list[int], samples: int, seed: int, shard: tuple[int, int] | None,
-            tick=lambda got: None) -> tuple[dict[str, np.ndarray], int]:
+            tick=lambda got: None, driver: tuple[NMNet, dict] | None = None) -> tuple[dict[str, np.ndarray], int]:
     """At least ``samples`` samples from expert episodes (robot counts cycled over the batches run); (arrays cut to
     ``samples``, episodes run). A shard (i, n) runs the batches b with b % n == i; ``tick(samples so
-    far)`` after each batch. Deterministic in (config, maps, seed, shard)."""
+    far)`` after each batch; ``driver`` (an N_M and its meta, ``load_nm``): the robots move with its answers,
+    unshielded. Deterministic in (config, maps, seed, shard, driver)."""
     reach = config.lidar.range or config.scenario.sensing_range
     store = {k: [] for k in ("preferred", "velocity", "heading", "scan", "previous", "label")}
     got, batch_no, ran, mine = 0, 0, 0, 0
@@ -68,9 +80,10 @@ def collect(config, maps, graphs, robots: list[int], samples: int, seed: int, sh
             rng = np.random.default_rng([config.nm.seed, seed, batch_no])
 
             def recorder(cfg, batch_maps):
-                return Recorder(OrcaModulator.for_maps(cfg, batch_maps), Lidar(batch_maps, config.lidar.beams, reach,
-                                                                               radius=cfg.robot.radius),
-                                rng, config.nm.perturb, config.nm.record, cfg.sim.speed, store)
+                lidar = Lidar(batch_maps, config.lidar.beams, reach, radius=cfg.robot.radius)
+                drive = None if driver is None else LearnedModulator(driver[0], lidar, cfg.sim.speed, cfg.robot.radius, False)
+                return Recorder(OrcaModulator.for_maps(cfg, batch_maps), lidar, rng, config.nm.perturb, config.nm.record,
+                                cfg.sim.speed, store, drive)
 
             ids = list(range(batch_no * B, (batch_no + 1) * B))
             ro.run(config, maps, graphs, n, ids, seed, config.scenario.horizon_train, ExpertPolicy(), modulator=recorder)
@@ -109,10 +122,33 @@ def errors(net: NMNet, x: torch.Tensor, y: torch.Tensor, speed: float) -> np.nda
         return (net(x) - y).norm(dim=1).numpy() * speed
 
 
-def train_nm(config, x: torch.Tensor, y: torch.Tensor, net: NMNet, optimizer, start_epoch: int, epochs: int, progress,
-             on_epoch=lambda epoch, loss: None) -> list[float]:
-    """Epochs start_epoch..epochs-1 of L2 training (Adam, shuffled minibatches of ``nm.batch``); the
-    epochs' mean losses. ``on_epoch(epoch, loss)`` runs after each (a checkpoint)."""
+class Excess:
+    """Squared excess of velocities in N_M's output units (robot frame, / speed) over the shield's
+    ``allowed_closing`` along each beam, summed over the beams; the beams come from the same features.
+    Shapes: out (S, 2), x (S, 4 + 2K) -> (S,)."""
+
+    def __init__(self, beams: int, reach: float, radius: float, speed: float, clearance: float = CLEARANCE):
+        a = 2 * np.pi * np.arange(beams) / beams  # beam directions in the robot's frame (Lidar.angles at heading 0)
+        self.d = torch.tensor(np.stack([np.cos(a), np.sin(a)], axis=0), dtype=torch.float32)  # (2, K)
+        self.beams, self.reach, self.radius, self.speed, self.clearance = beams, reach, radius, speed, clearance
+
+    def __call__(self, out: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        allowed = allowed_closing(x[:, 4:4 + self.beams] * self.reach, self.radius, self.clearance) / self.speed
+        return (out @ self.d - allowed).clamp(min=0.0).pow(2).sum(dim=1)
+
+
+def unsafe_share(net: NMNet, x: torch.Tensor, y: torch.Tensor, excess: Excess) -> tuple[float, float]:
+    """(share of samples where N_M closes along some beam by more than the shield allows, the same for
+    ORCA's labels): how often the shield would have to act."""
+    with torch.no_grad():
+        return float((excess(net(x), x) > 0).float().mean()), float((excess(y, x) > 0).float().mean())
+
+
+def train_nm(config, x: torch.Tensor, y: torch.Tensor, net: NMNet, optimizer, excess: Excess, start_epoch: int, epochs: int,
+             progress, on_epoch=lambda epoch, loss: None) -> list[float]:
+    """Epochs start_epoch..epochs-1 of training (Adam, shuffled minibatches of ``nm.batch``): L2 to ORCA's
+    answers plus ``nm.safety`` times ``excess``; the epochs' mean losses. ``on_epoch(epoch, loss)`` runs
+    after each (a checkpoint)."""
     nc = config.nm
     losses = []
     for epoch in progress(range(start_epoch, epochs), epochs - start_epoch, "N_M epochs"):
@@ -121,7 +157,11 @@ def train_nm(config, x: torch.Tensor, y: torch.Tensor, net: NMNet, optimizer, st
         total = 0.0
         for i in range(0, len(x), nc.batch):
             idx = order[i:i + nc.batch]
-            loss = ((net(x[idx]) - y[idx]) ** 2).sum(dim=1).mean()
+            out = net(x[idx])
+            loss = ((out - y[idx]) ** 2).sum(dim=1)
+            if nc.safety > 0:
+                loss = loss + nc.safety * excess(out, x[idx])
+            loss = loss.mean()
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()

@@ -86,6 +86,12 @@ class LearnedModulator(Modulator):
         scan = self.lidar.scan(snapshot.position, snapshot.heading, active)
         previous = scan if self.previous is None else self.previous
         self.previous = scan
+        return self.respond(snapshot, preferred, scan, previous)
+
+    @torch.no_grad()
+    def respond(self, snapshot: Snapshot, preferred: np.ndarray, scan: np.ndarray, previous: np.ndarray) -> np.ndarray:
+        """The applied velocities from given scans (``modulate`` without the scan; the data recorder's
+        N_M driver shares its scans). Shapes: preferred (B, N, 2), scan, previous (B, N, K) -> (B, N, 2)."""
         f = features(preferred, snapshot.velocity, snapshot.heading, scan, previous, self.speed, self.lidar.reach)
         out = self.net(torch.from_numpy(f)).numpy().astype(np.float64) * self.speed
         v = clip_norm(rotate(out, snapshot.heading), self.speed)
@@ -93,17 +99,14 @@ class LearnedModulator(Modulator):
             v = self.shielded(v, scan, snapshot.heading)
         return np.where(snapshot.active[..., None], v, 0.0)
 
-    def shielded(self, v: np.ndarray, scan: np.ndarray, heading: np.ndarray, margin: float = 0.5) -> np.ndarray:
-        """``nm.shield``: along every beam the robot closes at most half the free gap in one step (the other
-        half is the other robot's, if a robot is what the beam met). The excess along the worst beam is
-        projected out, up to ``SHIELD_PASSES`` times, so the motion along the obstacle stays; what still
-        exceeds is scaled down. The gap of a beam is the least of it and its two neighbours' (a disk can
-        sit between beams). Own scan only.
+    def shielded(self, v: np.ndarray, scan: np.ndarray, heading: np.ndarray) -> np.ndarray:
+        """``nm.shield``: along every beam the robot closes at most ``allowed_closing`` (half the free gap)
+        in one step. The excess along the worst beam is projected out, up to ``SHIELD_PASSES`` times, so
+        the motion along the obstacle stays; what still exceeds is scaled down. Own scan only.
         Shapes: v (B, N, 2), scan (B, N, K), heading (B, N) -> (B, N, 2)."""
-        gap = np.minimum(scan, np.minimum(np.roll(scan, 1, axis=-1), np.roll(scan, -1, axis=-1))) - self.radius - margin
         a = self.lidar.angles(heading)
         d = np.stack([np.cos(a), np.sin(a)], axis=-1)  # (B, N, K, 2)
-        allowed = np.maximum(gap, 0.0) / 2
+        allowed = allowed_closing(scan, self.radius)
         for _ in range(SHIELD_PASSES):  # take away the worst beam's excess closing speed, keep the rest (a sidestep)
             excess = np.einsum("bnc,bnkc->bnk", v, d) - allowed
             k = excess.argmax(axis=-1)
@@ -113,6 +116,22 @@ class LearnedModulator(Modulator):
         with np.errstate(divide="ignore", invalid="ignore"):  # what projections left: scale down the whole velocity
             scale = np.where(closing > allowed, allowed / closing, 1.0).min(axis=-1)
         return v * scale[..., None]
+
+
+CLEARANCE = 0.5  # units kept free beyond the radius along every beam by the shield's rule
+
+
+def allowed_closing(scan, radius: float, clearance: float = CLEARANCE):
+    """The shield's rule, also N_M's safety loss (stages/learn/modulator.py, which may keep more
+    ``clearance``): the most a robot may close along each beam in one step, half its free gap (the other
+    half is the other robot's, if a robot is what the beam met). A beam's gap is the least of it and its
+    two neighbours' (a disk can sit between beams), less the radius and the clearance. numpy or torch.
+    Shapes: scan (..., K) -> (..., K)."""
+    if isinstance(scan, torch.Tensor):
+        least = torch.minimum(scan, torch.minimum(scan.roll(1, -1), scan.roll(-1, -1)))
+        return (least - radius - clearance).clamp(min=0.0) / 2
+    least = np.minimum(scan, np.minimum(np.roll(scan, 1, axis=-1), np.roll(scan, -1, axis=-1)))
+    return np.maximum(least - radius - clearance, 0.0) / 2
 
 
 def save_nm(path, net: NMNet, optimizer, meta: dict) -> None:
