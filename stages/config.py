@@ -430,7 +430,6 @@ class Config:
 
 # What an artefact depends on, for its config_sha256.
 SIMULATION = ("robot", "car", "scenario", "sim", "orca", "capt", "gnn")  # any rollout (a learned modulator: its checkpoint is an input)
-LEARNING = SIMULATION + ("learn",)  # datasets and checkpoints
 
 # Keys of configs written before the sections were split (gnnnav 0.1), where they went (gnnnav 0.2).
 LEGACY = {

@@ -145,13 +145,12 @@ def test_gnnnav_works_from_any_folder(tmp_path, monkeypatch, invoke):
 def test_dataset_provenance_covers_the_simulation_sections():
     """A dataset depends on where robots can go and how they move, not only on learn."""
     from stages.artefacts import sha256_json
-    from stages.config import LEARNING
 
     a, b = Config(), Config()
     b.scenario.comm_range = 200.0
     c = Config()
     c.orca.buffer = 1.0
-    hashes = {sha256_json(x.sections(*LEARNING)) for x in (a, b, c)}
+    hashes = {sha256_json(x.simulation() | x.sections("learn")) for x in (a, b, c)}
     assert len(hashes) == 3
 
 

@@ -97,8 +97,8 @@ def test_the_safety_loss_is_the_shields_rule_and_teaches_it():
     from stages.sim.modulators.learned import allowed_closing
 
     scan = np.random.default_rng(1).uniform(0, 80, (5, 3, 16))
-    assert np.allclose(allowed_closing(scan, 10.0), allowed_closing(torch.tensor(scan), 10.0).numpy())
-    assert (allowed_closing(scan, 10.0) >= 0).all()
+    wide = allowed_closing(scan, 10.0, clearance=2.5)
+    assert (wide >= 0).all() and np.allclose((allowed_closing(scan, 10.0) - wide)[wide > 0], 1.0)  # (2.5 - 0.5) / 2
     # A robot 15 from a wall ahead along beam 0 (allowed (15 - 10.5) / 2 = 2.25), labelled to go at it at 3.
     K, reach, speed = 16, 80.0, 3.0
     free = np.full(K, reach)

@@ -133,7 +133,9 @@ class Excess:
         self.beams, self.reach, self.radius, self.speed, self.clearance = beams, reach, radius, speed, clearance
 
     def __call__(self, out: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        allowed = allowed_closing(x[:, 4:4 + self.beams] * self.reach, self.radius, self.clearance) / self.speed
+        # The rule depends on the inputs only (no gradient flows through it), so the shield's numpy form serves.
+        allowed = torch.from_numpy(allowed_closing(x[:, 4:4 + self.beams].numpy() * self.reach, self.radius, self.clearance)
+                                   / self.speed)
         return (out @ self.d - allowed).clamp(min=0.0).pow(2).sum(dim=1)
 
 

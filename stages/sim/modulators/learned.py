@@ -125,11 +125,8 @@ def allowed_closing(scan, radius: float, clearance: float = CLEARANCE):
     """The shield's rule, also N_M's safety loss (stages/learn/modulator.py, which may keep more
     ``clearance``): the most a robot may close along each beam in one step, half its free gap (the other
     half is the other robot's, if a robot is what the beam met). A beam's gap is the least of it and its
-    two neighbours' (a disk can sit between beams), less the radius and the clearance. numpy or torch.
+    two neighbours' (a disk can sit between beams), less the radius and the clearance.
     Shapes: scan (..., K) -> (..., K)."""
-    if isinstance(scan, torch.Tensor):
-        least = torch.minimum(scan, torch.minimum(scan.roll(1, -1), scan.roll(-1, -1)))
-        return (least - radius - clearance).clamp(min=0.0) / 2
     least = np.minimum(scan, np.minimum(np.roll(scan, 1, axis=-1), np.roll(scan, -1, axis=-1)))
     return np.maximum(least - radius - clearance, 0.0) / 2
 
