@@ -244,8 +244,9 @@ class LearnConfig:
     relays: bool = False  # the routers' polyline vertices join the GNN as relay routers (stages/nn/graphs.py)
     route_passes: int = 0  # > 0: routers and targets also relay a distance to the nearest free target, this many exchanges per round (stages/nn/model.py)
     route_prior: float = 0.0  # with route_passes: the initial weight (learned) on a sender's route excess in a travelling robot's logit; <= 0
-    route_target: Literal["nearest", "assigned", "matched"] = "nearest"  # with route_passes: a travelling robot's field leads to the nearest free target, the one the relayed assignment gives it, or the one bounded proposal rounds match it to (stages/nn/route.py)
-    route_rounds: int = 4  # route_target matched: proposal rounds per communication round
+    route_target: Literal["nearest", "assigned", "matched", "auction"] = "nearest"  # with route_passes: a travelling robot's field leads to the nearest free target, the one the relayed assignment gives it, the one bounded proposal rounds match it to (stages/nn/route.py), or the one a bounded auction over each robot's route_k nearest gives it (stages/nn/auction.py)
+    route_rounds: int = 4  # route_target matched: proposal rounds, auction: bidding rounds, per communication round
+    route_k: int = 8  # route_target auction: the free targets (distance, target) each node relays, its nearest
     pretrain_envs: int = 500  # D
     dagger_envs: int = 10  # D'
     rounds: int = 100  # I
@@ -570,7 +571,7 @@ RANGES = {
                    "park_radius": _NONNEG},
     RolloutConfig: {"robots": _COUNT, "episodes": _COUNT, "horizon": _COUNT, "seed": _SEED},
     LearnConfig: {"robots": _COUNT, "hidden": _COUNT, "layers": _COUNT, "head_layers": _COUNT, "passes": _COUNT,
-                    "warmup_passes": _NONNEG, "route_passes": _NONNEG, "route_rounds": _NONNEG, "sense_k": _NONNEG, "router_k": _NONNEG, "router_robots": _NONNEG, "target_k": _NONNEG, "router_targets": _NONNEG, "position_scale": _POSITIVE, "sense_range": _NONNEG, "pretrain_envs": _COUNT,
+                    "warmup_passes": _NONNEG, "route_passes": _NONNEG, "route_rounds": _NONNEG, "route_k": _COUNT, "sense_k": _NONNEG, "router_k": _NONNEG, "router_robots": _NONNEG, "target_k": _NONNEG, "router_targets": _NONNEG, "position_scale": _POSITIVE, "sense_range": _NONNEG, "pretrain_envs": _COUNT,
                     "dagger_envs": _NONNEG, "rounds": _NONNEG, "epochs": _NONNEG, "pretrain_epochs": _NONNEG, "lr": _POSITIVE,
                     "batch": _COUNT, "threads": _COUNT, "ema_decay": (lambda v: 0 <= v < 1, "a number in [0, 1)"),
                     "val_episodes": _NONNEG, "val_robots": _NONNEG, "seed": _SEED},

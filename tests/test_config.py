@@ -181,6 +181,7 @@ def test_the_shield_of_a_learned_modulator_is_part_of_what_a_rollout_depends_on(
     ("evaluate: {comm_ranges: [100, -1]}", "evaluate.comm_ranges: expected 0 or more"),
     ("learn: {lr: 0}", "learn.lr: expected a positive number"),
     ("learn: {ema_decay: 1.0}", "learn.ema_decay: expected a number in [0, 1)"),
+    ("learn: {route_k: 0}", "learn.route_k: expected an integer >= 1, got 0"),
     ("capt: {handoff_cone: 0}", "capt.handoff_cone: expected degrees in (0, 180]"),
     ("gnn: {give_way_after: 0}", "gnn.give_way_after: expected an integer >= 1"),
     ("gnn: {follow_rounds: 0}", "gnn.follow_rounds: expected an integer >= 1"),

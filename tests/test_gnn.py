@@ -8,6 +8,7 @@ torch = pytest.importorskip("torch")
 from stages.nn.graphs import edges_of, node_types
 from stages.nn.model import (EntityConv, NavGNN, PointerHead, RoundGraphs, SumMax,  # noqa: E402
                              label_to_displacement, waypoint_label, widen_route_inputs)
+from stages.nn.auction import auction_targets, knearest_field  # noqa: E402
 from stages.nn.route import assigned_targets, distance_field, matched_targets, route_field, route_inputs  # noqa: E402
 
 
@@ -405,6 +406,129 @@ def test_a_matched_robot_hears_no_way_through_a_sender_leading_to_another_target
     assert np.allclose(near, [[3.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
 
 
+def _k_best_by_exchanges(free, src, dst, length, passes, k):
+    """knearest_field as written in its docstring, exchange by exchange over plain Python lists (the reference)."""
+    lists = [[(0.0, v)] if free[v] else [] for v in range(len(free))]
+    for _ in range(passes):
+        new = []
+        for v in range(len(free)):
+            offers = lists[v] + [(d + w, t) for u, w in zip(src[dst == v], length[dst == v]) for d, t in lists[u]]
+            best = {}
+            for d, t in offers:
+                best[t] = min(best.get(t, np.inf), d)
+            new.append(sorted((d, t) for t, d in best.items())[:k])
+        if new == lists:
+            break
+        lists = new
+    return lists
+
+
+@pytest.mark.parametrize("passes", [1, 2, 3, 64])
+def test_the_k_nearest_field_is_the_exchanges_and_converged_each_node_s_k_nearest_free_targets(passes):
+    """On random graphs (repeated edges, several components): ``knearest_field`` (which offers only changed lists
+    again) equals the plain exchange, also where ``passes`` binds; converged, every node holds its K nearest free
+    targets by Dijkstra from each one."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        V, E, k = int(rng.integers(5, 30)), int(rng.integers(5, 90)), int(rng.integers(1, 5))
+        src, dst = rng.integers(0, V, E), rng.integers(0, V, E)
+        length = rng.uniform(1.0, 20.0, E)
+        free = rng.random(V) < 0.3
+        D, L, H = knearest_field(free, src, dst, length, passes, k)
+        ref = _k_best_by_exchanges(free, src, dst, length, passes, k)
+        for v in range(V):
+            got = [(D[v, j], L[v, j]) for j in range(k) if L[v, j] >= 0]
+            assert [t for _, t in got] == [t for _, t in ref[v]] and np.allclose([d for d, _ in got], [d for d, _ in ref[v]])
+            for j, (d, t) in enumerate(got):  # the edge it came by (converged: the sender's pair plus the edge's length)
+                e = H[v, j]
+                assert (e < 0) == (t == v) and (e < 0 or dst[e] == v)
+                assert passes < 64 or e < 0 or np.isclose(D[src[e]][L[src[e]] == t][0] + length[e], d)
+        if passes == 64 and free.any():
+            w = {}
+            for a, b, x in zip(src, dst, length):
+                w[a, b] = min(w.get((a, b), np.inf), x)
+            g = csr_matrix((list(w.values()), tuple(np.array(list(w.keys())).T)), shape=(V, V))
+            far = dijkstra(g, indices=np.flatnonzero(free))  # (targets, V)
+            for v in range(V):
+                want = sorted((d, t) for d, t in zip(far[:, v], np.flatnonzero(free)) if np.isfinite(d))[:k]
+                assert L[v][L[v] >= 0].tolist() == [t for _, t in want]
+
+
+def test_the_auction_gives_the_corridor_the_assignment_s_targets_and_next_hops():
+    """``corridor`` with ``route_target: auction``: robot 1 takes x = 0 (10 away; robot 0 is 40), robot 0 x = 100,
+    the assignment's targets; every input and next hop is the assignment's."""
+    free, robot, reached, src, dst, rel, into = corridor()
+    length = np.abs(rel[0])
+    mesh = ~robot[src] & ~robot[dst] & (src != dst)
+    (D, L, H), claim, open_ = auction_targets(free, robot, reached, src, dst, length, mesh, into, 8, 8, 4, 10.0)
+    assert claim.tolist() == [6, 5, -1, -1, -1, -1, -1] and not open_.any()
+    assert L[3].tolist()[:2] == [5, 6] and np.allclose(D[3, :2], [50, 50])  # router 50: both 50 away, the lower index first
+    for k in (8, 1):  # with one pair a node, robot 0's only candidate (x = 0) goes to robot 1: it follows the open field
+        auction = route_field(free, robot, src, dst, rel, into, 8, 10.0, reached, "auction", 4, 100.0, route_k=k)
+        assigned = route_field(free, robot, src, dst, rel, into, 8, 10.0, reached, "assigned", 4, 100.0)
+        assert np.array_equal(auction[0], assigned[0]) and np.array_equal(auction[1], assigned[1], equal_nan=True)
+
+
+def test_an_auction_robot_hears_no_way_through_a_sender_that_does_not_relay_its_target():
+    """Robot 0 at 40 between router 20 (its two nearest: C at -50 and B at -55) and router 50 (A at 100): with
+    route_k 2 it wins A (60 through router 50, C is 90) and router 20 relays only C and B, so it knows no way to A
+    (ROUTE_CAP, known 0); the assignment, which relays every target, grades router 20 (4.0, known)."""
+    from stages.nn.route import ROUTE_CAP
+
+    x = np.array([40, 20, 50, -50, 100, -55], np.float64)  # robot 0, routers 1 and 2, targets C (3), A (4), B (5)
+    pairs = [(3, 1), (5, 1), (1, 2), (2, 4)]
+    edges = pairs + [(b, a) for a, b in pairs] + [(1, 0), (2, 0), (0, 0)]
+    src, dst = (np.array([e[k] for e in edges]) for k in (0, 1))
+    rel = np.stack([x[src] - x[dst], np.zeros(len(src))])
+    robot, reached, free = np.arange(6) < 1, np.zeros(6, bool), np.arange(6) >= 3
+    into = np.flatnonzero(robot[dst])
+    auction = route_inputs(free, robot, src, dst, rel, into, 8, 10.0, reached, "auction", 4, route_k=2)
+    assigned = route_inputs(free, robot, src, dst, rel, into, 8, 10.0, reached, "assigned")
+    assert np.allclose(auction, [[ROUTE_CAP, 0.0, 0.0], [0.0, 1.0, 0.0]])  # edges from router 20, router 50, itself
+    assert np.allclose(assigned, [[4.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
+
+
+def test_the_auction_matches_each_environment_on_its_own_and_leaves_parked_robots_out():
+    one, two = (route_inputs(f, r, s, d, rel, into, 8, 10.0, re, "auction")
+                for f, r, re, s, d, rel, into in (corridor(1), corridor(2)))
+    assert np.array_equal(two, np.concatenate([one, one], axis=1))
+    free, robot, reached, src, dst, rel, into = corridor()
+    reached[1] = True  # robot 1 parked: robot 0 alone bids, and takes the nearer free target (x = 0)
+    assert np.array_equal(route_inputs(free, robot, src, dst, rel, into, 8, 10.0, reached, "auction"),
+                          route_inputs(free, robot, src, dst, rel, into, 8, 10.0))
+
+
+def test_auction_bidding_on_a_crowd_gives_each_target_one_robot_at_least_the_assignment_s_count():
+    """Random crowds on a random router mesh: no two robots hold one target, a robot holds only a candidate its senders
+    relay, and with enough bidding rounds and pairs as many robots hold a target as the exact assignment serves."""
+    rng = np.random.default_rng(5)
+    for trial in range(10):
+        n_r, n_m, n_t = 12, 20, 10
+        V = n_r + n_m + n_t
+        robot = np.arange(V) < n_r
+        free = np.arange(V) >= n_r + n_m
+        pos = rng.uniform(0, 100, (V, 2))
+        mesh_pairs = {(a, b) for a in range(n_r, V) for b in range(n_r, V) if a != b and rng.random() < 0.15}
+        heard = [(s, r) for r in range(n_r) for s in range(n_r, V) if rng.random() < 0.2] + [(r, r) for r in range(n_r)]
+        src, dst = (np.array([e[k] for e in sorted(mesh_pairs) + heard]) for k in (0, 1))
+        rel = (pos[src] - pos[dst]).T
+        length = np.hypot(*rel)
+        mesh = ~robot[src] & ~robot[dst] & (src != dst)
+        into = np.flatnonzero(robot[dst])
+        reached = np.zeros(V, bool)
+        (D, L, H), claim, open_ = auction_targets(free, robot, reached, src, dst, length, mesh, into, 64, n_t, 200, 10.0)
+        held = claim[claim >= 0]
+        assert len(held) == len(set(held.tolist())) and set(held.tolist()).isdisjoint(np.flatnonzero(open_).tolist())
+        for r in np.flatnonzero(claim >= 0):
+            senders = src[into][(dst[into] == r) & ~robot[src[into]]]
+            assert np.isin(claim[r], L[senders]).all()
+        _, exact = assigned_targets(free, robot, reached, src, dst, length, mesh, into, 64)
+        assert (claim >= 0).sum() >= (exact >= 0).sum(), trial
+
+
 def test_a_robot_on_a_target_keeps_the_nearest_field_and_leaves_the_assignment():
     """``corridor`` with robot 1 counted as parked: robot 0 alone takes the nearer free target (x = 0)."""
     free, robot, reached, src, dst, rel, into = corridor()
@@ -582,6 +706,9 @@ def test_a_crowd_round_keeps_its_costs_and_no_dense_trace():
     routed = NavGNN(16, 1, 1, 2, 100.0, 700.0, 1, "pointer", c.label_reach, route_passes=8, route_target="matched", route_rounds=3)
     assert routed.sender_bytes() == 4 * 16 * 2 + 12 * 4
     assert NavGNN(16, 1, 1, 1, 100.0, 700.0, 1, "pointer", c.label_reach, route_passes=8, route_target="assigned").sender_bytes() is None
+    auction = NavGNN(16, 1, 1, 1, 100.0, 700.0, 1, "pointer", c.label_reach, route_passes=8, route_target="auction",
+                     route_rounds=16, route_k=8)
+    assert auction.sender_bytes() == 4 * 16 + 12 * 8 * 17  # the K-list, then K prices and holders per bidding round
 
 
 def test_gnn_round_interval_sets_how_often_the_controller_communicates_and_outputs_keep_the_model_s_reach():

@@ -100,6 +100,8 @@ def summarize_checkpoint(path) -> list[tuple[str, str]]:
     lc = checkpoint_config(ck)["learn"]
     model = model_from_checkpoint(ck, str(path))
     route = f"{lc['route_passes']} to the {lc['route_target']} target" if lc["route_passes"] else "off"
+    if lc["route_passes"] and lc["route_target"] == "auction":
+        route += f" ({lc.get('route_k', 8)} nearest a node, {lc.get('route_rounds', 4)} bidding rounds)"
     rows = [("kind", "GNN checkpoint (torch)"), ("gnnnav_version", str(ck.get("gnnnav_version", "(missing)"))),
             ("numpy_simd", str(ck.get("numpy_simd", "(not recorded)"))),
             ("round", f"{ck['round']} (beta {ck.get('beta', float('nan')):.3f})"),

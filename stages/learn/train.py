@@ -18,7 +18,7 @@ def batch_loss(model: NavGNN, batch: Batch, scale: float, loss: str = "mse") -> 
     """The loss averaged over the live (robot, round) pairs of a recurrent unroll: Eq. (3)'s squared
     error (``mse``) or ``sender_loss`` (``ce``)."""
     g = RoundGraphs.build(batch.pos, batch.types, batch.is_robot, batch.edges, scale, model.route_passes,
-                          model.route_target, model.route_rounds)
+                          model.route_target, model.route_rounds, route_k=model.route_k)
     live = batch.live.reshape(-1)
     if loss == "ce":
         _, h_all = model.states(model.initial_state(batch.n_nodes), g, model.warmup_passes)
@@ -124,7 +124,7 @@ def new_model(config) -> NavGNN:
     torch.manual_seed(lc.seed)
     return NavGNN(lc.hidden, lc.layers, lc.head_layers, lc.passes, lc.position_scale, lc.sense_range, lc.warmup_passes, lc.head,
                   config.label_reach, lc.aggregate, CHOICE[lc.loss], config.reach_tolerance, lc.relays, lc.route_passes,
-                  lc.route_prior, lc.route_target, Locality.of(lc), lc.route_rounds)
+                  lc.route_prior, lc.route_target, Locality.of(lc), lc.route_rounds, lc.route_k)
 
 
 

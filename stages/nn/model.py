@@ -132,7 +132,7 @@ class RoundGraphs:
 
     @classmethod
     def build(cls, pos, types, is_robot, edges, scale: float, route_passes: int = 0,
-              route_target: str = "nearest", route_rounds: int = 4, hops: float = 0.0) -> RoundGraphs:
+              route_target: str = "nearest", route_rounds: int = 4, hops: float = 0.0, route_k: int = 8) -> RoundGraphs:
         """Shapes: pos (R, V, 2), types (R, V, 3), is_robot (V,), edges (2, E) rows r V + v (node v of round r);
         numpy arrays or CPU tensors. The index arithmetic on a batch's ~20k edges runs in numpy, on
         feature-major (F, E) arrays: numpy (and torch's index_select) are ~10x slower on rows of 2 to 12 numbers."""
@@ -155,7 +155,7 @@ class RoundGraphs:
         if route_passes:
             tv = types.reshape(R * V, 3)
             field, head_next = route_field(tv[:, 2] < 0, robot, src, dst, rel, into_robot, route_passes, scale,
-                                           tv[:, 0] > 0, route_target, route_rounds, hops)
+                                           tv[:, 0] > 0, route_target, route_rounds, hops, route_k)
             head_x = np.concatenate([head_x, field])
         t = torch.from_numpy
         return cls(
@@ -309,10 +309,11 @@ class PointerHead(nn.Module):
     """N_u as a soft pointer over a robot's senders plus one free point (see the module docstring)."""
 
     def __init__(self, hidden: int, head_layers: int, reach: float, choice: str = "soft", stay_radius: float = 0.0,
-                 route_passes: int = 0, route_prior: float = 0.0, route_target: str = "nearest", route_rounds: int = 4):
+                 route_passes: int = 0, route_prior: float = 0.0, route_target: str = "nearest", route_rounds: int = 4,
+                 route_k: int = 8):
         super().__init__()
         self.hidden, self.reach, self.choice, self.stay_radius = hidden, reach, choice, stay_radius
-        self.route_passes, self.route_target, self.route_rounds = route_passes, route_target, route_rounds
+        self.route_passes, self.route_target, self.route_rounds, self.route_k = route_passes, route_target, route_rounds, route_k
         if route_passes:
             # A travelling robot's logit for sender s gains route_prior x (s's route excess): a learned weight.
             self.route_prior = nn.Parameter(torch.tensor(float(route_prior)))
@@ -387,7 +388,7 @@ class PointerHead(nn.Module):
     def forward(self, h, pos, types, is_robot, edge_index, scale: float):
         """Shapes: h (V, H), pos (V, 2) -> (V, 2) label-space outputs (zero on non-robot rows)."""
         g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes, self.route_target,
-                              self.route_rounds)
+                              self.route_rounds, route_k=self.route_k)
         return torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, self.point(h, g))
 
     def __repr__(self) -> str:
@@ -403,11 +404,11 @@ class NavGNN(nn.Module):
                  sense_range: float = 0.0, warmup_passes: int = 1, head: str = "mlp", reach: float = 60.0,
                  aggregate: str = "sum", choice: str = "soft", stay_radius: float = 0.0, relays: bool = False,
                  route_passes: int = 0, route_prior: float = 0.0, route_target: str = "nearest", locality: Locality = UNBOUNDED,
-                 route_rounds: int = 4):
+                 route_rounds: int = 4, route_k: int = 8):
         super().__init__()
         self.locality = locality  # how many routers and targets a robot hears per round (stages.nn.graphs.Locality)
         self.relays = relays  # which router nodes the policy's graph has (stages.nn.graphs.gnn_routers)
-        self.route_passes, self.route_target, self.route_rounds = route_passes, route_target, route_rounds  # stages.nn.route
+        self.route_passes, self.route_target, self.route_rounds, self.route_k = route_passes, route_target, route_rounds, route_k  # stages.nn.route
         self.hidden, self.passes, self.position_scale, self.sense_range = hidden, passes, position_scale, sense_range
         self.warmup_passes = warmup_passes  # exchanges before the first move (round 0)
         self.reach = reach  # L of the labels it was trained on (waypoint_label): its outputs are decoded at it
@@ -415,16 +416,17 @@ class NavGNN(nn.Module):
         self.conv = EntityConv(hidden, layers, aggregate)
         if head == "pointer":
             self.head = PointerHead(hidden, head_layers, reach, choice, stay_radius, route_passes, route_prior, route_target,
-                                    route_rounds)
+                                    route_rounds, route_k)
         else:
             self.head = mlp([hidden] + [hidden] * (head_layers - 1) + [2], None)  # N_u
 
     def sender_bytes(self) -> int | None:
         """Bytes a robot receives from one sender in a round after the first: its state (``hidden`` float32) per
         exchange, and the route field's numbers (``stages.nn.route``): one float64 distance (nearest), a
-        (distance, target) pair per proposal round and one more (matched). None for ``assigned``, whose
-        senders relay one distance per free target (it grows with N)."""
-        route = {0: 0, "nearest": 8, "matched": 12 * (self.route_rounds + 1)}
+        (distance, target) pair per proposal round and one more (matched), ``route_k`` pairs and their prices and
+        holders per bidding round (auction). None for ``assigned``, whose senders relay one distance per free
+        target (it grows with N)."""
+        route = {0: 0, "nearest": 8, "matched": 12 * (self.route_rounds + 1), "auction": 12 * self.route_k * (self.route_rounds + 1)}
         key = 0 if not self.route_passes else self.route_target
         return None if key not in route else 4 * self.hidden * self.passes + route[key]
 
@@ -460,7 +462,7 @@ class NavGNN(nn.Module):
         """``step``, and the round's graph (its route field inputs: ``RoundGraphs.head_x``; with ``hops`` > 0 the next
         hops of the senders that close to their robot, ``RoundGraphs.head_next``)."""
         g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes, self.route_target,
-                              self.route_rounds, hops)
+                              self.route_rounds, hops, self.route_k)
         h, out = self.unroll(h, g, passes)
         return h, torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, out[0]), g
 
@@ -509,7 +511,8 @@ def model_from_checkpoint(ck: dict, where: str = "checkpoint") -> NavGNN:
         model = NavGNN(lc["hidden"], lc["layers"], lc["head_layers"], lc["passes"], lc["position_scale"], lc["sense_range"],
                        lc["warmup_passes"], lc["head"], reach, lc["aggregate"], CHOICE[lc["loss"]],
                        c["scenario"]["sensing_range"] / 8, lc["relays"], lc["route_passes"],
-                       lc["route_prior"], lc["route_target"], Locality.of(lc), lc.get("route_rounds", 4))  # reach_tolerance of that config
+                       lc["route_prior"], lc["route_target"], Locality.of(lc), lc.get("route_rounds", 4),
+                       lc.get("route_k", 8))  # reach_tolerance of that config
         model.load_state_dict(ck.get("ema_state_dict", ck["state_dict"]))  # the policy: averaged weights where trained so
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         what = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__

@@ -33,6 +33,10 @@ exchange that is O(degree) numbers, ``route_rounds`` x ``route_passes`` exchange
 number of robots; ``assigned`` relays one distance per free target and every node solves the whole
 assignment (O(N) messages, O(N^3) work), which cannot reach crowds.
 
+``learn.route_target: auction`` (stages/nn/auction.py, the crowd form of ``assigned``) reads the same weights: every
+node relays its ``learn.route_k`` nearest free targets, and ``learn.route_rounds`` rounds of a forward auction over
+each travelling robot's candidates settle who takes which; O(route_k) numbers per node and exchange.
+
 With ``gnn.follow_field`` a node also relays its next hop, the neighbour whose number it kept (``next_hops``): a
 lost robot standing on its best sender follows the field on through it (stages/policies/lost.py).
 
@@ -44,6 +48,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+
+from stages.nn.auction import auction_targets
 
 ROUTE_CAP = 10.0  # route excess enters N_p in units of position_scale up to this: farther off the way is simply "off the way"
 
@@ -165,20 +171,23 @@ def assigned_targets(free, robot, reached, src, dst, length, mesh, into_robot, p
 
 
 def route_inputs(free, robot, src, dst, rel, into_robot, passes: int, scale: float, reached=None,
-                 target: str = "nearest", rounds: int = 4) -> np.ndarray:
+                 target: str = "nearest", rounds: int = 4, route_k: int = 8) -> np.ndarray:
     """``route_field``'s head inputs alone. Shapes: as ``route_field`` -> (2, P) float32."""
-    return route_field(free, robot, src, dst, rel, into_robot, passes, scale, reached, target, rounds)[0]
+    return route_field(free, robot, src, dst, rel, into_robot, passes, scale, reached, target, rounds, route_k=route_k)[0]
 
 
 def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: float, reached=None,
-                target: str = "nearest", rounds: int = 4, hops: float = 0.0):
+                target: str = "nearest", rounds: int = 4, hops: float = 0.0, route_k: int = 8):
     """The route field's two head inputs per edge into a robot (module docstring): [excess / scale clipped at
     ROUTE_CAP, known]; ROUTE_CAP and 0 where the sender knows no way, 0 and 0 on the robot's own edge.
     ``target`` "assigned": a travelling robot's excess is toward its assigned free target (``assigned_targets``);
     other robots', and a travelling robot's without one, toward the nearest free target. ``target`` "matched":
     a matched robot's excess is toward its target through the senders whose way leads there (the others
     know no way to it); an unmatched travelling robot's toward the targets left open; a robot on a target's
-    toward the nearest free target (``matched_targets``, ``rounds`` proposal rounds).
+    toward the nearest free target (``matched_targets``, ``rounds`` proposal rounds). ``target`` "auction": a
+    travelling robot's excess is toward the target the auction gives it, through the senders that relay that
+    target among their ``route_k`` nearest (the others know no way to it); every other robot's toward the nearest
+    free target (``stages.nn.auction``, ``rounds`` bidding rounds).
 
     ``hops`` > 0: also the next hop on the way it relays (``next_hops``) of each sender within that distance of the
     robot (a lost robot uses the next hop of a sender it stands on only); NaN for the others. With "matched" a
@@ -205,6 +214,18 @@ def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: floa
         ds = np.where((won[r] < 0) | (Ls[k, cols] == claim[r]), Ds[k, cols], np.inf)
         if hops:  # the field of the round each robot's way is read from, one column per round
             field, col = np.stack([f[0] for f in fields], axis=1), k
+    elif target == "auction":
+        (Dk, Lk, Hk), claim, open_ = auction_targets(free, robot, reached, src, dst, length, mesh, into_robot, passes,
+                                                     route_k, rounds, scale)
+        travelling = robot[r] & ~reached[r]
+        held = travelling & (claim[r] >= 0)
+        match = Lk[s] == claim[r][:, None]
+        slot = np.where(held, np.where(match.any(axis=1), match.argmax(axis=1), -1), 0)  # 0: the nearest free target
+        ds = np.where(slot >= 0, Dk[s, np.maximum(slot, 0)], np.inf)
+        lose = travelling & ~held  # no target when the bidding stopped: the field of the targets nobody holds
+        if lose.any():
+            field, col = distance_field(open_, src[mesh], dst[mesh], length[mesh], passes)[:, None], np.zeros(len(s), np.int64)
+            ds[lose] = field[s[lose], 0]
     else:
         field = distance_field(free, src[mesh], dst[mesh], length[mesh], passes)[:, None]
         col = np.zeros(len(s), np.int64)
@@ -219,7 +240,17 @@ def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: floa
     if not hops:
         return inputs, None
     out = np.full((len(s), 2), np.nan)
-    if field is not None:
+    if target == "auction":  # a node keeps the edge its pair came by: the next hop is that edge's sender
+        near = (length[into_robot] <= hops) & np.isfinite(ds)
+        kept = np.flatnonzero(near & ~lose)
+        e = Hk[s[kept], slot[kept]]
+        kept, e = kept[e >= 0], e[e >= 0]
+        out[kept] = (rel[:, mesh][:, e] + rel[:, into_robot[kept]]).T
+        near = np.flatnonzero(near & lose)
+        if len(near):
+            out[near] = next_hops(field, col[near], s[near], src[mesh], dst[mesh], length[mesh], rel[:, mesh],
+                                  rel[:, into_robot[near]])
+    elif field is not None:
         near = np.flatnonzero(length[into_robot] <= hops)
         out[near] = next_hops(field, col[near], s[near], src[mesh], dst[mesh], length[mesh], rel[:, mesh],
                               rel[:, into_robot[near]])
