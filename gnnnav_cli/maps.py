@@ -135,14 +135,20 @@ def sets(
 def merge(
     files: list[Path] = typer.Argument(..., help="Maps files (.h5) to join, in order."),
     out: Path = typer.Option(..., "--out", help="Maps file to write (.h5); map ids are renumbered 000000, 000001, ..."),
+    interleave: bool = typer.Option(False, "--interleave", help="One map from each file in turn (a file that runs out "
+                                    "drops out), not file after file: with K files of equal length and learn.robot_mix "
+                                    "of a multiple of K counts, count i always lands on a map of file i % K."),
 ):
     """Join maps files into one (e.g. a training set that mixes scene sizes or kinds)."""
     from stages.artefacts import read_maps
 
     check_out(out, (".h5", ".hdf5"), files)
-    maps = [m for f in files for m in read_maps(f)]
+    per_file = [read_maps(f) for f in files]
+    maps = ([m for i in range(max(map(len, per_file), default=0)) for ms in per_file if i < len(ms) for m in ms[i:i + 1]]
+            if interleave else [m for ms in per_file for m in ms])
     for i, m in enumerate(maps):
         m.map_id = map_id(i)
     inputs = {f"maps{i}:{f.name}": str(f) for i, f in enumerate(files)}
-    write_maps(out, maps, sha256_json({"merge": [str(f) for f in files]}), inputs)
+    how = {"merge": [str(f) for f in files]} | ({"interleave": True} if interleave else {})  # plain merges keep their hash
+    write_maps(out, maps, sha256_json(how), inputs)
     typer.echo(f"wrote {len(maps)} maps from {len(files)} files to {out}")

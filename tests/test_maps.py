@@ -88,6 +88,12 @@ def test_cli_merge_joins_and_renumbers(invoke, config_file, tmp_path):
     merged = read_maps(out)
     assert [m.map_id for m in merged] == ["000000", "000001", "000002"] and [m.kind for m in merged] == ["grid", "grid", "irregular"]
     assert np.array_equal(merged[2].obstacles[0], read_maps(b)[0].obstacles[0])
+    r = invoke("maps", "merge", a, b, "--interleave", "--out", tmp_path / "ba.h5")  # one from each in turn, then a's rest
+    assert r.exit_code == 0, r.output
+    mixed = read_maps(tmp_path / "ba.h5")
+    assert [m.kind for m in mixed] == ["grid", "irregular", "grid"]
+    assert np.array_equal(mixed[1].obstacles[0], read_maps(b)[0].obstacles[0])
+    assert np.array_equal(mixed[2].obstacles[0], read_maps(a)[1].obstacles[0])
     before = a.read_bytes()
     r = invoke("maps", "merge", a, b, "--out", a)
     assert r.exit_code == 2 and "is also an input" in r.output and a.read_bytes() == before
