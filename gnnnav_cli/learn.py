@@ -102,6 +102,32 @@ def train(
     typer.echo(f"wrote {out}: loss per epoch {', '.join(f'{x:.4f}' for x in losses)}")
 
 
+@handle_errors
+def reread(
+    checkpoint: Path = typer.Argument(..., help="GNN checkpoint (.pt) to copy."),
+    out: Path = typer.Option(..., "--out", help="Checkpoint to write (.pt): the same weights."),
+    sets: list[str] = typer.Option(..., "--set", help="learn.KEY=VALUE, repeatable: route_target, route_rounds, route_k "
+                                   "and the locality bounds (sense_k, router_k, router_robots, target_k, router_targets)."),
+):
+    """A copy of a GNN checkpoint read another way: the route field's target and the locality bounds (e.g. the
+    default model for crowds: --set route_target=auction --set sense_k=16 ...; models/README.md)."""
+    from stages.artefacts.checkpoint import load_checkpoint, reread as reread_checkpoint, write_checkpoint
+    from stages.nn.model import model_from_checkpoint
+
+    check_out(out, (".pt",), [checkpoint])
+    changes = {}
+    for item in sets:
+        key, eq, value = item.partition("=")
+        key = key.removeprefix("learn.")
+        if not eq or not key or not value:
+            raise GnnnavError(f"--set {item!r}: expected learn.KEY=VALUE, e.g. route_target=auction")
+        changes[key] = value
+    ck = reread_checkpoint(load_checkpoint(checkpoint), changes, "--set")
+    model_from_checkpoint(ck, str(checkpoint))  # the copy still loads as one network
+    write_checkpoint(out, {**ck, "start_from": str(checkpoint), "start_from_sha256": sha256_file(checkpoint), "reread": changes})
+    typer.echo(f"wrote {out}: {checkpoint}'s weights with " + ", ".join(f"learn.{k} = {v}" for k, v in changes.items()))
+
+
 @dataset_app.command("build")
 @handle_errors
 def build_dataset(

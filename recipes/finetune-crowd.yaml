@@ -1,3 +1,5 @@
+# Tried, not kept (docs/scale.md, "The assigned field at a bounded cost"): its in-loop validation at 15 robots stayed
+# at 0.82-0.91 against point-assign.pt's 0.99 on the same instances. Kept as the record of the run.
 # A crowd fine-tune of models/point-assign.pt (issue 32, part 3): the assigned route field in its bounded form
 # (learn.route_target: auction, stages/nn/auction.py) and every locality bound (docs/scale.md, Bounded
 # locality). Read without training, point-assign's weights with these settings score 0.81 at 100 robots (16

@@ -245,7 +245,7 @@ class LearnConfig:
     route_passes: int = 0  # > 0: routers and targets also relay a distance to the nearest free target, this many exchanges per round (stages/nn/model.py)
     route_prior: float = 0.0  # with route_passes: the initial weight (learned) on a sender's route excess in a travelling robot's logit; <= 0
     route_target: Literal["nearest", "assigned", "matched", "auction"] = "nearest"  # with route_passes: a travelling robot's field leads to the nearest free target, the one the relayed assignment gives it, the one bounded proposal rounds match it to (stages/nn/route.py), or the one a bounded auction over each robot's route_k nearest gives it (stages/nn/auction.py)
-    route_rounds: int = 4  # route_target matched: proposal rounds, auction: bidding rounds, per communication round
+    route_rounds: int = 4  # route_target matched: proposal rounds, auction: bidding rounds (point-crowd.pt: 1024; docs/scale.md), per communication round
     route_k: int = 8  # route_target auction: the free targets (distance, target) each node relays, its nearest
     pretrain_envs: int = 500  # D
     dagger_envs: int = 10  # D'

@@ -529,6 +529,36 @@ def test_auction_bidding_on_a_crowd_gives_each_target_one_robot_at_least_the_ass
         assert (claim >= 0).sum() >= (exact >= 0).sum(), trial
 
 
+def test_targets_keep_prices_and_holders_between_rounds_and_the_bidding_goes_on_where_it_stopped():
+    """A random crowd with 2 bidding rounds a communication round: from prices at 0 robots are left without a target;
+    with the targets' state kept (AuctionState) every robot holds one within a few rounds, and a settled auction
+    keeps its holders. A holder on a target is released, its target back at price 0."""
+    from stages.nn.auction import AuctionState
+
+    rng = np.random.default_rng(11)
+    n_r, n_m = 10, 25
+    V = 2 * n_r + n_m
+    robot, free = np.arange(V) < n_r, np.arange(V) >= n_r + n_m
+    pos = rng.uniform(0, 100, (V, 2))
+    near = [(a, b) for a in range(n_r, V) for b in range(n_r, V) if a != b and np.hypot(*(pos[a] - pos[b])) < 40]
+    heard = [(s_, r) for r in range(n_r) for s_ in range(n_r, V) if np.hypot(*(pos[s_] - pos[r])) < 40] + [(r, r) for r in range(n_r)]
+    src, dst = (np.array([e[k] for e in near + heard]) for k in (0, 1))
+    length = np.hypot(*(pos[src] - pos[dst]).T)
+    mesh, into, reached = ~robot[src] & ~robot[dst], np.flatnonzero(robot[dst]), np.zeros(V, bool)
+    args = (free, robot, reached, src, dst, length, mesh, into, 64, n_r, 2, 10.0)
+    _, cold, _ = auction_targets(*args)
+    assert (cold[:n_r] < 0).any()  # two rounds from 0 do not settle it
+    state, claims = AuctionState(), []
+    for _ in range(40):
+        _, claim, open_ = auction_targets(*args, state)
+        claims.append(claim[:n_r].copy())
+    assert (claims[-1] >= 0).all() and len(set(claims[-1].tolist())) == n_r and np.array_equal(claims[-1], claims[-2])
+    held = claims[-1][0]
+    reached[0] = True  # robot 0 on a target: it bids no more and its target starts again
+    _, claim, open_ = auction_targets(*args, state)
+    assert claim[0] == -1 and (state.holder[held] != 0) and (state.holder[held] >= 0 or state.price[held] == 0.0)
+
+
 def test_a_robot_on_a_target_keeps_the_nearest_field_and_leaves_the_assignment():
     """``corridor`` with robot 1 counted as parked: robot 0 alone takes the nearer free target (x = 0)."""
     free, robot, reached, src, dst, rel, into = corridor()
@@ -645,6 +675,19 @@ def test_bounded_locality_caps_what_every_robot_and_router_hears_at_1000_robots(
         assert np.allclose(np.sort(dr[rr[:, mm], mm]), np.sort(dr[chose[:, mm], mm])[:16])
 
 
+def test_unbounded_visibility_in_crowds_from_a_k_d_tree_is_the_dense_form_s():
+    """From 64 points ``_visible_pairs`` without a bound takes its candidates from a k-d tree and tests them through
+    the edge grid: the same pairs, in the same order, as the dense (K, M) form, for robots to routers and to targets."""
+    from stages.nn import graphs as G
+
+    c, m, g, plan, x, targets = crowd_scene(1000)
+    seen = G._seen_from(plan, x)
+    for others, reach in ((plan.nodes[: plan.n_routers], c.scenario.comm_range), (targets, 700.0), (targets, 80.0)):
+        rows, cols = G._visible_pairs(plan, x, seen, others, reach)
+        dense = np.nonzero(G._visible(plan, x, seen, others, reach))
+        assert len(rows) > 500 and np.array_equal(rows, dense[0]) and np.array_equal(cols, dense[1])
+
+
 def test_bounded_locality_caps_the_target_router_edges_at_1000_robots():
     """``learn.target_k`` / ``router_targets``: every target talks to at most 8 routers, the nearest it sees, and
     every router to at most 16 targets; unbounded, targets talk to dozens of routers and routers to dozens of targets."""
@@ -662,6 +705,33 @@ def test_bounded_locality_caps_the_target_router_edges_at_1000_robots():
     d = np.linalg.norm(targets[:, None] - routers[None], axis=-1)
     for i in range(0, 1000, 97):  # a target keeps the nearest routers it sees
         assert np.allclose(np.sort(d[i, near[i]]), np.sort(d[i, full[i]])[:8])
+
+
+def test_at_1000_robots_the_auction_field_relays_route_k_pairs_a_node_and_the_targets_keep_one_holder_each():
+    """The GNN controller with ``route_target: auction`` and the N-bounds at 1000 robots: every node's field holds at
+    most route_k pairs, a robot receives a bounded number of bytes (its senders x ``sender_bytes``), and between
+    rounds each target keeps one travelling holder (AuctionState)."""
+    from stages.nn import auction as A
+    from stages.nn.graphs import Locality
+    from stages.policies.gnn import GNNController
+
+    c, m, g, plan, x, targets = crowd_scene(1000)
+    model = NavGNN(16, 1, 1, 1, 100.0, 700.0, 1, "pointer", c.label_reach, route_passes=16, route_target="auction",
+                   locality=Locality(8, 0, 16, 0, 16), route_rounds=8, route_k=4)
+    ctl = GNNController(model, c, [plan], targets[None], [g])
+    sizes = []
+    field = A.knearest_field
+    A.knearest_field = lambda *a: (lambda out: sizes.append((out[1] >= 0).sum(axis=1).max()) or out)(field(*a))
+    try:
+        ctl.communicate(x[None])
+        ctl.communicate(x[None])
+    finally:
+        A.knearest_field = field
+    assert sizes == [4, 4]
+    seconds, top, mean = ctl.costs[1]
+    assert top <= 8 + len(ctl.routers[0][0]) + 1 and model.sender_bytes() == 4 * 16 + 12 * 4 * 9
+    holders = ctl.auction.holder[ctl.auction.holder >= 0]
+    assert len(holders) > 900 and len(set(holders.tolist())) == len(holders) and (holders < 1000).all()  # robots' rows
 
 
 def test_the_controller_s_edge_pairs_are_the_matrices_edge_list():

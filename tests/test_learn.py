@@ -351,6 +351,33 @@ def test_cli_inspect_summarizes_a_checkpoint(small, tmp_path, invoke):
     assert r.exit_code == 2 and "no such checkpoint" in r.output and "missing.pt\n" not in r.output
 
 
+def test_cli_reread_copies_a_checkpoint_with_other_read_settings_and_refuses_weight_keys(small, tmp_path, invoke):
+    import torch
+
+    from stages.policies.gnn import GNNPolicy
+
+    c, ms, gs, plans = small
+    dagger(c, ms, gs, plans, tmp_path, 0, lambda it, n, d: it, lambda s: None)
+    src, out = tmp_path / "checkpoint.pt", tmp_path / "bounded.pt"
+    r = invoke("reread", src, "--out", out, "--set", "sense_k=4", "--set", "learn.router_k=3")
+    assert r.exit_code == 0, r.output
+    a, b = torch.load(src, weights_only=True), torch.load(out, weights_only=True)
+    assert all(torch.equal(a["state_dict"][k], b["state_dict"][k]) for k in a["state_dict"])
+    model = GNNPolicy.from_checkpoint(out).model
+    assert (model.locality.targets, model.locality.routers) == (4, 3) and b["start_from_sha256"] == sha256_file(src)
+    assert "sense_k 4, router_k 3" in invoke("inspect", out).output
+    for bad, says in ((["hidden=8"], "learn.hidden: not a key a checkpoint can be reread with"),
+                      (["route_target=auction"], "the checkpoint has no route field"),
+                      (["sense_k=-1"], "learn.sense_k: expected an integer >= 0, got -1"),
+                      (["sense_k"], "expected learn.KEY=VALUE")):
+        r = invoke("reread", src, "--out", tmp_path / "no.pt", *[x for v in bad for x in ("--set", v)])
+        assert r.exit_code == 2 and says in r.output and not (tmp_path / "no.pt").exists(), r.output
+    assert invoke("reread", src, "--out", src, "--set", "sense_k=4").exit_code == 2  # never over its input
+    crowd = tmp_path / "crowd.pt"  # the shipped model with the bounded auction field
+    assert invoke("reread", "models/point-assign.pt", "--out", crowd, "--set", "route_target=auction").exit_code == 0
+    assert GNNPolicy.from_checkpoint(crowd).model.route_target == "auction"
+
+
 def test_label_kinds_sort_the_expert_waypoints_by_what_the_robot_can_name():
     """An empty room: one robot's waypoint is a far visible target, one a router, one sits on its target."""
     from stages.artefacts import Episode

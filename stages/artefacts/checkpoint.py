@@ -21,14 +21,19 @@ PREDATED = {"head": "mlp", "aggregate": "sum", "loss": "mse", "relays": False, "
 
 
 def save_checkpoint(path: Path, model, optimizer, config, dagger_round: int, beta: float, extra: dict | None = None) -> None:
-    import torch
-
-    buf = io.BytesIO()
-    torch.save({
+    write_checkpoint(path, {
         "state_dict": model.state_dict(), "optimizer": optimizer.state_dict(), "round": dagger_round, "beta": beta,
         "config": asdict(config), "gnnnav_version": GNNNAV_VERSION,
         "numpy_simd": numpy_simd(), **(extra or {}),
-    }, buf)
+    })
+
+
+def write_checkpoint(path: Path, ck: dict) -> None:
+    """``ck`` to ``path`` whole or not at all (a torch file of weights and plain data)."""
+    import torch
+
+    buf = io.BytesIO()
+    torch.save(ck, buf)
     atomic_write_bytes(path, buf.getvalue())
 
 
@@ -88,3 +93,42 @@ def checkpoint_config(ck: dict) -> dict:
     c = translate_legacy(ck["config"])
     c["learn"] = PREDATED | c["learn"]
     return c
+
+
+READ_KEYS = ("route_target", "route_rounds", "route_k", "sense_k", "router_k", "router_robots", "target_k", "router_targets")
+"""learn keys that set how a network is read, not its weights' shapes: how the route field chooses a travelling robot's
+target (the four targets feed the same two inputs) and the locality bounds (stages/nn/graphs.py, Locality)."""
+
+
+def reread(ck: dict, changes: dict[str, str], where: str) -> dict:
+    """A copy of checkpoint ``ck`` (``load_checkpoint``) whose ``learn`` section has ``changes`` (key -> text) of
+    ``READ_KEYS``: the same weights, read another way (``gnnnav reread``; e.g. point-assign.pt with the bounded
+    auction field and locality bounds for crowds). Keys elsewhere, or values out of range, are a GnnnavError naming
+    ``where`` and the key."""
+    from typing import get_args, get_type_hints
+
+    from stages.config import LearnConfig
+
+    config = checkpoint_config(ck)
+    learn = dict(config["learn"])
+    targets = get_args(get_type_hints(LearnConfig)["route_target"])
+    for key, text in changes.items():
+        if key not in READ_KEYS:
+            raise GnnnavError(f"{where}: learn.{key}: not a key a checkpoint can be reread with; expected one of "
+                              f"{', '.join(READ_KEYS)} (other keys change the weights: train with gnnnav dagger --from)")
+        if key == "route_target":
+            if text not in targets:
+                raise GnnnavError(f"{where}: learn.route_target: expected one of {', '.join(targets)}, got {text!r}")
+            if not learn.get("route_passes"):
+                raise GnnnavError(f"{where}: learn.route_target: the checkpoint has no route field (route_passes 0)")
+            learn[key] = text
+            continue
+        try:
+            value = int(text)
+        except ValueError:
+            raise GnnnavError(f"{where}: learn.{key}: expected an integer, got {text!r}") from None
+        least = 1 if key == "route_k" else 0
+        if value < least:
+            raise GnnnavError(f"{where}: learn.{key}: expected an integer >= {least}, got {value}")
+        learn[key] = value
+    return {**ck, "config": {**config, "learn": learn}}

@@ -17,8 +17,13 @@ at 1000 robots. This is the same idea, decentralized in cost as well as in infor
    ``NO_TARGET``) plus ``BID_STEP`` x position_scale; a target takes the highest bid (ties: the lower robot
    index), raises its price to it and drops the robot it held. A bid travels to its target along the way its distance came (every
    node on it has the target among its K pairs) and the new price and holder travel back the same way:
-   per node and exchange O(K) numbers, 2 x ``route_passes`` exchanges a bidding round. Prices start at 0
-   every communication round (the field holds no history, as the assigned one).
+   per node and exchange O(K) numbers, 2 x ``route_passes`` exchanges a bidding round. In closed loop a target
+   keeps its price and holder from one communication round to the next (``AuctionState``), as long as its
+   holder still travels and still has it among its candidates; otherwise it starts again at 0. Why: from
+   prices at 0 the bidding needs thousands of rounds to settle (15 robots in a maze: 2 of 15 still without a
+   target after 64 rounds, none after 4096), and robots left without one head for the same open target;
+   kept, the bidding goes on where it stopped (models/point-crowd.pt runs 1024 rounds a communication round:
+   docs/scale.md). Training reads its recorded states one by one and starts from 0.
 3. A robot's field then leads to the target it holds; a sender that does not relay that target knows no way
    to it (known 0), as with ``matched``. A robot still without one when the bidding stops follows the
    nearest-target field of the targets nobody holds (one more distance per node, ``route.distance_field``):
@@ -130,11 +135,26 @@ def _candidates(D, L, n, s, r, length, k):
 
 
 @nb.njit(cache=True)
-def _auction(C, T, bidders, n, rounds, step, none):
-    """Forward auction of bidders' rows (C, T) over target nodes (prices and holders per node index)."""
-    price, holder = np.zeros(n), np.full(n, -1, np.int64)
-    held = np.full(n, -1, np.int64)  # per robot: the target it holds
+def _auction(C, T, bidders, n, rounds, step, none, price, holder):
+    """Forward auction of bidders' rows (C, T) over target nodes, from the prices and holders (per node index) of the
+    last communication round: a holder that still bids (travelling) and still has the target among its candidates
+    keeps it at its price; every other target starts again at price 0."""
     K = C.shape[1]
+    held = np.full(n, -1, np.int64)  # per robot: the target it holds
+    bids = np.zeros(n, np.bool_)
+    for b in range(len(bidders)):
+        bids[bidders[b]] = True
+    for t in range(n):
+        r = holder[t]
+        keep = False
+        if r >= 0 and bids[r] and held[r] < 0:
+            for j in range(K):
+                if T[r, j] == t:
+                    keep = True
+        if keep:
+            held[r] = t
+        else:
+            holder[t], price[t] = -1, 0.0
     for _ in range(rounds):
         top, top_by = np.full(n, -np.inf), np.full(n, -1, np.int64)
         any_bid = False
@@ -166,17 +186,27 @@ def _auction(C, T, bidders, n, rounds, step, none):
                     held[holder[t]] = -1
                 holder[t], price[t] = top_by[t], top[t]
                 held[top_by[t]] = t
-    return held, holder
+    return held
+
+
+class AuctionState:
+    """What the targets keep between communication rounds (``auction_targets``): each target's price and holder, by
+    node index of the round's graph (the controller's graphs keep one layout all episode). A target's own memory:
+    it holds no one else's data, and a robot learns it as it learns the prices, over the field."""
+
+    def __init__(self):
+        self.price = self.holder = None
 
 
 def auction_targets(free, robot, reached, src, dst, length, mesh, into_robot, passes: int, k: int, rounds: int,
-                    scale: float):
+                    scale: float, state: AuctionState | None = None):
     """The K-nearest field and the auction's target for every travelling robot (module docstring).
 
     Shapes: free, robot, reached (V,) bool, src/dst/length (E,) all edges, mesh (E,) bool the router and target
     edges, into_robot (P,) edges into robots -> (distance, target, edge) of ``knearest_field`` (V, K) each, claim
     (V,) the target node a travelling robot holds when the bidding stops (-1: none, and every other node), open
-    (V,) the free targets nobody holds."""
+    (V,) the free targets nobody holds. ``state``: the last round's prices and holders, read and updated (None: start
+    every target at price 0, as training does)."""
     D, L, H = knearest_field(free, src[mesh], dst[mesh], length[mesh], passes, k)
     s, r = src[into_robot], dst[into_robot]
     heard = ~robot[s]
@@ -184,6 +214,10 @@ def auction_targets(free, robot, reached, src, dst, length, mesh, into_robot, pa
     C, T = _candidates(D, L, n, s[heard].astype(np.int64), r[heard].astype(np.int64),
                        length[into_robot][heard].astype(np.float64), k)
     bidders = np.flatnonzero(robot & ~reached)
-    claim, holder = _auction(C, T, bidders, n, rounds, BID_STEP * scale, NO_TARGET)
+    warm = state is not None and state.price is not None and len(state.price) == n
+    price, holder = (state.price, state.holder) if warm else (np.zeros(n), np.full(n, -1, np.int64))
+    claim = _auction(C, T, bidders, n, rounds, BID_STEP * scale, NO_TARGET, price, holder)  # updates price, holder
+    if state is not None:
+        state.price, state.holder = price, holder
     claim[~(robot & ~reached)] = -1
     return (D, L, H), claim, free & (holder < 0)

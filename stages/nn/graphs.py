@@ -14,6 +14,8 @@ from scipy.spatial import cKDTree
 from stages.geometry.visibility import into_space, visibility_pairs_grid, visibility_where
 from stages.scenes.plan import MapPlan
 
+CROWD = 64  # robots from which unbounded visibility takes the k-d tree path (the dense form is the reference below it)
+
 
 def gnn_routers(plan: MapPlan, graph, relays: bool) -> tuple[np.ndarray, np.ndarray]:
     """The router nodes the GNN runs on and their edges E_r: Algorithm 1's routers and the routers
@@ -132,9 +134,11 @@ def _visible_pairs(plan: MapPlan, points, seen_from, others, comm_range: float, 
     """``_visible`` as row-major index pairs; with ``k`` > 0 only the k nearest each point sees, from a k-d tree
     (no all-pairs array): the ``4 k`` nearest within range are the candidates, tested nearest first in two
     halves, the second only for points that saw fewer than k in the first (the same pairs as all at once)."""
-    if k <= 0:
+    if k <= 0 and len(points) < CROWD:
         return np.nonzero(_visible(plan, points, seen_from, others, comm_range))
     others = np.ascontiguousarray(others, np.float64)
+    if k <= 0:
+        return _visible_within(plan, points, seen_from, others, comm_range)
     if comm_range <= 0 or len(others) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     g, n = plan.grid, len(others)
@@ -152,6 +156,23 @@ def _visible_pairs(plan: MapPlan, points, seen_from, others, comm_range: float, 
     keep = seen & (np.cumsum(seen, axis=1) <= k)
     rows, cols = np.nonzero(keep)
     cols = idx[rows, cols]
+    order = np.lexsort((cols, rows))
+    return rows[order], cols[order]
+
+
+def _visible_within(plan: MapPlan, points, seen_from, others, comm_range: float):
+    """``_visible`` as row-major pairs for crowds: candidates within range from a k-d tree (a hair wider, then the
+    same norm test as ``_visible``), visibility through the edge grid, no (K, M) array. Why: at 1000 robots on a
+    2400 x 2400 scene the dense form spent 1.2 s a round on distances and segment scans of pairs out of range."""
+    if comm_range <= 0 or len(others) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    near = cKDTree(points).sparse_distance_matrix(cKDTree(others), comm_range * (1 + 1e-9) + 1e-9, output_type="ndarray")
+    rows, cols = near["i"].astype(np.int64), near["j"].astype(np.int64)
+    keep = np.linalg.norm(points[rows] - others[cols], axis=-1) <= comm_range
+    rows, cols = rows[keep], cols[keep]
+    g = plan.grid
+    seen = visibility_pairs_grid(seen_from, others, rows, cols, plan.edges, g.meta, g.start, g.items)
+    rows, cols = rows[seen], cols[seen]
     order = np.lexsort((cols, rows))
     return rows[order], cols[order]
 

@@ -132,7 +132,8 @@ class RoundGraphs:
 
     @classmethod
     def build(cls, pos, types, is_robot, edges, scale: float, route_passes: int = 0,
-              route_target: str = "nearest", route_rounds: int = 4, hops: float = 0.0, route_k: int = 8) -> RoundGraphs:
+              route_target: str = "nearest", route_rounds: int = 4, hops: float = 0.0, route_k: int = 8,
+              auction=None) -> RoundGraphs:
         """Shapes: pos (R, V, 2), types (R, V, 3), is_robot (V,), edges (2, E) rows r V + v (node v of round r);
         numpy arrays or CPU tensors. The index arithmetic on a batch's ~20k edges runs in numpy, on
         feature-major (F, E) arrays: numpy (and torch's index_select) are ~10x slower on rows of 2 to 12 numbers."""
@@ -155,7 +156,7 @@ class RoundGraphs:
         if route_passes:
             tv = types.reshape(R * V, 3)
             field, head_next = route_field(tv[:, 2] < 0, robot, src, dst, rel, into_robot, route_passes, scale,
-                                           tv[:, 0] > 0, route_target, route_rounds, hops, route_k)
+                                           tv[:, 0] > 0, route_target, route_rounds, hops, route_k, auction)
             head_x = np.concatenate([head_x, field])
         t = torch.from_numpy
         return cls(
@@ -458,11 +459,13 @@ class NavGNN(nn.Module):
         h, out, _ = self.round(h, pos, types, is_robot, edge_index, scale, passes)
         return h, out
 
-    def round(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None, hops: float = 0.0):
+    def round(self, h, pos, types, is_robot, edge_index, scale: float, passes: int | None = None, hops: float = 0.0,
+              auction=None):
         """``step``, and the round's graph (its route field inputs: ``RoundGraphs.head_x``; with ``hops`` > 0 the next
-        hops of the senders that close to their robot, ``RoundGraphs.head_next``)."""
+        hops of the senders that close to their robot, ``RoundGraphs.head_next``). ``auction``: the targets' prices
+        and holders of the last round (``stages.nn.auction.AuctionState``, updated), for ``route_target: auction``."""
         g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes, self.route_target,
-                              self.route_rounds, hops, self.route_k)
+                              self.route_rounds, hops, self.route_k, auction)
         h, out = self.unroll(h, g, passes)
         return h, torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, out[0]), g
 

@@ -177,7 +177,7 @@ def route_inputs(free, robot, src, dst, rel, into_robot, passes: int, scale: flo
 
 
 def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: float, reached=None,
-                target: str = "nearest", rounds: int = 4, hops: float = 0.0, route_k: int = 8):
+                target: str = "nearest", rounds: int = 4, hops: float = 0.0, route_k: int = 8, auction=None):
     """The route field's two head inputs per edge into a robot (module docstring): [excess / scale clipped at
     ROUTE_CAP, known]; ROUTE_CAP and 0 where the sender knows no way, 0 and 0 on the robot's own edge.
     ``target`` "assigned": a travelling robot's excess is toward its assigned free target (``assigned_targets``);
@@ -187,7 +187,8 @@ def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: floa
     toward the nearest free target (``matched_targets``, ``rounds`` proposal rounds). ``target`` "auction": a
     travelling robot's excess is toward the target the auction gives it, through the senders that relay that
     target among their ``route_k`` nearest (the others know no way to it); every other robot's toward the nearest
-    free target (``stages.nn.auction``, ``rounds`` bidding rounds).
+    free target (``stages.nn.auction``, ``rounds`` bidding rounds, from the prices of ``auction``, an
+    ``AuctionState`` it updates, if given).
 
     ``hops`` > 0: also the next hop on the way it relays (``next_hops``) of each sender within that distance of the
     robot (a lost robot uses the next hop of a sender it stands on only); NaN for the others. With "matched" a
@@ -216,7 +217,7 @@ def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: floa
             field, col = np.stack([f[0] for f in fields], axis=1), k
     elif target == "auction":
         (Dk, Lk, Hk), claim, open_ = auction_targets(free, robot, reached, src, dst, length, mesh, into_robot, passes,
-                                                     route_k, rounds, scale)
+                                                     route_k, rounds, scale, auction)
         travelling = robot[r] & ~reached[r]
         held = travelling & (claim[r] >= 0)
         match = Lk[s] == claim[r][:, None]

@@ -13,6 +13,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from stages.geometry.points import clip_norm
+from stages.nn.auction import AuctionState
 from stages.nn.graphs import gnn_routers, node_types, pair_edges, reach_flags, robot_edge_pairs, target_edges
 from stages.nn.model import NavGNN, label_to_displacement
 from stages.policies.giveway import GiveWay
@@ -59,6 +60,7 @@ class GNNController:
         g = config.gnn
         self.give_way = GiveWay(B, N, g.give_way_after, g.give_way_steps, config.robot.radius, self.speed) if g.give_way else None
         self.fallback = FieldFallback(B, N, g.lost_rounds, g.follow_rounds) if g.follow_field and model.route_passes else None
+        self.auction = AuctionState()  # the targets' prices and holders between rounds (route_target: auction)
 
     @torch.no_grad()
     def communicate(self, x: np.ndarray) -> None:
@@ -79,7 +81,8 @@ class GNNController:
         self.h, out, g = self.model.round(self.h, torch.from_numpy(np.concatenate(pos)), torch.from_numpy(np.concatenate(types)),
                                       self.is_robot, torch.from_numpy(np.concatenate(edges, axis=1)), self.model.position_scale,
                                       self.model.warmup_passes if self.steps == 0 else None,
-                                      self.config.robot.radius if self.fallback is not None else 0.0)  # best_senders' reach
+                                      self.config.robot.radius if self.fallback is not None else 0.0,  # best_senders' reach
+                                      self.auction)
         w = out[self.robot_rows].numpy().astype(np.float64).reshape(x.shape)
         self.hold = x + label_to_displacement(w, self.L)
         if self.fallback is not None:
