@@ -729,7 +729,7 @@ def test_at_1000_robots_the_auction_field_relays_route_k_pairs_a_node_and_the_ta
         A.knearest_field = field
     assert sizes == [4, 4]
     seconds, top, mean = ctl.costs[1]
-    assert top <= 8 + len(ctl.routers[0][0]) + 1 and model.sender_bytes() == 4 * 16 + 12 * 4 * 9
+    assert top <= 8 + len(ctl.routers[0][0]) + 1 and model.sender_bytes() == 4 * 16 + 12 * 4 and model.robot_bytes() == 12 * 4 * 8
     holders = ctl.auction.holder[ctl.auction.holder >= 0]
     assert len(holders) > 900 and len(set(holders.tolist())) == len(holders) and (holders < 1000).all()  # robots' rows
 
@@ -778,7 +778,8 @@ def test_a_crowd_round_keeps_its_costs_and_no_dense_trace():
     assert NavGNN(16, 1, 1, 1, 100.0, 700.0, 1, "pointer", c.label_reach, route_passes=8, route_target="assigned").sender_bytes() is None
     auction = NavGNN(16, 1, 1, 1, 100.0, 700.0, 1, "pointer", c.label_reach, route_passes=8, route_target="auction",
                      route_rounds=16, route_k=8)
-    assert auction.sender_bytes() == 4 * 16 + 12 * 8 * 17  # the K-list, then K prices and holders per bidding round
+    assert auction.sender_bytes() == 4 * 16 + 12 * 8  # the K-list from every sender
+    assert auction.robot_bytes() == 12 * 8 * 16 and routed.robot_bytes() == 0  # K prices and holders per bidding round
 
 
 def test_gnn_round_interval_sets_how_often_the_controller_communicates_and_outputs_keep_the_model_s_reach():

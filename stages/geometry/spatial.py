@@ -12,6 +12,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+CROWD = 64  # robots per environment from which the crowd paths run (grids, k-d trees, the sparse assignment): below it
+# every module keeps its dense form, the reference the golden digests pin
+
 
 @nb.njit(cache=True, inline="always")
 def cell_of(meta, x, y):

@@ -12,9 +12,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stages.geometry.visibility import into_space, visibility_pairs_grid, visibility_where
+from stages.geometry.spatial import CROWD  # from it unbounded visibility takes the k-d tree path
 from stages.scenes.plan import MapPlan
-
-CROWD = 64  # robots from which unbounded visibility takes the k-d tree path (the dense form is the reference below it)
 
 
 def gnn_routers(plan: MapPlan, graph, relays: bool) -> tuple[np.ndarray, np.ndarray]:

@@ -424,12 +424,18 @@ class NavGNN(nn.Module):
     def sender_bytes(self) -> int | None:
         """Bytes a robot receives from one sender in a round after the first: its state (``hidden`` float32) per
         exchange, and the route field's numbers (``stages.nn.route``): one float64 distance (nearest), a
-        (distance, target) pair per proposal round and one more (matched), ``route_k`` pairs and their prices and
-        holders per bidding round (auction). None for ``assigned``, whose senders relay one distance per free
-        target (it grows with N)."""
-        route = {0: 0, "nearest": 8, "matched": 12 * (self.route_rounds + 1), "auction": 12 * self.route_k * (self.route_rounds + 1)}
+        (distance, target) pair per proposal round and one more (matched), ``route_k`` such pairs (auction). None
+        for ``assigned``, whose senders relay one distance per free target (it grows with N)."""
+        route = {0: 0, "nearest": 8, "matched": 12 * (self.route_rounds + 1), "auction": 12 * self.route_k}
         key = 0 if not self.route_passes else self.route_target
         return None if key not in route else 4 * self.hidden * self.passes + route[key]
+
+    def robot_bytes(self) -> int:
+        """Bytes a robot receives in a round besides its senders' (``sender_bytes``): with the auction, per bidding
+        round the price (float64) and holder (int32) of each of its ``route_k`` candidates, each from the sender its
+        pair came from (``stages.nn.auction``)."""
+        auction = self.route_passes and self.route_target == "auction"
+        return 12 * self.route_k * self.route_rounds if auction else 0
 
     def initial_state(self, n_nodes: int) -> torch.Tensor:
         return torch.zeros(n_nodes, self.hidden)

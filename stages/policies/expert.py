@@ -97,7 +97,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from stages.geometry.points import clip_norm
-from stages.geometry.spatial import knn_points, point_grid
+from stages.geometry.spatial import CROWD, knn_points, point_grid
 from stages.geometry.visibility import segment_free_grid, visibility_matrix
 from stages.policies.giveway import back_away, chain
 from stages.scenes.plan import MapPlan
@@ -107,7 +107,7 @@ HIDDEN_STEPS = 10  # steps a kept route's next node may be out of sight before t
 INTO_VIEW = 1.0  # how far past the visibility space's boundary a blind car plans from (cars)
 CLOSER = 0.1  # what a car must gain on a hidden waypoint for its count to start again (capt.hold_hidden)
 PASS_WALK = 64  # path nodes searched ahead of the first router for the passed one (cars, pass_radius > 0)
-CROWD_FROM = 64  # robots per environment from which the sparse (crowd) assignment runs
+CROWD_FROM = CROWD  # robots per environment from which the sparse (crowd) assignment runs
 CANDIDATES = 16  # nearest targets per robot in a crowd (plus its assigned one)
 SPARSE_BIG = 1e7  # a candidate without a path (its assigned target only; others are left out)
 YIELD_STEPS = 10  # steps a robot behind its blocker backs away (capt.unjam)

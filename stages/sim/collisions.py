@@ -10,11 +10,11 @@ import numba as nb
 import numpy as np
 
 from stages.geometry.rects import rect_hits_segment, rects_overlap
-from stages.geometry.spatial import cell_of, cell_range, point_grid, segment_grid
+from stages.geometry.spatial import CROWD, cell_of, cell_range, point_grid, segment_grid
 
 # From this many robots per environment on, the judge asks uniform grids (stages/geometry/spatial.py)
 # for the robots and edges near each robot instead of scanning all pairs and all edges: the same counts.
-GRID_FROM = 64
+GRID_FROM = CROWD
 SEG_CELL = 32.0  # edge grid cell (units)
 
 

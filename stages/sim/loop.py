@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 
 from stages.artefacts import Episode, MapData
 from stages.geometry.points import reached
+from stages.geometry.spatial import CROWD  # from it the stop test uses k-d trees (all pairs cost N^2 every step)
 from stages.sim.instances import episode_name
 from stages.sim.modulators.base import Modulator, Snapshot
 from stages.sim.robots import RobotModel
@@ -124,7 +125,6 @@ def simulate(envs: list[Instance], robot: RobotModel, modulator: Modulator, cont
     return episodes
 
 
-CROWD = 64  # robots per environment from which the stop test uses k-d trees (all pairs cost N^2 every step)
 
 
 def _all_reached(x: np.ndarray, targets: np.ndarray, tol: float, trees) -> np.ndarray:

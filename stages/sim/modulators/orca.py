@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from stages.geometry.spatial import cell_range, insert_nearest, keep_nearest, point_grid, segment_grid
+from stages.geometry.spatial import CROWD, cell_range, insert_nearest, keep_nearest, point_grid, segment_grid
 from stages.sim.modulators.base import Modulator, Snapshot
 from stages.sim.modulators.contact import separate
 
@@ -35,7 +35,7 @@ EPS = 1e-5  # RVO2's RVO_EPSILON: the one tolerance of every test below
 # From this many agents per environment on, neighbours (agents and obstacle edges) come from uniform
 # grids (stages/geometry/spatial.py) instead of a scan of all of them: the same neighbours in the same
 # order (nearest first, ties by index), so the same velocities; below it the scan is cheaper.
-GRID_FROM = 64
+GRID_FROM = CROWD
 OBST_CELL = 32.0  # obstacle grid cell (units): about the obstacle range tau_o * speed + r of the paper's settings
 PX, PY, DX, DY = 0, 1, 2, 3  # fields of a line (numba freezes module-level ints as constants)
 
