@@ -110,7 +110,7 @@ def reread(
                                    "and the locality bounds (sense_k, router_k, router_robots, target_k, router_targets)."),
 ):
     """A copy of a GNN checkpoint read another way: the route field's target and the locality bounds (e.g. the
-    default model for crowds: --set route_target=auction --set sense_k=16 ...; models/README.md)."""
+    disk default for crowds, models/point-crowd.pt: --set route_target=auction --set sense_k=16 ...; models/README.md)."""
     from stages.artefacts.checkpoint import load_checkpoint, reread as reread_checkpoint, write_checkpoint
     from stages.nn.model import model_from_checkpoint
 
