@@ -108,6 +108,7 @@ INTO_VIEW = 1.0  # how far past the visibility space's boundary a blind car plan
 CLOSER = 0.1  # what a car must gain on a hidden waypoint for its count to start again (capt.hold_hidden)
 PASS_WALK = 64  # path nodes searched ahead of the first router for the passed one (cars, pass_radius > 0)
 CROWD_FROM = CROWD  # robots per environment from which the sparse (crowd) assignment runs
+NEAR_ROUTERS = 32  # crowd path: entry nodes a robot tries from the grid before it scans them all (_crowd_costs)
 CANDIDATES = 16  # nearest targets per robot in a crowd (plus its assigned one)
 SPARSE_BIG = 1e7  # a candidate without a path (its assigned target only; others are left out)
 YIELD_STEPS = 10  # steps a robot behind its blocker backs away (capt.unjam)
@@ -215,7 +216,9 @@ class ExpertBatch:
         B, N = self.targets.shape[:2]
         on = np.ones(N, np.bool_)
         K = min(CANDIDATES, N)
+        entries = [self.nodes[self.node_off[b]:self.node_off[b] + self.n_entries[b]] for b in range(B)]
         return {"grids": [point_grid(self.targets[b], on, 1.0) for b in range(B)],
+                "entry_grids": [point_grid(p, np.ones(len(p), np.bool_), 1.0) if len(p) else None for p in entries],
                 "x": np.full((B, N, 2), np.nan), "cand": np.full((B, N, K + 1), -1, np.int64),
                 "cost": np.full((B, N, K + 1), np.inf), "via": np.full((B, N, K + 1), -2, np.int64),
                 "v": np.zeros((B, N)), "match": np.full((B, N), -1, np.int64), "solves": 0, "skips": 0, "dense": 0}
@@ -353,8 +356,9 @@ class ExpertBatch:
             e, meta, gs, gi = _environment(b, self.edges, self.edge_off, self.grids())
             o, G = self.node_off[b], self.node_off[b + 1]
             tm, ts, ti = st["grids"][b]
+            nm, ns, ni = st["entry_grids"][b] or (np.zeros(5), np.zeros(1, np.int64), np.zeros(0, np.int64))
             _crowd_costs(x[b], self.targets[b], tm, ts, ti, forced[b], rows[b], self.nodes[o:G], self.n_entries[b], self.to_target[o:G],
-                         e, meta, gs, gi, self.p.direct, st["cand"][b], st["cost"][b], st["via"][b])
+                         e, meta, gs, gi, self.p.direct, st["cand"][b], st["cost"][b], st["via"][b], nm, ns, ni)
             st["x"][b][rows[b]] = x[b][rows[b]]
 
     def _crowd_pick(self, seen: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -615,17 +619,23 @@ def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, grids,
 
 
 @nb.njit(cache=True)
-def _crowd_costs(x, targets, tmeta, tstart, titems, forced, rows, nodes, M, to_target, e, meta, st, it, direct, cand, cost, via):
+def _crowd_costs(x, targets, tmeta, tstart, titems, forced, rows, nodes, M, to_target, e, meta, st, it, direct, cand, cost, via,
+                 nmeta, nstart, nitems):
     """One environment's crowd rows: for each robot of ``rows``, its candidates (the K nearest targets,
     nearest first, and ``forced`` when not among them; -1 pads) into cand (N, K+1), their e_ij and
     first routers into cost / via, as ``_batch_costs`` computes them (the same values). Routers are
-    tried nearest first, and none once it is farther than every candidate's e_ij."""
+    tried nearest first, and none once it is farther than every candidate's e_ij: the ``NEAR_ROUTERS``
+    nearest from the entry nodes' grid (nmeta, nstart, nitems), all of them, sorted, only when those do not settle it.
+    Why the grid: with ``capt.enter_relays`` a 2400 x 2400 scene has ~3 500 entry nodes, and sorting them all for
+    every robot was 44 of a 62 ms step at 1000 robots."""
     N, Kc = cand.shape[0], cand.shape[1]
     K = Kc - 1
     d = np.empty(M)
     close = np.empty(M, np.int64)
     ids = np.empty(K, np.int64)
     dd = np.empty(K)
+    near_ids = np.empty(NEAR_ROUTERS, np.int64)
+    near_d = np.empty(NEAR_ROUTERS)
     for i in range(N):
         if not rows[i]:
             continue
@@ -649,6 +659,14 @@ def _crowd_costs(x, targets, tmeta, tstart, titems, forced, rows, nodes, M, to_t
                 if segment_free_grid(px, py, tx, ty, e, meta, st, it):
                     cost[i, q] = np.sqrt((px - tx) ** 2 + (py - ty) ** 2)
                     via[i, q] = -1
+        got = knn_points(nmeta, nstart, nitems, nodes, px, py, NEAR_ROUTERS, -1, near_ids, near_d) if M else 0
+        settled = got < NEAR_ROUTERS  # every entry node is among them
+        for r in range(got):
+            if _try_router(i, near_ids[r], np.sqrt(near_d[r]), px, py, n, nodes, to_target, cand, cost, via, e, meta, st, it):
+                settled = True
+                break
+        if settled:
+            continue
         worst = 0.0
         for q in range(n):
             worst = max(worst, cost[i, q])
@@ -660,24 +678,31 @@ def _crowd_costs(x, targets, tmeta, tstart, titems, forced, rows, nodes, M, to_t
                 close[m] = a
                 m += 1
         for r in np.argsort(d[:m]):
-            a, da = close[r], d[r]
-            worst = 0.0
-            for q in range(n):
-                worst = max(worst, cost[i, q])
-            if da >= worst:
-                break  # d + (a distance >= 0) improves no candidate
-            useful = False
-            for q in range(n):
-                if da + to_target[a, cand[i, q]] < cost[i, q] - 1e-9:
-                    useful = True
-                    break
-            if not useful or not segment_free_grid(px, py, nodes[a, 0], nodes[a, 1], e, meta, st, it):
-                continue
-            for q in range(n):
-                c = da + to_target[a, cand[i, q]]
-                if c < cost[i, q] - 1e-9:
-                    cost[i, q] = c
-                    via[i, q] = a
+            if _try_router(i, close[r], d[r], px, py, n, nodes, to_target, cand, cost, via, e, meta, st, it):
+                break
+
+
+@nb.njit(cache=True, inline="always")
+def _try_router(i, a, da, px, py, n, nodes, to_target, cand, cost, via, e, meta, st, it):
+    """Robot i's candidates through entry node a, da away (``_crowd_costs``); True once a is farther than every
+    candidate's e_ij (no node farther can improve one). Trying a node twice changes nothing."""
+    worst = 0.0
+    for q in range(n):
+        worst = max(worst, cost[i, q])
+    if da >= worst:
+        return True  # d + (a distance >= 0) improves no candidate
+    useful = False
+    for q in range(n):
+        if da + to_target[a, cand[i, q]] < cost[i, q] - 1e-9:
+            useful = True
+            break
+    if useful and segment_free_grid(px, py, nodes[a, 0], nodes[a, 1], e, meta, st, it):
+        for q in range(n):
+            c = da + to_target[a, cand[i, q]]
+            if c < cost[i, q] - 1e-9:
+                cost[i, q] = c
+                via[i, q] = a
+    return False
 
 
 @nb.njit(cache=True, inline="always")
