@@ -220,6 +220,10 @@ class RolloutConfig:
     seed: int = 0  # instance seed (--seed)
 
 
+LOCALITY_KEYS = ("sense_k", "router_k", "router_robots", "target_k", "router_targets")  # learn keys of the bounds
+# on what a node hears (stages/nn/graphs.py, Locality), in Locality's field order
+
+
 @dataclass
 class LearnConfig:
     """GNN (Eq. 2-3) and DAgger (Algorithm 3). Paper defaults in configs/paper.yaml."""

@@ -367,8 +367,8 @@ def test_cli_reread_copies_a_checkpoint_with_other_read_settings_and_refuses_wei
     assert (model.locality.targets, model.locality.routers) == (4, 3) and b["start_from_sha256"] == sha256_file(src)
     assert "sense_k 4, router_k 3" in invoke("inspect", out).output
     for bad, says in ((["hidden=8"], "learn.hidden: not a key a checkpoint can be reread with"),
-                      (["route_target=auction"], "the checkpoint has no route field"),
-                      (["sense_k=-1"], "learn.sense_k: expected an integer >= 0, got -1"),
+                      (["route_target=auction"], "learn.route_target: expected nearest unless route_passes > 0"),
+                      (["sense_k=-1"], "learn.sense_k: expected 0 or more, got -1"),
                       (["sense_k"], "expected learn.KEY=VALUE")):
         r = invoke("reread", src, "--out", tmp_path / "no.pt", *[x for v in bad for x in ("--set", v)])
         assert r.exit_code == 2 and says in r.output and not (tmp_path / "no.pt").exists(), r.output

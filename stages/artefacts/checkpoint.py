@@ -13,7 +13,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from stages.artefacts.io import GNNNAV_VERSION, atomic_write_bytes, numpy_simd
-from stages.config import translate_legacy
+from stages.config import LOCALITY_KEYS, translate_legacy
 from stages.errors import GnnnavError
 
 PREDATED = {"head": "mlp", "aggregate": "sum", "loss": "mse", "relays": False, "route_passes": 0, "route_prior": 0.0,
@@ -95,40 +95,27 @@ def checkpoint_config(ck: dict) -> dict:
     return c
 
 
-READ_KEYS = ("route_target", "route_rounds", "route_k", "sense_k", "router_k", "router_robots", "target_k", "router_targets")
+READ_KEYS = ("route_target", "route_rounds", "route_k", *LOCALITY_KEYS)
 """learn keys that set how a network is read, not its weights' shapes: how the route field chooses a travelling robot's
 target (the four targets feed the same two inputs) and the locality bounds (stages/nn/graphs.py, Locality)."""
 
 
 def reread(ck: dict, changes: dict[str, str], where: str) -> dict:
-    """A copy of checkpoint ``ck`` (``load_checkpoint``) whose ``learn`` section has ``changes`` (key -> text) of
-    ``READ_KEYS``: the same weights, read another way (``gnnnav reread``; e.g. point-assign.pt with the bounded
-    auction field and locality bounds for crowds). Keys elsewhere, or values out of range, are a GnnnavError naming
-    ``where`` and the key."""
-    from typing import get_args, get_type_hints
+    """A copy of checkpoint ``ck`` (``load_checkpoint``) whose ``learn`` section has ``changes`` (key -> text, read as
+    YAML) of ``READ_KEYS``: the same weights, read another way (``gnnnav reread``; e.g. point-assign.pt with the
+    bounded auction field and locality bounds for crowds). Other keys are a GnnnavError naming ``where``; the values
+    are checked as a config's are (types, ranges, and the rules that tie them to the checkpoint's route field)."""
+    import yaml
 
-    from stages.config import LearnConfig
+    from stages.config import LearnConfig, from_dict
 
     config = checkpoint_config(ck)
     learn = dict(config["learn"])
-    targets = get_args(get_type_hints(LearnConfig)["route_target"])
-    for key, text in changes.items():
-        if key not in READ_KEYS:
-            raise GnnnavError(f"{where}: learn.{key}: not a key a checkpoint can be reread with; expected one of "
-                              f"{', '.join(READ_KEYS)} (other keys change the weights: train with gnnnav dagger --from)")
-        if key == "route_target":
-            if text not in targets:
-                raise GnnnavError(f"{where}: learn.route_target: expected one of {', '.join(targets)}, got {text!r}")
-            if not learn.get("route_passes"):
-                raise GnnnavError(f"{where}: learn.route_target: the checkpoint has no route field (route_passes 0)")
-            learn[key] = text
-            continue
-        try:
-            value = int(text)
-        except ValueError:
-            raise GnnnavError(f"{where}: learn.{key}: expected an integer, got {text!r}") from None
-        least = 1 if key == "route_k" else 0
-        if value < least:
-            raise GnnnavError(f"{where}: learn.{key}: expected an integer >= {least}, got {value}")
-        learn[key] = value
-    return {**ck, "config": {**config, "learn": learn}}
+    bad = next((k for k in changes if k not in READ_KEYS), None)
+    if bad is not None:
+        raise GnnnavError(f"{where}: learn.{bad}: not a key a checkpoint can be reread with; expected one of "
+                          f"{', '.join(READ_KEYS)} (other keys change the weights: train with gnnnav dagger --from)")
+    values = {k: yaml.safe_load(v) for k, v in changes.items()}
+    context = {k: learn[k] for k in ("head", "route_passes", "route_prior") if k in learn}  # what the rules tie them to
+    from_dict(LearnConfig, context | values, where, "learn")
+    return {**ck, "config": {**config, "learn": learn | values}}

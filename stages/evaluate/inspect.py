@@ -115,7 +115,9 @@ def summarize_checkpoint(path) -> list[tuple[str, str]]:
                            + (f" at {', '.join(map(str, lc['dagger_robots']))} robots" if lc.get("dagger_robots") else "")
                            + (", parked robots kept" if lc.get("dagger_keep_parked") else "") + "), "
                            f"{lc.get('pretrain_epochs', lc['epochs'])} pre-training epochs, then {lc['epochs']} per round")]
-    bounds = [f"{k} {lc[k]}" for k in ("sense_k", "router_k", "router_robots", "target_k", "router_targets") if lc.get(k)]
+    from stages.config import LOCALITY_KEYS
+
+    bounds = [f"{k} {lc[k]}" for k in LOCALITY_KEYS if lc.get(k)]
     rows.append(("locality", ", ".join(bounds) if bounds else "unbounded (the paper's graph)"))
     if ck.get("start_from"):
         rows.append(("started from", f"{Path(ck['start_from']).name} (sha256 {str(ck.get('start_from_sha256', ''))[:12]})"))

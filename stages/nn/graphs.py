@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from stages.config import LOCALITY_KEYS
 from stages.geometry.visibility import into_space, visibility_pairs_grid, visibility_where
 from stages.geometry.spatial import CROWD  # from it unbounded visibility takes the k-d tree path
 from stages.scenes.plan import MapPlan
@@ -72,7 +73,7 @@ class Locality:
     def of(learn) -> "Locality":
         """The bounds of a ``learn`` section (a LearnConfig or a checkpoint's dict; keys it predates: 0)."""
         get = learn.get if isinstance(learn, dict) else lambda k, d: getattr(learn, k, d)
-        return Locality(*(int(get(k, 0)) for k in ("sense_k", "router_k", "router_robots", "target_k", "router_targets")))
+        return Locality(*(int(get(k, 0)) for k in LOCALITY_KEYS))
 
 
 UNBOUNDED = Locality()
