@@ -125,7 +125,8 @@ def crowd_steps(counts=(100, 300, 1000), steps=40):
     (1400 x 1400; 2400 x 2400 for 1000), RVO2 (pyrvo, driven from Python) in the same run on the same
     instance, and the growth exponent d log t / d log N from the first to the last. One expert step is
     its controls (candidates, sparse costs, sparse assignment, waypoints), ORCA and the collision judge
-    (``loop.physics_step``), timed after 10 warm-up steps."""
+    (``loop.physics_step``), timed after 10 warm-up steps; beside it, the share of robots a step whose
+    e_ij were searched exactly (the others re-test the paths they have: ``expert._crowd_costs``)."""
     import sys
     from pathlib import Path
 
@@ -133,7 +134,7 @@ def crowd_steps(counts=(100, 300, 1000), steps=40):
     from bench_scale import CONFIG, scene_set
     from stages.scenes.plan import plan_map
     from stages.sim.instances import instance_rng, sample_instance
-    from stages.sim.loop import physics_step
+    from stages.sim.loop import frozen_heap, physics_step
     from stages.sim.models import robot_model
     from stages.sim.modulators import modulator_for
 
@@ -151,20 +152,24 @@ def crowd_steps(counts=(100, 300, 1000), steps=40):
         ex = ExpertPolicy().controller(cfg, [plan], g[None], [graphs_[m.map_id]])
         mod, judge = modulator_for(cfg, [m]), robot.collision_judge([m])
         state, vel, running = robot.initial_state(s[None]), np.zeros((1, n, 2)), np.ones(1, bool)
-        took = 0.0
-        for k in range(10 + steps):
-            t = time.perf_counter()
-            u, _ = ex.controls(robot.position(state), running)
-            state, vel, *_ = physics_step(robot, mod, judge, state, vel, running, u / cfg.sim.dt, cfg.sim.dt)
-            took += (time.perf_counter() - t) if k >= 10 else 0.0
+        took, searched = 0.0, 0
+        with frozen_heap():  # as loop.simulate steps
+            for k in range(10 + steps):
+                searched -= ex._crowd["exact"] if k == 10 else 0
+                t = time.perf_counter()
+                u, _ = ex.controls(robot.position(state), running)
+                state, vel, *_ = physics_step(robot, mod, judge, state, vel, running, u / cfg.sim.dt, cfg.sim.dt)
+                took += (time.perf_counter() - t) if k >= 10 else 0.0
         expert = took / steps
+        searched += ex._crowd["exact"]
         try:
-            rvo = 1 / (rvo2(cfg, [(m, s, g)], steps)[0] / n)
+            with frozen_heap():  # the same for RVO2's Python calls
+                rvo = 1 / (rvo2(cfg, [(m, s, g)], steps)[0] / n)
         except ImportError:
             rvo = float("nan")
         rows.append((n, expert, rvo))
-        print(f"  N={n:<5} expert step {expert * 1e3:8.2f} ms   RVO2 (pyrvo) {rvo * 1e3:8.2f} ms   expert/RVO2 time {expert / rvo:.2f}",
-              flush=True)
+        print(f"  N={n:<5} expert step {expert * 1e3:8.2f} ms   RVO2 (pyrvo) {rvo * 1e3:8.2f} ms   expert/RVO2 time {expert / rvo:.2f}"
+              f"   exact e_ij searches {searched / steps / n:.1%} of robots a step, dense fall-backs {ex._crowd['dense']}", flush=True)
     (n0, e0, r0), (n1, e1, r1) = rows[0], rows[-1]
     print(f"  growth exponent {n0} -> {n1}: expert {np.log(e1 / e0) / np.log(n1 / n0):.2f}   RVO2 {np.log(r1 / r0) / np.log(n1 / n0):.2f}")
     return rows

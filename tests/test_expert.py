@@ -554,6 +554,50 @@ def test_crowd_costs_equal_the_dense_ones_on_the_candidates(scene, monkeypatch, 
     assert np.isfinite(u).all()
 
 
+def test_crowd_costs_between_exact_searches_are_paths_and_exact_past_the_refresh(scene):
+    """A crowd robot that moved less than CROWD_REFRESH radii keeps its candidates and first routers: its
+    e_ij are the lengths of paths through routers it still sees (never below the exact ones, equal where
+    straight); one that moved farther, or has made no progress for STALLED_EXACT steps, is searched
+    exactly again."""
+    import stages.policies.expert as E
+    from stages.geometry.visibility import segment_free
+
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
+    x, t = instance(scene, 80, 5)
+    p = CaptParams(speed=cfg.sim.speed)
+    crowd = ExpertBatch([plan], t[None], p)
+    crowd.controls(x[None])
+    st, rng = crowd._crowd, np.random.default_rng(3)
+    edges = crowd.edges[crowd.edge_off[0]:crowd.edge_off[1]]
+    for reach, cached, stalled in ((0.3, True, 0), (E.CROWD_REFRESH + 0.5, False, 0), (0.3, False, E.STALLED_EXACT)):
+        crowd.stalled[:] = stalled
+        ang = rng.uniform(0, 2 * np.pi, len(x))
+        y = x + reach * p.radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        free = np.array([segment_free(a[0], a[1], b[0], b[1], edges) for a, b in zip(x, y)])
+        y[~free] = x[~free]  # stay in the free space
+        moved = np.any(y != x, axis=1)
+        before = st["exact"]
+        crowd._crowd_rows(y[None], np.ones(1, bool), moved[None], crowd.assignment, cached=True)
+        exact = ExpertBatch([plan], t[None], p).distances(y[None])[0][0]
+        cand, cost, via = st["cand"][0], st["cost"][0], st["via"][0]
+        k = cand >= 0
+        rows, cols = np.nonzero(k)
+        assert np.all(cost[k] >= exact[rows, cand[k]] - 1e-9)
+        if cached:
+            assert st["exact"] - before < moved.sum()  # some kept their paths
+            straight = via[k] == -1
+            assert np.allclose(cost[k][straight], exact[rows, cand[k]][straight])
+            for i, q in zip(rows[via[k] >= 0], cols[via[k] >= 0]):  # the router is in sight, the length its path's
+                a = plan.nodes[via[i, q]]
+                assert segment_free(y[i, 0], y[i, 1], a[0], a[1], edges)
+                assert np.isclose(cost[i, q], np.linalg.norm(y[i] - a) + crowd.to_target[via[i, q], cand[i, q]])
+        else:
+            assert st["exact"] - before == moved.sum()
+            assert np.array_equal(cost[k][moved[rows]], exact[rows, cand[k]][moved[rows]])
+        x = y
+
+
 def _stalled_pair(x, t, waypoints, cost, unjam=True, moving=()):
     """An expert on an open room whose robots at x (N, 2) have stalled for longer than handoff_after, each
     heading for its waypoint, but the ``moving`` ones; ``cost`` (N, N): the e_ij its unjam rule reads.

@@ -132,46 +132,61 @@ def keep_nearest(ids, dists, m, k, j, d):
     return m
 
 
+@nb.njit(cache=True, inline="always")
+def ring_cells(meta, cx, cy, ring, out):
+    """The cells of the grid on the square ring ``ring`` around cell (cx, cy) (ring 0: that cell) into out, as
+    flat indices, row by row; their count. out holds at least 4 (nx + ny) + 8."""
+    nx, ny = int(meta[3]), int(meta[4])
+    m = 0
+    for gy in range(max(cy - ring, 0), min(cy + ring, ny - 1) + 1):
+        step = 1 if gy == cy - ring or gy == cy + ring else 2 * ring
+        gx = cx - ring
+        while gx <= cx + ring:
+            if 0 <= gx < nx:
+                out[m] = gy * nx + gx
+                m += 1
+            gx += step
+    return m
+
+
+@nb.njit(cache=True, inline="always")
+def block_reach(meta, x, y, cx, cy, ring):
+    """How near to (x, y), in cell (cx, cy), a point outside the rings 0..ring around that cell can lie: every
+    unsearched point lies outside that block of cells; a side of the block at the grid's border has nothing
+    beyond it (the grid's points lie inside it). inf: the block covers the grid."""
+    c, nx, ny = meta[2], int(meta[3]), int(meta[4])
+    reach = np.inf
+    if cx - ring > 0:
+        reach = min(reach, x - (meta[0] + (cx - ring) * c))
+    if cx + ring < nx - 1:
+        reach = min(reach, meta[0] + (cx + ring + 1) * c - x)
+    if cy - ring > 0:
+        reach = min(reach, y - (meta[1] + (cy - ring) * c))
+    if cy + ring < ny - 1:
+        reach = min(reach, meta[1] + (cy + ring + 1) * c - y)
+    return reach
+
+
 @nb.njit(cache=True)
 def knn_points(meta, start, items, p, x, y, k, skip, ids, dists):
     """The up to ``k`` points of the grid nearest (x, y), nearest first (ties: lower index first), into
     ids / dists (squared distances); ``skip`` (-1: none) is left out. Returns their count. Rings of
     cells are searched outward until the k-th is nearer than any unsearched cell."""
-    nx, ny, c = int(meta[3]), int(meta[4]), meta[2]
     cx, cy = cell_of(meta, x, y)
+    cells = np.empty(4 * int(meta[3] + meta[4]) + 8, np.int64)
     m = 0
     ring = 0
     while True:
-        for gy in range(cy - ring, cy + ring + 1):
-            if gy < 0 or gy >= ny:
-                continue
-            edge_row = gy == cy - ring or gy == cy + ring
-            step = 1 if edge_row else 2 * ring
-            gx = cx - ring
-            while gx <= cx + ring:
-                if 0 <= gx < nx:
-                    cc = gy * nx + gx
-                    for q in range(start[cc], start[cc + 1]):
-                        j = items[q]
-                        if j == skip:
-                            continue
-                        dx, dy = p[j, 0] - x, p[j, 1] - y
-                        d = dx * dx + dy * dy
-                        m = keep_nearest(ids, dists, m, k, j, d)
-                if step == 0:
-                    break
-                gx += step
-        # every unsearched point lies outside the searched block of cells; a side of the block at the
-        # grid's border has nothing beyond it (the grid's points lie inside it)
-        reach = np.inf
-        if cx - ring > 0:
-            reach = min(reach, x - (meta[0] + (cx - ring) * c))
-        if cx + ring < nx - 1:
-            reach = min(reach, meta[0] + (cx + ring + 1) * c - x)
-        if cy - ring > 0:
-            reach = min(reach, y - (meta[1] + (cy - ring) * c))
-        if cy + ring < ny - 1:
-            reach = min(reach, meta[1] + (cy + ring + 1) * c - y)
+        for r in range(ring_cells(meta, cx, cy, ring, cells)):
+            cc = cells[r]
+            for q in range(start[cc], start[cc + 1]):
+                j = items[q]
+                if j == skip:
+                    continue
+                dx, dy = p[j, 0] - x, p[j, 1] - y
+                d = dx * dx + dy * dy
+                m = keep_nearest(ids, dists, m, k, j, d)
+        reach = block_reach(meta, x, y, cx, cy, ring)
         if reach == np.inf or (m == k and reach > 0 and reach * reach > dists[m - 1]):
             return m
         ring += 1

@@ -78,8 +78,11 @@ join the graph as pass-through nodes, so each hop is a straight drivable segment
 
 Crowds (N >= CROWD_FROM robots, without ``carry_costs``): no N x N arrays. Each robot's candidate
 targets are the CANDIDATES nearest ones (a grid of the targets, stages/geometry/spatial.py) plus the
-one it is assigned; e_ij is computed for those only (``_crowd_costs``), and Eq. 1 is solved on that
-sparse cost matrix by successive shortest paths with potentials kept from step to step
+one it is assigned; e_ij is computed for those only (``_crowd_costs``), exactly when the robot has
+moved CROWD_REFRESH radii since its last exact search, every STALLED_EXACT steps while it makes no
+progress, and whenever its paths no longer hold; in between, as the lengths of the paths it has,
+through the routers it still sees (never shorter than e_ij; equal where straight). Eq. 1 is solved
+on that sparse cost matrix by successive shortest paths with potentials kept from step to step
 (``_sparse_assign``: exact on the sparse problem; the exact dense solve when it has no full
 matching). A step whose lower bound from the kept potentials shows that no assignment can be
 ``switch_margin`` cheaper than the current one skips the solve: the dense rule would reject it too.
@@ -97,7 +100,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from stages.geometry.points import clip_norm
-from stages.geometry.spatial import CROWD, knn_points, point_grid
+from stages.geometry.spatial import CROWD, block_reach, cell_of, keep_nearest, knn_points, point_grid, ring_cells
 from stages.geometry.visibility import segment_free_grid, visibility_matrix
 from stages.policies.giveway import back_away, chain
 from stages.scenes.plan import MapPlan
@@ -108,8 +111,10 @@ INTO_VIEW = 1.0  # how far past the visibility space's boundary a blind car plan
 CLOSER = 0.1  # what a car must gain on a hidden waypoint for its count to start again (capt.hold_hidden)
 PASS_WALK = 64  # path nodes searched ahead of the first router for the passed one (cars, pass_radius > 0)
 CROWD_FROM = CROWD  # robots per environment from which the sparse (crowd) assignment runs
-NEAR_ROUTERS = 32  # crowd path: entry nodes a robot tries from the grid before it scans them all (_crowd_costs)
 CANDIDATES = 16  # nearest targets per robot in a crowd (plus its assigned one)
+CROWD_REFRESH = 2.0  # radii a crowd robot moves between exact e_ij; on the way its paths are re-tested (_crowd_costs)
+STALLED_EXACT = 5  # and every this many steps while it makes no progress (hand-offs read e_ij; kept paths had a robot
+# trade two targets back and forth for 1 800 steps)
 SPARSE_BIG = 1e7  # a candidate without a path (its assigned target only; others are left out)
 YIELD_STEPS = 10  # steps a robot behind its blocker backs away (capt.unjam)
 WAY_REACH = 8  # radii: with capt.unjam a parked robot this near that stands on a stalled robot's way hands off too (d_s = 80)
@@ -219,9 +224,9 @@ class ExpertBatch:
         entries = [self.nodes[self.node_off[b]:self.node_off[b] + self.n_entries[b]] for b in range(B)]
         return {"grids": [point_grid(self.targets[b], on, 1.0) for b in range(B)],
                 "entry_grids": [point_grid(p, np.ones(len(p), np.bool_), 1.0) if len(p) else None for p in entries],
-                "x": np.full((B, N, 2), np.nan), "cand": np.full((B, N, K + 1), -1, np.int64),
+                "x": np.full((B, N, 2), np.nan), "x_exact": np.full((B, N, 2), np.nan), "cand": np.full((B, N, K + 1), -1, np.int64),
                 "cost": np.full((B, N, K + 1), np.inf), "via": np.full((B, N, K + 1), -2, np.int64),
-                "v": np.zeros((B, N)), "match": np.full((B, N), -1, np.int64), "solves": 0, "skips": 0, "dense": 0}
+                "v": np.zeros((B, N)), "match": np.full((B, N), -1, np.int64), "solves": 0, "skips": 0, "dense": 0, "exact": 0}
 
     def distances(self, x: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Graph distances e_ij (B, N, N) robot -> target, and each path's first router (-1: straight to the target).
@@ -307,7 +312,7 @@ class ExpertBatch:
         B, N = x.shape[:2]
         x = np.ascontiguousarray(x, np.float64)
         forced = np.where(self.started[:, None], self.assignment, st["match"])
-        self._crowd_rows(x, active, np.any(x != st["x"], axis=-1), forced)
+        self._crowd_rows(x, active, np.any(x != st["x"], axis=-1), forced, cached=True)
         seen = x
         blind = active[:, None] & np.all(st["via"] == -2, axis=2)
         if blind.any():
@@ -346,20 +351,29 @@ class ExpertBatch:
         togo, fvia = self._crowd_pick(seen, active)
         return self._step(x, seen, before, togo, fvia, active)
 
-    def _crowd_rows(self, x: np.ndarray, active: np.ndarray, rows: np.ndarray, forced: np.ndarray) -> None:
+    def _crowd_rows(self, x: np.ndarray, active: np.ndarray, rows: np.ndarray, forced: np.ndarray, cached: bool = False) -> None:
         """Recompute the candidates of the ``rows`` (B, N) robots at x and their e_ij; ``forced`` (B, N):
-        a target each robot's candidates must hold (its assigned one; -1 none)."""
+        a target each robot's candidates must hold (its assigned one; -1 none). ``cached``: a robot that
+        holds it keeps its candidates and first routers, re-tested (``_crowd_costs``), until it is
+        CROWD_REFRESH radii from where they were last computed exactly, or has made no progress for a
+        multiple of STALLED_EXACT steps."""
         st = self._crowd
-        rows = rows | ((forced >= 0) & ~np.any(st["cand"] == forced[:, :, None], axis=2))
-        rows &= active[:, None]
+        missing = (forced >= 0) & ~np.any(st["cand"] == forced[:, :, None], axis=2)
+        rows = (rows | missing) & active[:, None]
+        with np.errstate(invalid="ignore"):  # never computed: nan, exact
+            far = ~(np.linalg.norm(x - st["x_exact"], axis=-1) <= CROWD_REFRESH * self.p.radius)
+        exact = missing | (not cached) | far | ((self.stalled > 0) & (self.stalled % STALLED_EXACT == 0))
+        exact &= rows
         for b in np.flatnonzero(rows.any(axis=1)):
             e, meta, gs, gi = _environment(b, self.edges, self.edge_off, self.grids())
             o, G = self.node_off[b], self.node_off[b + 1]
             tm, ts, ti = st["grids"][b]
             nm, ns, ni = st["entry_grids"][b] or (np.zeros(5), np.zeros(1, np.int64), np.zeros(0, np.int64))
-            _crowd_costs(x[b], self.targets[b], tm, ts, ti, forced[b], rows[b], self.nodes[o:G], self.n_entries[b], self.to_target[o:G],
+            _crowd_costs(x[b], self.targets[b], tm, ts, ti, forced[b], rows[b], exact[b], self.nodes[o:G], self.n_entries[b], self.to_target[o:G],
                          e, meta, gs, gi, self.p.direct, st["cand"][b], st["cost"][b], st["via"][b], nm, ns, ni)
             st["x"][b][rows[b]] = x[b][rows[b]]
+            st["x_exact"][b][exact[b]] = x[b][exact[b]]
+        st["exact"] += int(exact.sum())
 
     def _crowd_pick(self, seen: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """e_ij and first router (B, N) of each robot's assigned target, from its candidates (recomputed
@@ -619,90 +633,172 @@ def _batch_costs(x, targets, nodes, node_off, n_routers, edges, edge_off, grids,
 
 
 @nb.njit(cache=True)
-def _crowd_costs(x, targets, tmeta, tstart, titems, forced, rows, nodes, M, to_target, e, meta, st, it, direct, cand, cost, via,
-                 nmeta, nstart, nitems):
+def _crowd_costs(x, targets, tmeta, tstart, titems, forced, rows, exact, nodes, M, to_target, e, meta, st, it, direct, cand, cost,
+                 via, nmeta, nstart, nitems):
     """One environment's crowd rows: for each robot of ``rows``, its candidates (the K nearest targets,
     nearest first, and ``forced`` when not among them; -1 pads) into cand (N, K+1), their e_ij and
-    first routers into cost / via, as ``_batch_costs`` computes them (the same values). Routers are
-    tried nearest first, and none once it is farther than every candidate's e_ij: the ``NEAR_ROUTERS``
-    nearest from the entry nodes' grid (nmeta, nstart, nitems), all of them, sorted, only when those do not settle it.
-    Why the grid: with ``capt.enter_relays`` a 2400 x 2400 scene has ~3 500 entry nodes, and sorting them all for
-    every robot was 44 of a 62 ms step at 1000 robots."""
+    first routers into cost / via. A robot of ``exact`` gets them as ``_batch_costs`` computes them (the
+    same values, ``_exact_row``); another keeps its candidates and first routers, re-tested
+    (``_cached_row``), and is computed exactly when they no longer hold: ``exact`` is set for it. The
+    exact search starts from the paths re-tested: each candidate kept is already at most that long."""
     N, Kc = cand.shape[0], cand.shape[1]
-    K = Kc - 1
-    d = np.empty(M)
-    close = np.empty(M, np.int64)
-    ids = np.empty(K, np.int64)
-    dd = np.empty(K)
-    near_ids = np.empty(NEAR_ROUTERS, np.int64)
-    near_d = np.empty(NEAR_ROUTERS)
+    ids = np.empty(Kc - 1, np.int64)
+    dd = np.empty(Kc - 1)
+    ring_ids = np.empty(max(M, 1), np.int64)
+    ring_d = np.empty(max(M, 1))
+    tx, ty = np.empty(Kc), np.empty(Kc)
+    seen_a = np.empty(Kc, np.int64)
+    seen_ok = np.empty(Kc, np.bool_)
+    kept = np.empty((3, Kc))
+    cells = np.empty(4 * int(nmeta[3] + nmeta[4]) + 8, np.int64)
     for i in range(N):
         if not rows[i]:
             continue
-        px, py = x[i, 0], x[i, 1]
-        n = knn_points(tmeta, tstart, titems, targets, px, py, K, -1, ids, dd)
-        has = False
-        for q in range(n):
-            cand[i, q] = ids[q]
-            has = has or ids[q] == forced[i]
-        if forced[i] >= 0 and not has:
-            cand[i, n] = forced[i]
-            n += 1
-        for q in range(Kc):
-            if q >= n:
-                cand[i, q] = -1
-            cost[i, q] = np.inf
-            via[i, q] = -2
-        if direct:
-            for q in range(n):
-                tx, ty = targets[cand[i, q], 0], targets[cand[i, q], 1]
-                if segment_free_grid(px, py, tx, ty, e, meta, st, it):
-                    cost[i, q] = np.sqrt((px - tx) ** 2 + (py - ty) ** 2)
-                    via[i, q] = -1
-        got = knn_points(nmeta, nstart, nitems, nodes, px, py, NEAR_ROUTERS, -1, near_ids, near_d) if M else 0
-        settled = got < NEAR_ROUTERS  # every entry node is among them
-        for r in range(got):
-            if _try_router(i, near_ids[r], np.sqrt(near_d[r]), px, py, n, nodes, to_target, cand, cost, via, e, meta, st, it):
-                settled = True
-                break
-        if settled:
-            continue
-        worst = 0.0
-        for q in range(n):
-            worst = max(worst, cost[i, q])
-        m = 0
-        for a in range(M):
-            da = np.sqrt((px - nodes[a, 0]) ** 2 + (py - nodes[a, 1]) ** 2)
-            if da < worst:  # a router farther than every candidate's direct e_ij cannot help: not sorted
-                d[m] = da
-                close[m] = a
-                m += 1
-        for r in np.argsort(d[:m]):
-            if _try_router(i, close[r], d[r], px, py, n, nodes, to_target, cand, cost, via, e, meta, st, it):
-                break
+        held = _cached_row(i, x[i, 0], x[i, 1], targets, forced[i], nodes, to_target, e, meta, st, it, direct, cand, cost, via, tx, ty,
+                           seen_a, seen_ok)
+        if exact[i] or not held:
+            _exact_row(i, x[i, 0], x[i, 1], targets, tmeta, tstart, titems, forced[i], nodes, M, to_target, e, meta, st, it, direct,
+                       cand, cost, via, nmeta, nstart, nitems, ids, dd, ring_ids, ring_d, tx, ty, kept, cells)
+            exact[i] = True
 
 
 @nb.njit(cache=True, inline="always")
-def _try_router(i, a, da, px, py, n, nodes, to_target, cand, cost, via, e, meta, st, it):
-    """Robot i's candidates through entry node a, da away (``_crowd_costs``); True once a is farther than every
-    candidate's e_ij (no node farther can improve one). Trying a node twice changes nothing."""
-    worst = 0.0
+def _cached_row(i, px, py, targets, forced, nodes, to_target, e, meta, st, it, direct, cand, cost, via, tx, ty, seen_a, seen_ok):
+    """Robot i's e_ij at (px, py) over the candidates and first routers it has (``_crowd_costs``): each
+    candidate reached straight still straight, if in sight, each other through its first router, if that is
+    in sight, and one whose way is out of sight through another's router in sight, the shortest of
+    them: the length of a path, so never below the exact e_ij (and equal to it when straight); inf and
+    -2 where none is. False when one has none, or the path to its assigned target goes through a
+    router and grew: it has passed that router or been pushed off its way, and the exact search must
+    choose again. (A straight line opening to a candidate reached through a router waits for that
+    search.)"""
+    Kc = cand.shape[1]
+    n = 0
+    old = np.inf
+    for q in range(Kc):
+        if cand[i, q] < 0:
+            break
+        n += 1
+        if cand[i, q] == forced:
+            old = cost[i, q]
+    seen = 0
+    held = True
     for q in range(n):
-        worst = max(worst, cost[i, q])
-    if da >= worst:
-        return True  # d + (a distance >= 0) improves no candidate
+        j = cand[i, q]
+        tx[q], ty[q] = targets[j, 0], targets[j, 1]
+        best, by = np.inf, -2
+        a = via[i, q]
+        if direct and a == -1 and segment_free_grid(px, py, tx[q], ty[q], e, meta, st, it):
+            best, by = np.sqrt((px - tx[q]) ** 2 + (py - ty[q]) ** 2), -1
+        if a >= 0:
+            k = 0
+            while k < seen and seen_a[k] != a:
+                k += 1
+            if k == seen:  # a router several candidates share is tested once
+                seen_a[k] = a
+                seen_ok[k] = segment_free_grid(px, py, nodes[a, 0], nodes[a, 1], e, meta, st, it)
+                seen += 1
+            if seen_ok[k]:
+                c = np.sqrt((px - nodes[a, 0]) ** 2 + (py - nodes[a, 1]) ** 2) + to_target[a, j]
+                if c < best - 1e-9:
+                    best, by = c, a
+        held = held and not (j == forced and by >= 0 and best > old + 1e-9)
+        cost[i, q], via[i, q] = best, by
+    for q in range(n):  # a path lost: through another candidate's router still in sight
+        if cost[i, q] < np.inf:
+            continue
+        for k in range(seen):
+            if seen_ok[k]:
+                a = seen_a[k]
+                c = np.sqrt((px - nodes[a, 0]) ** 2 + (py - nodes[a, 1]) ** 2) + to_target[a, cand[i, q]]
+                if c < cost[i, q] - 1e-9:
+                    cost[i, q], via[i, q] = c, a
+        held = held and cost[i, q] < np.inf
+    return held
+
+
+@nb.njit(cache=True, inline="always")
+def _exact_row(i, px, py, targets, tmeta, tstart, titems, forced, nodes, M, to_target, e, meta, st, it, direct, cand, cost, via,
+               nmeta, nstart, nitems, ids, dd, ring_ids, ring_d, tx, ty, kept, cells):
+    """Robot i's candidates and exact e_ij at (px, py) (``_crowd_costs``); a candidate it had starts at
+    the length of the path it has there (cost / via as ``_cached_row`` leaves them; kept (3, K+1), cells: scratch).
+
+    Entry nodes come from their grid (nmeta, nstart, nitems) ring of cells by ring outward, each ring's
+    nodes nearest first, until no node in a ring can improve a candidate (a node da away reaches a
+    target at least 2 da - |x - t| along). A node is tried only if the straight line through it could still beat a candidate's
+    e_ij (``_try_router``). Why: with ``capt.enter_relays`` a 2400 x 2400 scene has ~2 200 entry nodes; sorting
+    every node nearer than the worst candidate (about 1 900 a robot) was most of a 60 ms expert step at
+    1000 robots."""
+    Kc = cand.shape[1]
+    for q in range(Kc):
+        kept[0, q], kept[1, q], kept[2, q] = cand[i, q], cost[i, q], via[i, q]
+    n = knn_points(tmeta, tstart, titems, targets, px, py, Kc - 1, -1, ids, dd)
+    has = False
+    for q in range(n):
+        cand[i, q] = ids[q]
+        has = has or ids[q] == forced
+    if forced >= 0 and not has:
+        cand[i, n] = forced
+        n += 1
+    for q in range(Kc):
+        if q >= n:
+            cand[i, q] = -1
+        else:
+            tx[q], ty[q] = targets[cand[i, q], 0], targets[cand[i, q], 1]
+        cost[i, q] = np.inf
+        via[i, q] = -2
+        for k in range(Kc):
+            if q < n and kept[0, k] == cand[i, q]:
+                cost[i, q], via[i, q] = kept[1, k], int(kept[2, k])
+    if direct:
+        for q in range(n):
+            if via[i, q] != -1 and segment_free_grid(px, py, tx[q], ty[q], e, meta, st, it):
+                cost[i, q] = np.sqrt((px - tx[q]) ** 2 + (py - ty[q]) ** 2)
+                via[i, q] = -1
+    if M == 0:
+        return
+    cx, cy = cell_of(nmeta, px, py)
+    ring = 0
+    while True:
+        # a node da away reaches candidate q in at least da + (da - |x - t_q|) (the triangle inequality):
+        # none farther than half the sum of q's e_ij and |x - t_q| improves it
+        worst = 0.0
+        for q in range(n):
+            worst = max(worst, 0.5 * (cost[i, q] + np.sqrt((px - tx[q]) ** 2 + (py - ty[q]) ** 2)))
+        if ring > 0:  # this ring's nodes and those beyond lie outside the block of the rings before it
+            reach = block_reach(nmeta, px, py, cx, cy, ring - 1)
+            if reach == np.inf or reach >= worst:
+                return  # no cell left, or none left can improve a candidate
+        m = 0
+        for r in range(ring_cells(nmeta, cx, cy, ring, cells)):
+            for t in range(nstart[cells[r]], nstart[cells[r] + 1]):
+                a = nitems[t]
+                da = np.sqrt((px - nodes[a, 0]) ** 2 + (py - nodes[a, 1]) ** 2)
+                if da < worst:
+                    m = keep_nearest(ring_ids, ring_d, m, len(ring_ids), a, da)
+        for r in range(m):
+            _try_router(i, ring_ids[r], ring_d[r], px, py, n, tx, ty, nodes, to_target, cand, cost, via, e, meta, st, it)
+        ring += 1
+
+
+@nb.njit(cache=True, inline="always")
+def _try_router(i, a, da, px, py, n, tx, ty, nodes, to_target, cand, cost, via, e, meta, st, it):
+    """Robot i's candidates through entry node a, da away (``_crowd_costs``); tx, ty: the candidates' positions.
+    A candidate is read from the graph distances only where the straight line through a beats its e_ij (the
+    graph distance is never shorter), and a is tested for sight only where the graph distance does."""
+    ax, ay = nodes[a, 0], nodes[a, 1]
     useful = False
     for q in range(n):
-        if da + to_target[a, cand[i, q]] < cost[i, q] - 1e-9:
+        left = cost[i, q] - 1e-9 - da
+        if left > 0 and (ax - tx[q]) ** 2 + (ay - ty[q]) ** 2 < (left + 1e-6) ** 2 and to_target[a, cand[i, q]] < left:
             useful = True
             break
-    if useful and segment_free_grid(px, py, nodes[a, 0], nodes[a, 1], e, meta, st, it):
+    if useful and segment_free_grid(px, py, ax, ay, e, meta, st, it):
         for q in range(n):
             c = da + to_target[a, cand[i, q]]
             if c < cost[i, q] - 1e-9:
                 cost[i, q] = c
                 via[i, q] = a
-    return False
 
 
 @nb.njit(cache=True, inline="always")

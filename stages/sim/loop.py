@@ -10,6 +10,8 @@ Shapes: B environments, N robots each; positions (B, N, 2).
 
 from __future__ import annotations
 
+import gc
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -93,18 +95,19 @@ def simulate(envs: list[Instance], robot: RobotModel, modulator: Modulator, cont
     h_log = np.zeros((H + 1, B, N))
     pos_log[0], h_log[0] = robot.position(state), robot.heading(state)
     trees = [cKDTree(t) for t in targets] if N >= CROWD else None
-    for k in range(H):
-        x = robot.position(state)
-        u, a_log[k] = controller.controls(x, running)
-        if w_log is not None:
-            w_log[k] = controller.expert_waypoints
-        state, vel, v, x, h_log[k + 1], c_log[k] = physics_step(robot, modulator, judge, state, vel, running, u / dt, dt)
-        u_log[k], v_log[k], pos_log[k + 1] = u / dt, v, x
-        done = running & _all_reached(x, targets, tol, trees)
-        end[done] = k + 1
-        running &= ~done
-        if not running.any():
-            break
+    with frozen_heap():
+        for k in range(H):
+            x = robot.position(state)
+            u, a_log[k] = controller.controls(x, running)
+            if w_log is not None:
+                w_log[k] = controller.expert_waypoints
+            state, vel, v, x, h_log[k + 1], c_log[k] = physics_step(robot, modulator, judge, state, vel, running, u / dt, dt)
+            u_log[k], v_log[k], pos_log[k + 1] = u / dt, v, x
+            done = running & _all_reached(x, targets, tol, trees)
+            end[done] = k + 1
+            running &= ~done
+            if not running.any():
+                break
     episodes = []
     for b, env in enumerate(envs):
         T, t = int(end[b]), env.targets
@@ -125,6 +128,19 @@ def simulate(envs: list[Instance], robot: RobotModel, modulator: Modulator, cont
     return episodes
 
 
+
+
+@contextmanager
+def frozen_heap():
+    """The objects alive on entry (torch's, the maps', the router graphs') out of the cyclic collector's sight until
+    exit (``gc.freeze``; ``gc.unfreeze`` hands them back, so nothing is kept that would have been freed). Why: the
+    step loop makes many short-lived tuples, and each full collection they trigger walked every one of those
+    objects: a third of the expert's step at 1000 robots (6.8 -> 4.4 ms, ``bench_expert.py --crowd``)."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def _all_reached(x: np.ndarray, targets: np.ndarray, tol: float, trees) -> np.ndarray:
