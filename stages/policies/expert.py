@@ -369,8 +369,8 @@ class ExpertBatch:
             o, G = self.node_off[b], self.node_off[b + 1]
             tm, ts, ti = st["grids"][b]
             nm, ns, ni = st["entry_grids"][b] or (np.zeros(5), np.zeros(1, np.int64), np.zeros(0, np.int64))
-            _crowd_costs(x[b], self.targets[b], tm, ts, ti, forced[b], rows[b], exact[b], self.nodes[o:G], self.n_entries[b], self.to_target[o:G],
-                         e, meta, gs, gi, self.p.direct, st["cand"][b], st["cost"][b], st["via"][b], nm, ns, ni)
+            _crowd_costs(x[b], self.targets[b], tm, ts, ti, forced[b], rows[b], exact[b], self.nodes[o:G], self.n_entries[b],
+                         self.to_target[o:G], e, meta, gs, gi, self.p.direct, st["cand"][b], st["cost"][b], st["via"][b], nm, ns, ni)
             st["x"][b][rows[b]] = x[b][rows[b]]
             st["x_exact"][b][exact[b]] = x[b][exact[b]]
         st["exact"] += int(exact.sum())
@@ -725,10 +725,10 @@ def _exact_row(i, px, py, targets, tmeta, tstart, titems, forced, nodes, M, to_t
 
     Entry nodes come from their grid (nmeta, nstart, nitems) ring of cells by ring outward, each ring's
     nodes nearest first, until no node in a ring can improve a candidate (a node da away reaches a
-    target at least 2 da - |x - t| along). A node is tried only if the straight line through it could still beat a candidate's
-    e_ij (``_try_router``). Why: with ``capt.enter_relays`` a 2400 x 2400 scene has ~2 200 entry nodes; sorting
-    every node nearer than the worst candidate (about 1 900 a robot) was most of a 60 ms expert step at
-    1000 robots."""
+    target at least 2 da - |x - t| along). A node is tried only if the straight line through it could
+    still beat a candidate's e_ij (``_try_router``). Why: with ``capt.enter_relays`` a 2400 x 2400 scene
+    has ~2 200 entry nodes; sorting every node nearer than the worst candidate (about 1 900 a robot) was
+    most of a 60 ms expert step at 1000 robots."""
     Kc = cand.shape[1]
     for q in range(Kc):
         kept[0, q], kept[1, q], kept[2, q] = cand[i, q], cost[i, q], via[i, q]
