@@ -885,7 +885,8 @@ def test_the_compiled_even_odd_test_is_the_array_one():
 def test_give_way_a_parked_robot_moves_on_and_head_on_the_lower_index_backs_away():
     """gnn.give_way: after ``after`` steps standing, a robot with a parked robot ahead within 4 radii has it
     back away from it at full speed; of two stalled robots each ahead of the other, the lower index backs
-    away; a robot beside a stalled one (not toward its waypoint), or a moving one, asks nothing."""
+    away, unless it gave way before and could not move (then the other); a robot beside a stalled one (not
+    toward its waypoint), or a moving one, asks nothing."""
     from stages.policies.giveway import GiveWay
 
     x = np.array([[[100.0, 150.0], [121.0, 150.0], [300.0, 150.0], [300.0, 171.0], [500.0, 150.0], [521.0, 150.0]]])
@@ -907,7 +908,12 @@ def test_give_way_a_parked_robot_moves_on_and_head_on_the_lower_index_backs_away
     assert np.allclose(run(5, lambda k: x), 0.5)  # not yet standing long enough
     moving = np.array([[1.0, 0.0]] * 6)
     assert np.allclose(run(6, lambda k: x + k * moving), 0.5)
-    assert np.allclose(run(10, lambda k: x)[0, 0], [-3.0, 0.0])  # still standing after give_way_steps: asked again
+    again = run(10, lambda k: x)  # still standing after give_way_steps: asked again; robot 0 could not move back
+    assert np.allclose(again[0, 1], [3.0, 0.0]) and np.allclose(again[0, 0], 0.5)  # so robot 1 backs away this time
+    backed = x.copy()
+    backed[0, 0] = [90.0, 150.0]  # robot 0 did back away, and they stand again: robot 0 again
+    again = run(13, lambda k: x if k < 6 else backed)
+    assert np.allclose(again[0, 0], [-3.0, 0.0]) and np.allclose(again[0, 1], 0.5)
     gone = x.copy()
     gone[0, 1] = [200.0, 150.0]  # robot 1 got past
     assert np.allclose(run(10, lambda k: x if k < 6 else gone)[0, 0], 0.5)  # robot 0 back on its own way

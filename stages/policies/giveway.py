@@ -12,8 +12,12 @@ asked moves on, away from the one asking (the expert hands its target over, ``ca
 GNN has no targets to swap, and a robot parked in a one-cell corridor blocked it for good). Two
 travelling robots stalled head-on, each ahead of the other, settle it by their indices: the lower backs
 away, and the route field, solved afresh next round from positions no longer tied, sends them apart.
+A robot that gave way and could not move (still within STILL of where it started backing: a wall behind
+it) is not the one to back away the next time: of two stalled head-on, the other backs away then (two robots
+at the mouth of a slot too narrow for either, the lower one backing into the wall, stood there for 1 700
+steps of a 300-robot episode).
 What a robot uses is its own position history, its neighbours' positions (sensing, d_s = 80 > 4 radii)
-and each neighbour's stall flag and waypoint direction (three numbers over one link): bounded by the
+and each neighbour's stall flag, waypoint direction and could-not-back flag (four numbers over one link): bounded by the
 robots within 4 radii, whatever N; so is the work, which finds those neighbours with a k-d tree (``near``).
 """
 
@@ -75,6 +79,7 @@ class GiveWay:
         self.history: list[np.ndarray] = []
         self.until = np.full((B, N), -1, np.int64)
         self.away_from = np.zeros((B, N), np.int64)
+        self.backed_from = np.full((B, N, 2), np.nan)  # where each robot stood when it last started giving way
         self.t = 0
 
     def apply(self, u: np.ndarray, x: np.ndarray, waypoints: np.ndarray, parked: np.ndarray, active: np.ndarray) -> np.ndarray:
@@ -102,7 +107,15 @@ class GiveWay:
                 giver, other = k, i
             elif stalled[k] and (x[i] - x[k]) @ way[k] > 0:  # head-on: each ahead of the other
                 giver, other = min(i, k), max(i, k)
+                if self._could_not(b, giver, x) and not self._could_not(b, other, x):
+                    giver, other = other, giver
             else:
                 continue
             for j, frm in chain(x, giver, other, parked, self.reach, tree):
                 self.until[b, j], self.away_from[b, j] = self.t + self.steps, frm
+                self.backed_from[b, j] = x[j]
+
+    def _could_not(self, b: int, i: int, x: np.ndarray) -> bool:
+        """Robot i of environment b gave way before (and is done) and is still within STILL of where it started:
+        something (a wall, a robot) stood behind it."""
+        return bool(self.until[b, i] < self.t and np.linalg.norm(x[i] - self.backed_from[b, i]) < STILL)
