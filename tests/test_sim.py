@@ -63,3 +63,33 @@ def test_the_crowd_stop_test_agrees_with_all_pairs():
     x[1, 17] += 50.0  # one robot of environment 1 far from all
     trees = [cKDTree(t) for t in targets]
     assert _all_reached(x, targets, 10.0, None).tolist() == _all_reached(x, targets, 10.0, trees).tolist() == [True, False, True]
+
+
+def test_frozen_heap_nests_and_hands_everything_back():
+    """loop.frozen_heap: the outermost use freezes the objects alive, an inner one changes nothing, and on exit
+    every object is the collector's again: a cycle that became garbage inside is collected afterwards."""
+    import gc
+    import weakref
+
+    from stages.sim.loop import frozen_heap
+
+    class Node:
+        pass
+
+    gc.collect()
+    assert gc.get_freeze_count() == 0
+    a, b = Node(), Node()
+    a.other, b.other = b, a
+    gone = weakref.ref(a)
+    with frozen_heap():
+        frozen = gc.get_freeze_count()
+        assert frozen > 0
+        with frozen_heap():
+            assert gc.get_freeze_count() == frozen
+        assert gc.get_freeze_count() == frozen
+        del a, b  # garbage now, but frozen: out of the collector's sight
+        gc.collect()
+        assert gone() is not None
+    assert gc.get_freeze_count() == 0
+    gc.collect()
+    assert gone() is None

@@ -130,17 +130,25 @@ def simulate(envs: list[Instance], robot: RobotModel, modulator: Modulator, cont
 
 
 
+_FROZEN = [0]  # frozen_heap's depth: only the outermost one freezes and hands back
+
+
 @contextmanager
 def frozen_heap():
     """The objects alive on entry (torch's, the maps', the router graphs') out of the cyclic collector's sight until
     exit (``gc.freeze``; ``gc.unfreeze`` hands them back, so nothing is kept that would have been freed). Why: the
     step loop makes many short-lived tuples, and each full collection they trigger walked every one of those
-    objects: a third of the expert's step at 1000 robots (6.8 -> 4.4 ms, ``bench_expert.py --crowd``)."""
-    gc.freeze()
+    objects: a third of the expert's step at 1000 robots (6.8 -> 4.4 ms, ``bench_expert.py --crowd``). Nested uses
+    are counted: the outermost one freezes and hands back (a caller's own earlier ``gc.freeze`` included)."""
+    if _FROZEN[0] == 0:
+        gc.freeze()
+    _FROZEN[0] += 1
     try:
         yield
     finally:
-        gc.unfreeze()
+        _FROZEN[0] -= 1
+        if _FROZEN[0] == 0:
+            gc.unfreeze()
 
 
 def _all_reached(x: np.ndarray, targets: np.ndarray, tol: float, trees) -> np.ndarray:
