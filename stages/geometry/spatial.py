@@ -133,6 +133,21 @@ def keep_nearest(ids, dists, m, k, j, d):
 
 
 @nb.njit(cache=True, inline="always")
+def offer_cell(p, start, items, c, x, y, skip, below, ids, dists, m, k):
+    """Offer the points of grid cell c nearer (x, y) than sqrt(``below``) (``skip``, -1: none, left out) to a list of
+    at most k nearest (``keep_nearest``, squared distances); the new count."""
+    for q in range(start[c], start[c + 1]):
+        j = items[q]
+        if j == skip:
+            continue
+        dx, dy = p[j, 0] - x, p[j, 1] - y
+        d = dx * dx + dy * dy
+        if d < below:
+            m = keep_nearest(ids, dists, m, k, j, d)
+    return m
+
+
+@nb.njit(cache=True, inline="always")
 def ring_cells(meta, cx, cy, ring, out):
     """The cells of the grid on the square ring ``ring`` around cell (cx, cy) (ring 0: that cell) into out, as
     flat indices, row by row; their count. out holds at least 4 (nx + ny) + 8."""
@@ -178,14 +193,7 @@ def knn_points(meta, start, items, p, x, y, k, skip, ids, dists):
     ring = 0
     while True:
         for r in range(ring_cells(meta, cx, cy, ring, cells)):
-            cc = cells[r]
-            for q in range(start[cc], start[cc + 1]):
-                j = items[q]
-                if j == skip:
-                    continue
-                dx, dy = p[j, 0] - x, p[j, 1] - y
-                d = dx * dx + dy * dy
-                m = keep_nearest(ids, dists, m, k, j, d)
+            m = offer_cell(p, start, items, cells[r], x, y, skip, np.inf, ids, dists, m, k)
         reach = block_reach(meta, x, y, cx, cy, ring)
         if reach == np.inf or (m == k and reach > 0 and reach * reach > dists[m - 1]):
             return m

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from stages.geometry.spatial import CROWD, cell_range, insert_nearest, keep_nearest, point_grid, segment_grid
+from stages.geometry.spatial import CROWD, cell_range, insert_nearest, keep_nearest, offer_cell, point_grid, segment_grid
 from stages.sim.modulators.base import Modulator, Snapshot
 from stages.sim.modulators.contact import separate
 
@@ -309,15 +309,7 @@ def _agent_neighbors_grid(pos, i, meta, start, items, neighbor_dist, max_neighbo
     m = 0
     for cy in range(y0, y1 + 1):
         for cx in range(x0, x1 + 1):
-            c = cy * nx + cx
-            for q in range(start[c], start[c + 1]):
-                j = items[q]
-                if j == i:
-                    continue
-                dx, dy = pos[j, 0] - px, pos[j, 1] - py
-                d = dx * dx + dy * dy
-                if d < range_sq:
-                    m = keep_nearest(ids, dists, m, max_neighbors, j, d)
+            m = offer_cell(pos, start, items, cy * nx + cx, px, py, i, range_sq, ids, dists, m, max_neighbors)
     return m
 
 
