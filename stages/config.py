@@ -208,6 +208,8 @@ class CaptConfig:
     park_radius: float = 0.0  # a robot this close to its assigned target stops there (cars: configs/car.yaml; 0: off)
     carry_costs: bool = False  # e_ij at most last step's plus the distance moved (cars: configs/car.yaml)
     hold_hidden: bool = False  # a kept route's hidden next node stays the waypoint while the car nears it (cars: configs/car.yaml)
+    hold_ahead: bool = False  # a path point further on that went out of sight stays the waypoint while the robot nears it, not the node behind it (crowds: configs/scale.yaml)
+    handoff_passing: bool = False  # a stalled robot also hands off to a stalled robot over its target, as to a parked one (crowds: configs/scale.yaml)
 
 
 @dataclass

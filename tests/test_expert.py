@@ -368,6 +368,32 @@ def test_a_stalled_robot_hands_off_only_to_a_parked_robot_in_its_way():
     assert hands_off([180.0, 150.0], 60.0)  # parked ahead, in its way
 
 
+def test_with_handoff_passing_a_stalled_robot_hands_off_to_a_robot_on_its_target():
+    """capt.handoff_passing: robot 1 stalls on the way to its target, where robot 0 stands stalled on the way to a
+    target of its own (not parked: its own is 67 units on). With the rule they swap, so robot 0 stops where it
+    stands and robot 1 heads on; without it neither rule applies (robot 0 is not parked, and they block no cycle).
+    With robot 0 moving (not stalled) the rule does not hand off either."""
+    from stages.config import Config
+    from tests.conftest import room
+
+    cfg = Config()
+    m = room([])
+    plan = plan_map(m, R.build(m, cfg), cfg.robot.radius, cfg.orca.buffer)
+    t = np.array([[250.0, 150.0], [180.0, 150.0]])
+    x = np.array([[183.0, 150.0], [150.0, 150.0]])  # robot 0 over robot 1's target; neither moves
+
+    def hands_off(passing):
+        ex = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed, handoff_after=5, unjam=True, handoff_passing=passing))
+        first = ex.controls(x[None])[1][0].tolist()
+        return first, any(ex.controls(x[None])[1][0].tolist() == [1, 0] for _ in range(8))
+
+    assert hands_off(False) == ([0, 1], False)
+    assert hands_off(True) == ([0, 1], True)
+    moving = ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed, handoff_after=5, unjam=True, handoff_passing=True))
+    steps = [moving.controls(np.array([[181.0 + 0.9 * k, 150.0], [150.0, 150.0]])[None])[1][0].tolist() for k in range(10)]
+    assert all(a == [0, 1] for a in steps)
+
+
 def test_a_route_out_of_sight_is_kept_while_the_robot_comes_nearer(scene):
     """capt.hold_hidden: the count toward HIDDEN_STEPS starts afresh each time the robot has come CLOSER
     nearer to the hidden node: a car turning toward the next leg is not sent back to the node before it."""
@@ -392,6 +418,56 @@ def test_a_route_out_of_sight_is_kept_while_the_robot_comes_nearer(scene):
         if checked >= 3:
             break
     assert checked >= 3
+
+
+def test_with_hold_ahead_a_robot_is_not_sent_back_for_a_point_gone_out_of_sight(scene):
+    """capt.hold_ahead: a robot heading for a point further on its path (x), one step later out of sight of it
+    (y), where the expert without it sends the robot back to a node behind it: it keeps heading for the
+    point while it comes CLOSER nearer, for HIDDEN_STEPS - 1 steps without, then goes where the plain
+    expert sends it. Found by stepping from random robots' positions in a ring of offsets."""
+    from shapely.geometry import Point
+
+    from stages.policies.expert import CLOSER, HIDDEN_STEPS
+
+    cfg, m, g = scene
+    plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
+    space, _ = configuration_space(m.width, m.height, m.obstacles, cfg)
+    ring = [r * np.array([np.cos(a), np.sin(a)]) for r in (3.0, 6.0, 9.0, 12.0) for a in np.linspace(0, 2 * np.pi, 24, endpoint=False)]
+    expert = lambda t, hold: ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed, hold_ahead=hold))
+    checked = 0
+    for seed in range(60):
+        x, t = instance(scene, 1, seed)
+        for y in (x[0] + d for d in ring):
+            if not space.contains(Point(y)):
+                continue
+            held, plain = expert(t, True), expert(t, False)
+            for e in (held, plain):
+                e.controls(x[None])
+            w = held.waypoints[0, 0].copy()
+            held.controls(y[None, None])
+            if held.hidden[0, 0] != 1:
+                continue
+            plain.controls(y[None, None])
+            back = plain.waypoints[0, 0].copy()
+            assert (back - y) @ (w - y) < 0  # the plain expert turns it round
+            assert np.allclose(held.waypoints[0, 0], w)
+            near = [y + k * 2 * CLOSER * (w - y) / np.linalg.norm(w - y) for k in range(1, 2 * HIDDEN_STEPS)]
+            if all(space.contains(Point(z)) for z in near):
+                nearing = expert(t, True)
+                nearing.controls(x[None])
+                for z in [y] + near:
+                    nearing.controls(z[None, None])
+                    if nearing.hidden[0, 0] == 0:
+                        break  # in sight again
+                    assert np.allclose(nearing.waypoints[0, 0], w)
+            for _ in range(HIDDEN_STEPS - 2):  # standing still
+                held.controls(y[None, None])
+                assert np.allclose(held.waypoints[0, 0], w)
+            held.controls(y[None, None])
+            assert np.allclose(held.waypoints[0, 0], back)
+            checked += 1
+            break
+    assert checked >= 2
 
 
 def test_a_robot_in_the_margin_of_an_obstacle_plans_from_the_nearest_point_in_view(scene):

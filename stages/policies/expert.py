@@ -72,6 +72,23 @@ Choices where the paper is silent (all in the ``capt`` config section):
   the robot that takes the parked one's target backs away from it for YIELD_STEPS steps (it pressed the
   parked one into the corner of a one-lane maze, 1.5 units too far in to turn into the corridor it had
   to leave by);
+* ``hold_ahead`` (an extension, on in configs/scale.yaml): a robot whose waypoint was a path point
+  further on (the target, a node past the first) that went out of sight, and which now sees only a
+  path node behind it (more than 90 degrees from that point), keeps heading on while it comes
+  CLOSER nearer, for HIDDEN_STEPS steps without (as ``hold_hidden`` does for cars). In a crowd two
+  such robots rocked for good: each step ORCA's turn from the way it came pushed the robot off a
+  line that grazed a corner at the planning radius, the point went out of sight, it was sent back to
+  the node behind it, from where it saw the point again (fresh seeds of the scale families: 1 of 64
+  episodes at 100 robots, 1 of 32 at 300, 1 of 8 at 1000; docs/scale.md). Off by default: at the paper's sizes the expert does not
+  rock, and the shipped models learned its labels without it;
+* ``handoff_passing`` (an extension, with ``handoff_after``; on in configs/scale.yaml): a stalled robot hands
+  off to a robot that stands stalled on its target on the way to another one, as it would to one parked
+  there: they swap, so the one on the target stays and the stalled one heads for the other's target (with
+  ``unjam``, backing away from it first). Eq. 1 ties that swap too, and neither other rule applies (the robot
+  on the target is not parked, and the two need not block one another in a cycle): at a corridor mouth of a
+  1000-robot scene a robot stalled over another's target and that one, just below it, stood still for good.
+  Only a stalled one: handing off to robots still passing by, two robots passed two targets back and forth
+  for good (1 of 64 episodes at 100 robots);
 
 Router-router edges are the routers file's polylines; their interior vertices
 join the graph as pass-through nodes, so each hop is a straight drivable segment.
@@ -144,6 +161,8 @@ class CaptParams:
     enter_relays: bool = False  # a robot may enter the graph at a polyline vertex too (capt.enter_relays)
     carry_costs: bool = False
     hold_hidden: bool = False
+    hold_ahead: bool = False  # capt.hold_ahead
+    handoff_passing: bool = False  # capt.handoff_passing
 
     @staticmethod
     def from_config(config) -> "CaptParams":
@@ -151,7 +170,8 @@ class CaptParams:
         return CaptParams(config.step_length, e.direct_edges, e.lookahead, e.reassign_every, e.square_weight, e.switch_margin,
                           e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance, e.pass_radius,
                           park_radius=e.park_radius, handoff_cone=e.handoff_cone, carry_costs=e.carry_costs,
-                          hold_hidden=e.hold_hidden, unjam=e.unjam, enter_relays=e.enter_relays)
+                          hold_hidden=e.hold_hidden, unjam=e.unjam, enter_relays=e.enter_relays, hold_ahead=e.hold_ahead,
+                          handoff_passing=e.handoff_passing)
 
 
 class ExpertBatch:
@@ -291,13 +311,14 @@ class ExpertBatch:
         p = self.p
         if self.waypoints is None:
             self.waypoints = np.array(x, np.float64)
-        keep = (self.assignment == before) & (self.first >= 0)
+        same = self.assignment == before
+        keep = same & (self.first >= 0)
         self.passed[~keep] = -3
         self.closest[~keep] = np.inf
-        _batch_waypoints(seen, self.targets, self.assignment, keep, togo, first_via, self.first,
+        _batch_waypoints(seen, self.targets, self.assignment, same, keep, togo, first_via, self.first,
                          self.nodes, self.node_off, self.edges, self.edge_off, self.grids(), self.to_target, self.next_hop,
-                         p.lookahead, p.via_hold, p.pass_radius, CLOSER if p.hold_hidden else np.inf, self.passed, self.hidden,
-                         self.closest, active, self.waypoints)
+                         p.lookahead, p.via_hold, p.pass_radius, CLOSER if p.hold_hidden else np.inf, p.hold_ahead,
+                         self.passed, self.hidden, self.closest, active, self.waypoints)
         self.steps += 1
         u = clip_norm(self.waypoints - x, p.speed)
         back_away(u, x, self.yield_until, self.yield_to, self.steps, p.speed, active)  # the waypoint, the label, stays the path's
@@ -456,11 +477,16 @@ class ExpertBatch:
             if parked[b, i]:
                 continue
             d = np.linalg.norm(x[b] - x[b, i], axis=1)
-            near = parked[b] & (d < 4 * p.radius)
+            held = parked[b].copy()
+            if p.handoff_passing:  # a stalled robot over i's target, on the way to its own, stands as a parked one
+                on_it = np.linalg.norm(x[b] - self.targets[b, a[b, i]], axis=1) < p.reach
+                held |= on_it & (self.stalled[b] > p.handoff_after)
+                held[i] = False
+            near = held & (d < 4 * p.radius)
             if self.waypoints is not None:
                 way, rel = self.waypoints[b, i] - x[b, i], x[b] - x[b, i]
                 if p.unjam:
-                    near |= parked[b] & _on_the_way(rel, d, way, 2 * p.radius, WAY_REACH * p.radius)
+                    near |= held & _on_the_way(rel, d, way, 2 * p.radius, WAY_REACH * p.radius)
                 if p.handoff_cone < 180.0:
                     cos = rel @ way / (d * np.linalg.norm(way) + 1e-9)
                     near &= cos > np.cos(np.radians(p.handoff_cone))
@@ -1021,11 +1047,24 @@ def _out_of_sight(b, i, px, py, g, point, kept, closer, first, passed, hidden, c
         waypoints[b, i, 0], waypoints[b, i, 1] = kept[0], kept[1]
 
 
+@nb.njit(cache=True, inline="always")
+def _turned_back(px, py, cx, cy, k, n, last) -> bool:
+    """The robot at (px, py) headed for ``last`` last step, a point further on its path than (cx[k], cy[k]), the
+    farthest of the next n path points it sees now, and that one lies behind it (more than 90 degrees from last)."""
+    ahead = False
+    for q in range(k + 1, n):
+        if cx[q] == last[0] and cy[q] == last[1]:
+            ahead = True
+            break
+    return ahead and (cx[k] - px) * (last[0] - px) + (cy[k] - py) * (last[1] - py) < 0
+
+
 @nb.njit(cache=True)
-def _batch_waypoints(x, targets, assign, keep, togo, fvia, first, nodes, node_off, edges, edge_off, grids, to_target, next_hop,
-                     lookahead, via_hold, pass_radius, closer, passed, hidden, closest, active, waypoints):
+def _batch_waypoints(x, targets, assign, same, keep, togo, fvia, first, nodes, node_off, edges, edge_off, grids, to_target,
+                     next_hop, lookahead, via_hold, pass_radius, closer, hold_ahead, passed, hidden, closest, active, waypoints):
     """Next position on each robot's assigned path (Algorithm 2, line 12), with via hold and lookahead;
-    togo, fvia (B, N): e_ij to the assigned target and that path's first router."""
+    togo, fvia (B, N): e_ij to the assigned target and that path's first router; same (B, N): the
+    assignment is the previous step's; waypoints (B, N, 2) the previous step's, updated."""
     B, N = x.shape[0], x.shape[1]
     cx = np.empty(lookahead + 1)
     cy = np.empty(lookahead + 1)
@@ -1102,6 +1141,12 @@ def _batch_waypoints(x, targets, assign, keep, togo, fvia, first, nodes, node_of
                 g = fvia[b, i]
                 _out_of_sight(b, i, px, py, g, targets[b, j] if g == -1 else nodes[o + g], nodes[o + f], closer, first, passed,
                               hidden, closest, waypoints)
+                continue
+            if hold_ahead and same[b, i] and _turned_back(px, py, cx, cy, k, n, waypoints[b, i]):
+                # the point further on that it headed for went out of sight and the one it sees lies behind it:
+                # it keeps heading on while it comes nearer (module docstring, ``hold_ahead``)
+                _out_of_sight(b, i, px, py, f, nodes[o + f], waypoints[b, i], CLOSER, first, passed, hidden, closest,
+                              waypoints)
                 continue
             hidden[b, i] = 0
             closest[b, i] = np.inf
