@@ -10,8 +10,8 @@ all covered stops there, as in the CLI.
 
 ``step_policy(policy)`` hands control to a ``stages.policies`` policy (the greedy baseline, the
 expert, the GNN): its controller is bound to the batch as ``stages.sim.rollout.run`` binds it, so a
-batch reset with the episode ids and seed of a ``gnnnav rollout`` run (and no more than ``sim.batch``
-of them, the CLI's batch) reproduces its positions and success exactly (tests/test_env.py checks it).
+batch reset with the episode ids and seed of a ``gnnnav rollout`` run (and no more than the CLI's batch of them,
+``stages.sim.rollout.batch_size``) reproduces its positions and success exactly (tests/test_env.py checks it).
 
 Observations (one row per robot, decentralized; ``ObservationSpec`` sizes them, ``unpack`` splits them):
   position (2)        the robot's own position (map units)

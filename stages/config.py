@@ -176,6 +176,8 @@ class SimConfig:
     modulator: Literal["orca", "car-orca", "learned"] = "orca"  # M of section VI (stages/sim/modulators); car-orca for cars;
     # learned: the network N_M of nm.checkpoint on the robot's LiDAR scan (the end-to-end mode)
     batch: int = 32  # environments simulated in lockstep
+    batch_robots: int = 4000  # and at most this many robots: a batch of N-robot episodes holds min(batch, batch_robots // N)
+    # (at least one). Memory grows with it: eight 1000-robot GNN episodes in lockstep peaked at 3.3 GB, four at 1.9
     deadlock_window: int = 50  # no unreached robot moved more than one radius in this many steps
     max_steps: int = 100000  # horizons above this are refused: trajectories are preallocated for the horizon
 
@@ -362,7 +364,7 @@ class ExecConfig:
     scheduler: str = ""  # a running Dask scheduler (tcp://host:8786; --scheduler); empty: start a LocalCluster here
     workers: int = 0  # LocalCluster worker processes (--workers; 0: one per core)
     retries: int = 2  # Dask reruns a task that raised this many times (a task whose worker died is rerun anyway)
-    chunk: int = 1  # a rollout task is this many sim.batch batches of episodes
+    chunk: int = 1  # a rollout task is this many batches of episodes (sim.batch, sim.batch_robots)
     timeout: float = 10.0  # seconds to wait for --scheduler to answer
 
 
@@ -569,7 +571,8 @@ RANGES = {
     ImportConfig: {"cell_size": _POSITIVE, "ros_units_per_meter": _POSITIVE},
     RoutersConfig: {"min_width": _NONNEG, "cover_range": _NONNEG, "boundary_spacing": _POSITIVE, "prune_length": _NONNEG, "chain_tolerance": _NONNEG,
                       "check_samples": _COUNT},
-    SimConfig: {"speed": _POSITIVE, "dt": _POSITIVE, "batch": _COUNT, "deadlock_window": _COUNT, "max_steps": _COUNT},
+    SimConfig: {"speed": _POSITIVE, "dt": _POSITIVE, "batch": _COUNT, "batch_robots": _COUNT, "deadlock_window": _COUNT,
+                "max_steps": _COUNT},
     OrcaConfig: {"buffer": _NONNEG, "time_horizon": _POSITIVE, "time_horizon_obst": _POSITIVE, "max_neighbors": _NONNEG},
     CaptConfig: {"lookahead": _COUNT, "reassign_every": _COUNT, "square_weight": _NONNEG, "switch_margin": _NONNEG,
                    "via_hold": _NONNEG, "handoff_after": _NONNEG,

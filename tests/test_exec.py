@@ -7,7 +7,7 @@ import os
 import signal
 import threading
 import time
-from dataclasses import fields
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -69,6 +69,9 @@ def test_split_task_keeps_whole_batches_in_order(files):
     pieces = split_task(t, 1)
     assert [p.episodes for p in pieces] == [(0, 1), (2, 3), (4, 5), (6,)]
     assert [e for p in split_task(t, 2) for e in p.episodes] == list(range(7))
+    crowd = replace(c, sim=replace(c.sim, batch_robots=5))  # one 3-robot episode a batch (sim.batch_robots)
+    t = rollout_tasks(crowd, d / "m.h5", d / "r.h5", [3], list(range(3)), 0, 10, PolicySpec("expert"))[0]
+    assert [p.episodes for p in split_task(t, 1)] == [(0,), (1,), (2,)]
 
 
 def test_cli_stages_on_dask_write_the_local_artefacts(invoke, files, cluster, tmp_path):

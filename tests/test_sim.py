@@ -93,3 +93,26 @@ def test_frozen_heap_nests_and_hands_everything_back():
     assert gc.get_freeze_count() == 0
     gc.collect()
     assert gone() is None
+
+
+def test_a_batch_holds_no_more_robots_than_sim_batch_robots():
+    """sim.batch_robots: a rollout's lockstep batches hold min(sim.batch, batch_robots // N) episodes, at least one
+    (32 episodes of 1000 robots in one batch would have needed about 12 GB); the episodes come out in order."""
+    from stages.config import Config
+    from stages.policies.greedy import GreedyPolicy
+    from stages.scenes import routers as R
+    from stages.sim import rollout as RO
+
+    c = Config()
+    c.sim.batch, c.sim.batch_robots = 8, 10
+    assert [RO.batch_size(c, n) for n in (1, 3, 5, 10, 11, 1000)] == [8, 3, 2, 1, 1, 1]
+    m = room([])
+    sizes = []
+
+    class Counting(GreedyPolicy):
+        def controller(self, config, plans, targets, graphs):
+            sizes.append(len(plans))
+            return super().controller(config, plans, targets, graphs)
+
+    eps = RO.run(c, [m], {m.map_id: R.build(m, c)}, 4, list(range(5)), 0, 30, Counting())
+    assert sizes == [2, 2, 1] and [e.episode_id for e in eps] == [f"n004-{k:06d}" for k in range(5)]

@@ -4,7 +4,7 @@ A task names its inputs by path (rollouts) or carries them (a scene's polygons),
 by ``PolicySpec``, so it pickles and can be run in another process or on another machine. What
 a task produces depends only on the task, never on which worker runs it: scene i of a set only
 on (seed, i), a router graph only on its map, an episode only on (maps, seed, N, episode id).
-Rollout pieces are whole ``sim.batch`` batches of the episode list, so the environments
+Rollout pieces are whole batches (``rollout.batch_size``) of the episode list, so the environments
 simulated together in lockstep are the ones a local run batches together, and the GNN's
 floats come out the same to the last digit.
 """
@@ -42,8 +42,8 @@ def rollout_tasks(config, maps: str, routers: str, counts: list[int], episodes: 
 
 
 def split_task(task: RolloutTask, batches: int) -> list[RolloutTask]:
-    """``task`` in pieces of ``batches`` whole ``sim.batch`` batches of its episodes, in order."""
-    size = batches * task.config.sim.batch
+    """``task`` in pieces of ``batches`` whole batches (``rollout.batch_size``) of its episodes, in order."""
+    size = batches * ro.batch_size(task.config, task.robots)
     return [replace(task, episodes=task.episodes[i:i + size]) for i in range(0, len(task.episodes), size)]
 
 

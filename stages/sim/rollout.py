@@ -1,7 +1,7 @@
 """Seeded rollouts of a policy: instances from ``instances``, batches through ``loop.simulate``.
 
-Environments are simulated in lockstep batches of ``sim.batch``: the modulator runs
-once per step for the whole batch.
+Environments are simulated in lockstep batches of ``batch_size`` (``sim.batch``, fewer in crowds:
+``sim.batch_robots``): the modulator runs once per step for the whole batch.
 """
 
 from __future__ import annotations
@@ -29,6 +29,14 @@ class Policy(Protocol):
     def controller(self, config, plans: list[MapPlan], targets, graphs: list[RouterGraph]) -> Controller: ...
 
 
+def batch_size(config, robots: int) -> int:
+    """Episodes of ``robots`` robots simulated in lockstep: ``sim.batch``, but no more robots than ``sim.batch_robots``
+    (at least one episode). Why: a batch's memory grows with its robots (the GNN's round runs on all of a batch's edges
+    at once): 32 episodes of 1000 robots would have needed about 12 GB."""
+    sc = config.sim
+    return max(1, min(sc.batch, sc.batch_robots // max(robots, 1)))
+
+
 def no_progress(it, total, desc):
     return it
 
@@ -46,7 +54,8 @@ def run(config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int
     robot = robot_model(config)
     limits = Limits(horizon, sc.dt, config.reach_tolerance, sc.deadlock_window)
     out: list[Episode] = []
-    batches = [episodes[i:i + sc.batch] for i in range(0, len(episodes), sc.batch)]
+    size = batch_size(config, robots)
+    batches = [episodes[i:i + size] for i in range(0, len(episodes), size)]
     plans, spaces = {}, {}
     by_id = {m.map_id: m for m in maps}
     for batch in progress(batches, len(batches), f"rollout N={robots}"):
