@@ -177,7 +177,7 @@ class SimConfig:
     # learned: the network N_M of nm.checkpoint on the robot's LiDAR scan (the end-to-end mode)
     batch: int = 32  # environments simulated in lockstep
     batch_robots: int = 4000  # and at most this many robots: a batch of N-robot episodes holds min(batch, batch_robots // N)
-    # (at least one). Memory grows with it: eight 1000-robot GNN episodes in lockstep peaked at 3.3 GB, four at 1.9
+    # (at least one). Memory grows with it: eight 1000-robot GNN episodes in lockstep peaked at 3.3 GB, four at 1.9 GB
     deadlock_window: int = 50  # no unreached robot moved more than one radius in this many steps
     max_steps: int = 100000  # horizons above this are refused: trajectories are preallocated for the horizon
 

@@ -424,7 +424,7 @@ def test_with_hold_ahead_a_robot_is_not_sent_back_for_a_point_gone_out_of_sight(
     """capt.hold_ahead: a robot heading for a point further on its path (x), one step later out of sight of it
     (y), where the expert without it sends the robot back to a node behind it: it keeps heading for the
     point while it comes CLOSER nearer, for HIDDEN_STEPS - 1 steps without, then goes where the plain
-    expert sends it. Found by stepping from random robots' positions in a ring of offsets."""
+    expert sends it. Such steps are found from the seeded instances' starts to a ring of offsets around them."""
     from shapely.geometry import Point
 
     from stages.policies.expert import CLOSER, HIDDEN_STEPS
@@ -433,7 +433,10 @@ def test_with_hold_ahead_a_robot_is_not_sent_back_for_a_point_gone_out_of_sight(
     plan = plan_map(m, g, cfg.robot.radius, cfg.orca.buffer)
     space, _ = configuration_space(m.width, m.height, m.obstacles, cfg)
     ring = [r * np.array([np.cos(a), np.sin(a)]) for r in (3.0, 6.0, 9.0, 12.0) for a in np.linspace(0, 2 * np.pi, 24, endpoint=False)]
-    expert = lambda t, hold: ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed, hold_ahead=hold))
+
+    def expert(t, hold):
+        return ExpertBatch([plan], t[None], CaptParams(speed=cfg.sim.speed, hold_ahead=hold))
+
     checked = 0
     for seed in range(60):
         x, t = instance(scene, 1, seed)
