@@ -139,10 +139,30 @@ def warn_horizon(episodes, cfg: Config, horizon: int) -> None:
     not the policy, failed them)."""
     from stages.evaluate.metrics import cut_short
 
-    cut = cut_short(episodes, cfg.scenario.comm_interval)
+    warn_cut(len(cut_short(episodes, cfg.scenario.comm_interval)), len(episodes), horizon)
+
+
+def warn_cut(cut: int, total: int, horizon: int) -> None:
+    """``warn_horizon``'s warning, from the counts: ``cut`` of ``total`` episodes timed out cut short."""
     if cut:
-        typer.echo(f"warning: {len(cut)} of {len(episodes)} episodes timed out at H = {horizon} with most robots still "
+        typer.echo(f"warning: {cut} of {total} episodes timed out at H = {horizon} with most robots still "
                    f"travelling: the horizon looks too short for these maps; rerun with --horizon {2 * horizon} or more", err=True)
+
+
+class Tally:
+    """What a command says of episodes it writes as they come (``rollout.stream``): how many, how many succeeded,
+    how many timed out cut short (``warn_horizon``). ``passed(episodes)`` hands them on, keeping none."""
+
+    def __init__(self, cfg: Config):
+        self.window, self.total, self.ok, self.cut = cfg.scenario.comm_interval, 0, 0, 0
+
+    def passed(self, episodes):
+        from stages.evaluate.metrics import cut_short
+
+        for ep in episodes:
+            self.total, self.ok, self.cut = self.total + 1, self.ok + ep.success, self.cut + len(cut_short([ep], self.window))
+            yield ep
+            del ep  # not held while the next one is simulated
 
 
 def progress(iterable, total: int, desc: str):

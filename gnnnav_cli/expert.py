@@ -10,7 +10,7 @@ import typer
 
 from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, ShieldOpt, WorkersOpt, check_out, config,
                                handle_errors)
-from stages.artefacts import atomic_write_text, merge_shards, read_maps, read_rollouts, read_routers
+from stages.artefacts import atomic_write_text, iter_rollouts, merge_shards, read_maps, read_rollouts, read_routers
 from stages.artefacts.belong import check_inputs
 from stages.errors import GnnnavError
 
@@ -70,12 +70,14 @@ def metrics(
 
     if out is not None:
         check_out(out, (".json",), [rollouts, maps_path, routers_path])
-    eps, _ = read_rollouts(rollouts)
-    if not eps:
-        raise GnnnavError(f"{rollouts}: the file holds no episodes")
     check_inputs(config(config_path) if routers_path is not None else None, maps=maps_path, routers=routers_path, rollouts=rollouts)
-    summary = mt.summarize(eps)
-    typer.echo(f"{rollouts}: {len(eps)} episodes, policy {', '.join(sorted({e.policy for e in eps}))}")
+    # Without --maps / --routers the episodes are read one at a time, so a crowd's file need not fit in memory.
+    eps = read_rollouts(rollouts)[0] if maps_path is not None or routers_path is not None else None
+    summary = mt.summarize(iter_rollouts(rollouts) if eps is None else eps)
+    if not summary:
+        raise GnnnavError(f"{rollouts}: the file holds no episodes")
+    policies = sorted({p for s in summary.values() for p in s["policies"]})
+    typer.echo(f"{rollouts}: {sum(s['episodes'] for s in summary.values())} episodes, policy {', '.join(policies)}")
     typer.echo(mt.table(summary))
     if maps_path is not None:
         by_id = {m.map_id: m for m in read_maps(maps_path)}

@@ -8,8 +8,8 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, ShieldOpt, WorkersOpt, check_out, check_out_dir,
-                               check_seed, config, default_model, executor, handle_errors, parse_shard, progress, torch_threads, warn_horizon,
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, ShieldOpt, Tally, WorkersOpt, check_out,
+                               check_out_dir, check_seed, config, default_model, executor, handle_errors, parse_shard, progress, torch_threads, warn_cut,
                                with_modulator)
 from stages.artefacts import read_maps, read_rollouts, read_routers, sha256_file, sha256_json, write_rollouts
 from stages.artefacts.belong import check_inputs
@@ -237,13 +237,12 @@ def run_rollouts(config_path, maps_path, routers_path, out, policy, checkpoint, 
 
         build_policy(spec)  # a bad checkpoint is refused here, before any worker starts
     tasks = rollout_tasks(cfg, maps_path, routers_path, counts, ids, seed, horizon, spec, instances_path)
-    with executor(cfg, *where) as ex:
-        eps = ex.rollouts(tasks, progress)
     run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1", "policy": policy}
-    write_rollouts(out, eps, rollout_hash(cfg, horizon, policy), inputs, run_attrs)
-    ok = sum(e.success for e in eps)
-    typer.echo(f"wrote {len(eps)} {policy} episodes to {out}: {ok} succeeded ({ok / max(len(eps), 1):.3f})")
-    warn_horizon(eps, cfg, horizon)
+    tally = Tally(cfg)
+    with executor(cfg, *where) as ex:  # each episode written as its batch ends: memory holds one batch, not the run
+        write_rollouts(out, tally.passed(ex.stream(tasks, progress)), rollout_hash(cfg, horizon, policy), inputs, run_attrs)
+    typer.echo(f"wrote {tally.total} {policy} episodes to {out}: {tally.ok} succeeded ({tally.ok / max(tally.total, 1):.3f})")
+    warn_cut(tally.cut, tally.total, horizon)
 
 
 def given_episodes(instances_path, robots, episodes, seed, shard) -> tuple[list[int], list[int], int]:

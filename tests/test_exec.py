@@ -206,7 +206,7 @@ def test_dasks_malloc_setting_is_undone_and_nothing_else(monkeypatch):
         assert r.stdout.strip() == "True"
 
 
-def test_dask_rollouts_run_largest_first_and_come_back_in_task_order(files, cluster):
+def test_dask_rollouts_run_largest_first_and_come_back_in_task_order_streamed_too(files, cluster):
     from stages.exec.dask import DaskExecutor
 
     d, c = files
@@ -217,9 +217,10 @@ def test_dask_rollouts_run_largest_first_and_come_back_in_task_order(files, clus
         submitted, map_ = [], ex.map
         ex.map = lambda fn, items, *a: submitted.extend(items) or map_(fn, items, *a)
         eps = ex.rollouts(tasks)
+        streamed = list(ex.stream(tasks))  # pieces in task order, each episode as its piece comes back
     steps = [p.robots * len(p.episodes) for p in submitted]
     assert steps == sorted(steps, reverse=True) and len(set(steps)) > 1
-    assert same_episodes(eps, local)
+    assert same_episodes(eps, local) and same_episodes(streamed, local)
 
 
 def test_instances_files_reach_dask_workers(invoke, files, cluster, tmp_path):

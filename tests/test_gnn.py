@@ -139,6 +139,35 @@ def test_reordered_round_is_eq_2_per_edge(aggregate):
     assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(g_got, g_want))
 
 
+@pytest.mark.parametrize("aggregate,layers", [("sum", 1), ("sum", 3), ("sum+max", 1), ("sum+max", 3)])
+def test_an_inference_round_in_edge_chunks_is_the_whole_round_bit_for_bit(monkeypatch, aggregate, layers):
+    """Without autograd a round's messages are made and aggregated about EDGE_CHUNK edges at a time (a crowd's
+    (E, H) messages took 0.6 GB at once): the same floats as the whole round, with a node that no edge reaches
+    (SumMax's zero start); the pieces cover the edges in order, none straddles the robot senders' block and none
+    is short."""
+    import stages.nn.model as model
+
+    rng = np.random.default_rng(5)
+    N, M, H = 12, 20, 16
+    pos, types, router_edges, rr, tr = graph(N, M, rng)
+    torch.manual_seed(1)
+    conv = EntityConv(hidden=H, layers=layers, aggregate=aggregate)
+    is_robot = torch.from_numpy(np.r_[np.ones(N, bool), np.zeros(M + N, bool)])
+    edges = torch.from_numpy(edges_of(N, M, router_edges, rr, tr))
+    edges = edges[:, edges[1] != N + 2]  # router 2 hears nothing
+    h, p, t = torch.randn(2 * N + M, H), torch.from_numpy(pos), torch.from_numpy(types)
+    with torch.no_grad():
+        whole = conv(h, p, t, is_robot, edges, 70.0)
+        monkeypatch.setattr(model, "EDGE_CHUNK", 32)
+        chunked = conv(h, p, t, is_robot, edges, 70.0)
+    assert torch.equal(chunked, whole)
+    n, E = int(is_robot[edges[0]].sum()), edges.shape[1]
+    pieces = model.edge_chunks(n, E)
+    assert len(pieces) > 4 and [lo for lo, _ in pieces[1:]] == [hi for _, hi in pieces[:-1]] and (pieces[0][0], pieces[-1][1]) == (0, E)
+    assert all(hi <= n or lo >= n for lo, hi in pieces) and all(16 <= hi - lo < 48 for lo, hi in pieces)
+    assert model.edge_chunks(3, 100) == [(0, 3), (3, 35), (35, 67), (67, 100)]
+
+
 def test_sum_max_is_torch_sum_and_scatter_max_with_its_gradient():
     """Ties share the gradient evenly and a max of exactly 0.0 counts the zero start as a tie, as in torch."""
     torch.manual_seed(1)

@@ -32,6 +32,35 @@ def test_known_answers():
     assert "0.333" in table({2: s})
 
 
+def test_rollouts_read_one_at_a_time_summarize_as_a_list_does(tmp_path):
+    """gnnnav metrics reads a file episode by episode (iter_rollouts) and summarize keeps none: the same metrics,
+    the same episodes as read_rollouts, and an episode is let go of before the next is read."""
+    import gc
+    import weakref
+
+    from stages.artefacts import iter_rollouts, read_rollouts, write_rollouts
+
+    t = [[0, 0], [100, 0]]
+    eps = [episode("a", [[[0, 30], [100, 40]], [[0, 0], [100, 0]]], t),
+           episode("b", [[[0, 50], [100, 50]], [[0, 5], [100, 50]]], t, failure="timeout"),
+           episode("c", [[[0, 20], [100, 20], [90, 0]], [[0, 0], [100, 0], [0, 0]]], [[0, 0], [100, 0], [90, 0]]),
+           episode("d", [[[0, 20], [100, 20], [90, 0]], [[0, 0], [100, 0], [90, 0]]], [[0, 0], [100, 0], [90, 0]])]
+    write_rollouts(tmp_path / "r.h5", eps, "c", {}, {"robots": "[2, 3]"})
+    refs, alive = [], []
+
+    def watched(it):
+        for ep in it:
+            gc.collect()
+            alive.append(sum(r() is not None for r in refs))
+            refs.append(weakref.ref(ep))
+            yield ep
+            del ep
+
+    assert summarize(watched(iter_rollouts(tmp_path / "r.h5"))) == summarize(read_rollouts(tmp_path / "r.h5")[0]) == summarize(eps)
+    assert alive == [0, 0, 0, 0]
+    assert [e.episode_id for e in iter_rollouts(tmp_path / "r.h5")] == ["a", "b", "c", "d"]
+
+
 def test_visibility_graph_lengths_around_a_block():
     from shapely.geometry import box
 

@@ -116,3 +116,72 @@ def test_a_batch_holds_no_more_robots_than_sim_batch_robots():
 
     eps = RO.run(c, [m], {m.map_id: R.build(m, c)}, 4, list(range(5)), 0, 30, Counting())
     assert sizes == [2, 2, 1] and [e.episode_id for e in eps] == [f"n004-{k:06d}" for k in range(5)]
+
+
+def test_a_written_stream_holds_one_batch_at_a_time(tmp_path):
+    """rollout.stream through the CLI's tally into write_rollouts: no episode of a batch is alive (not even the one
+    last written) while the next batch runs, so a run's memory does not grow with its episodes; the file holds what
+    rollout.run returns."""
+    import gc
+    import weakref
+
+    from gnnnav_cli.common import Tally
+    from stages.artefacts import read_rollouts, write_rollouts
+    from stages.config import Config
+    from stages.policies.greedy import GreedyPolicy
+    from stages.scenes import routers as R
+    from stages.sim import rollout as RO
+
+    c = Config()
+    c.sim.batch, c.sim.batch_robots = 8, 8
+    m = room([])
+    graphs, refs, alive = {m.map_id: R.build(m, c)}, [], []
+
+    class Watching(GreedyPolicy):
+        def controller(self, config, plans, targets, graphs):
+            gc.collect()
+            alive.append(sum(r() is not None for r in refs))
+            return super().controller(config, plans, targets, graphs)
+
+    def watched(eps):
+        for ep in eps:
+            refs.append(weakref.ref(ep))
+            yield ep
+            del ep
+
+    tally = Tally(c)
+    write_rollouts(tmp_path / "s.h5", tally.passed(watched(RO.stream(c, [m], graphs, 4, list(range(5)), 0, 30, Watching()))),
+                   "c", {}, {"robots": "[4]"})
+    assert alive == [0, 0, 0] and len(refs) == 5 and (tally.total, tally.ok) == (5, 0)
+    kept, _ = read_rollouts(tmp_path / "s.h5")
+    ran = RO.run(c, [m], graphs, 4, list(range(5)), 0, 30, GreedyPolicy())
+    assert [e.episode_id for e in kept] == [e.episode_id for e in ran]
+    assert all(np.array_equal(a.positions, b.positions) and np.array_equal(a.assignment, b.assignment) for a, b in zip(kept, ran))
+
+
+def test_a_stream_that_fails_midway_leaves_the_old_file(tmp_path):
+    """Episodes are written while later batches still run: an error in a later batch leaves no half-written file
+    (the earlier file stays as it was, no temporary beside it)."""
+    from stages.artefacts import read_rollouts, write_rollouts
+    from stages.config import Config
+    from stages.policies.greedy import GreedyPolicy
+    from stages.scenes import routers as R
+    from stages.sim import rollout as RO
+
+    c = Config()
+    c.sim.batch, c.sim.batch_robots = 8, 8
+    m = room([])
+    graphs, out, batches = {m.map_id: R.build(m, c)}, tmp_path / "s.h5", []
+    write_rollouts(out, RO.stream(c, [m], graphs, 4, [7], 0, 10, GreedyPolicy()), "c", {}, {"robots": "[4]"})
+
+    class Failing(GreedyPolicy):
+        def controller(self, config, plans, targets, graphs):
+            batches.append(len(plans))
+            if len(batches) == 2:
+                raise GnnnavError("the second batch fails")
+            return super().controller(config, plans, targets, graphs)
+
+    with pytest.raises(GnnnavError, match="second batch"):
+        write_rollouts(out, RO.stream(c, [m], graphs, 4, list(range(5)), 0, 10, Failing()), "c", {}, {"robots": "[4]"})
+    assert batches == [2, 2] and [p.name for p in tmp_path.iterdir()] == ["s.h5"]
+    assert [e.episode_id for e in read_rollouts(out)[0]] == ["n004-000007"]

@@ -30,6 +30,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -83,7 +84,8 @@ EPISODE_ARRAYS = ("targets", "positions", "controls", "modulated", "assignment",
 
 def write_rollouts(path, episodes, config_sha256: str, inputs: dict[str, str], run_attrs: dict,
                    input_sha256: dict[str, str] | None = None) -> None:
-    """``episodes``: ``Episode`` objects; ``run_attrs`` go on the root (robots, seed, ...)."""
+    """``episodes``: ``Episode`` objects, any iterable (``rollout.stream``'s: each is written and let go of before the
+    next is taken); ``run_attrs`` go on the root (robots, seed, ...). The file appears whole or not at all."""
     with atomic_h5(path, ROLLOUTS, config_sha256, inputs, input_sha256) as f:
         for k, v in run_attrs.items():
             f.attrs[k] = v
@@ -107,34 +109,45 @@ def write_rollouts(path, episodes, config_sha256: str, inputs: dict[str, str], r
                         t.attrs[name] = int(a)
                     else:
                         t.create_dataset(name, data=a, compression="gzip", compression_opts=4, shuffle=True)
+            del ep  # not held while the next one is made
 
 
 def read_rollouts(path):
     """All episodes of a rollouts file, as ``Episode`` objects, plus the root attributes."""
-    out = []
     with members(path, ROLLOUTS, "episodes") as (root, items):
+        return [_episode(path, eid, g) for eid, g in items], root
+
+
+def iter_rollouts(path) -> Iterator[Episode]:
+    """The episodes of a rollouts file one at a time, read as they are asked for (a 1000-robot episode of 2 500 steps
+    is about 0.2 GB): ``read_rollouts`` without holding them all."""
+    with members(path, ROLLOUTS, "episodes") as (_, items):
         for eid, g in items:
-            where = f"{path}:/episodes/{eid}"
-            for name in EPISODE_ARRAYS:
-                if name not in g:
-                    raise GnnnavError(f"{where}: missing dataset '{name}'")
-            for key in ("map_id", "radius", "dt", "horizon", "reach_tolerance", "policy"):
-                if key not in g.attrs:
-                    raise GnnnavError(f"{where}: missing attribute '{key}'")
-            arrays = {name: read_array(g, name, where) for name in EPISODE_ARRAYS}
-            arrays["expert_waypoints"] = read_array(g, "expert_waypoints", where) if "expert_waypoints" in g else None
-            arrays["headings"] = read_array(g, "headings", where) if "headings" in g else None
-            _check_shapes(where, arrays)
-            trace = _read_trace(g, where, arrays) if "trace" in g else {}
-            known = {"map_id", "robot", "radius", "dt", "horizon", "reach_tolerance", "success", "policy", "failure", "steps"}
-            out.append(Episode(
-                eid, _attr_str(g, "map_id"), _attr_str(g, "robot") or "disk", float(g.attrs["radius"]), float(g.attrs["dt"]),
-                int(g.attrs["horizon"]), float(g.attrs["reach_tolerance"]), _attr_str(g, "policy"),
-                failure=_attr_str(g, "failure") or "",
-                attrs={k: _attr_plain(v) for k, v in g.attrs.items() if k not in known}, trace=trace,
-                **arrays,
-            ))
-    return out, root
+            yield _episode(path, eid, g)
+
+
+def _episode(path, eid: str, g) -> Episode:
+    """Episode ``eid`` of an open rollouts file (its group ``g``), checked."""
+    where = f"{path}:/episodes/{eid}"
+    for name in EPISODE_ARRAYS:
+        if name not in g:
+            raise GnnnavError(f"{where}: missing dataset '{name}'")
+    for key in ("map_id", "radius", "dt", "horizon", "reach_tolerance", "policy"):
+        if key not in g.attrs:
+            raise GnnnavError(f"{where}: missing attribute '{key}'")
+    arrays = {name: read_array(g, name, where) for name in EPISODE_ARRAYS}
+    arrays["expert_waypoints"] = read_array(g, "expert_waypoints", where) if "expert_waypoints" in g else None
+    arrays["headings"] = read_array(g, "headings", where) if "headings" in g else None
+    _check_shapes(where, arrays)
+    trace = _read_trace(g, where, arrays) if "trace" in g else {}
+    known = {"map_id", "robot", "radius", "dt", "horizon", "reach_tolerance", "success", "policy", "failure", "steps"}
+    return Episode(
+        eid, _attr_str(g, "map_id"), _attr_str(g, "robot") or "disk", float(g.attrs["radius"]), float(g.attrs["dt"]),
+        int(g.attrs["horizon"]), float(g.attrs["reach_tolerance"]), _attr_str(g, "policy"),
+        failure=_attr_str(g, "failure") or "",
+        attrs={k: _attr_plain(v) for k, v in g.attrs.items() if k not in known}, trace=trace,
+        **arrays,
+    )
 
 
 _STAMP = ("schema", "schema_version", "config_sha256", "inputs", "gnnnav_version")

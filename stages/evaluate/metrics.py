@@ -34,34 +34,43 @@ def standard_error(values) -> float:
 
 
 def summarize(episodes) -> dict[int, dict]:
-    """Metrics per robot count, keyed by N (sorted)."""
+    """Metrics per robot count, keyed by N (sorted). ``episodes``: any iterable (``iter_rollouts``' included): each is
+    reduced to its numbers as it comes and not kept."""
     groups: dict[int, list] = defaultdict(list)
     for ep in episodes:
-        groups[len(ep.targets)].append(ep)
+        groups[len(ep.targets)].append(_numbers(ep))
+        del ep  # not held while the next one is read
     out = {}
     for n in sorted(groups):
         eps = groups[n]
-        free = [e for e in eps if e.collisions.sum() == 0]
+        free = [e for e in eps if e["free"]]
         failures = {"timeout": 0, "deadlock": 0, "collision": 0}
         for e in eps:
-            if e.failure:
-                failures[e.failure] = failures.get(e.failure, 0) + 1
-        ok = [e for e in eps if e.success]
+            if e["failure"]:
+                failures[e["failure"]] = failures.get(e["failure"], 0) + 1
+        ok = [e for e in eps if e["success"]]
         out[n] = {
             "episodes": len(eps),
-            "success_rate": float(np.mean([e.success for e in eps])),
-            "success_rate_se": standard_error([e.success for e in eps]),
-            "reach_rate": float(np.mean([e.reached.mean() for e in free])) if free else float("nan"),
-            "reach_rate_se": standard_error([e.reached.mean() for e in free]),
-            "mean_path_length": float(np.mean([path_lengths(e).mean() for e in eps])),
-            "mean_steps_success": float(np.mean([len(e.controls) for e in ok])) if ok else float("nan"),
+            "success_rate": float(np.mean([e["success"] for e in eps])),
+            "success_rate_se": standard_error([e["success"] for e in eps]),
+            "reach_rate": float(np.mean([e["reached"] for e in free])) if free else float("nan"),
+            "reach_rate_se": standard_error([e["reached"] for e in free]),
+            "mean_path_length": float(np.mean([e["path"] for e in eps])),
+            "mean_steps_success": float(np.mean([e["steps"] for e in ok])) if ok else float("nan"),
             "collision_episodes": len(eps) - len(free),
-            "robot_robot_overlaps": int(sum(int(e.collisions[:, 0].sum()) for e in eps)),
-            "robot_obstacle_overlaps": int(sum(int(e.collisions[:, 1].sum()) for e in eps)),
+            "robot_robot_overlaps": int(sum(e["robot_robot"] for e in eps)),
+            "robot_obstacle_overlaps": int(sum(e["robot_obstacle"] for e in eps)),
             "failures": failures,
-            "policies": sorted({e.policy for e in eps}),
+            "policies": sorted({e["policy"] for e in eps}),
         }
     return out
+
+
+def _numbers(ep) -> dict:
+    """What ``summarize`` needs of one episode."""
+    return {"success": ep.success, "free": ep.collisions.sum() == 0, "reached": ep.reached.mean(),
+            "path": path_lengths(ep).mean(), "steps": len(ep.controls), "failure": ep.failure,
+            "robot_robot": int(ep.collisions[:, 0].sum()), "robot_obstacle": int(ep.collisions[:, 1].sum()), "policy": ep.policy}
 
 
 def cut_short(episodes, window: int) -> list:

@@ -1,6 +1,7 @@
 """Executors: the stages' independent work as plain-data tasks (``tasks``), run here (``local``)
 or on a Dask cluster (``dask``). An executor has ``map(fn, items, progress, desc)`` and
-``rollouts(tasks, progress)`` and is a context manager; ``executor_for`` picks one from the
+``rollouts(tasks, progress)`` (all episodes, in task order) and ``stream(tasks, progress)`` (the same, each
+handed on as it comes back, for a writer that keeps none) and is a context manager; ``executor_for`` picks one from the
 ``exec:`` config section."""
 
 from stages.exec.local import LocalExecutor

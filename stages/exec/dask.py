@@ -26,6 +26,7 @@ import functools
 import logging
 import os
 import sys
+from collections.abc import Iterator
 
 from stages.errors import GnnnavError
 from stages.exec.tasks import RolloutTask, run_task, split_task
@@ -89,6 +90,13 @@ class DaskExecutor:
 
     def map(self, fn, items: list, progress=no_progress, desc: str = "tasks") -> list:
         """``fn`` of every item on the workers, results in item order; the first error is raised here."""
+        results = [None] * len(items)
+        for i, r in self._completed(fn, items, progress, desc):
+            results[i] = r
+        return results
+
+    def _completed(self, fn, items: list, progress, desc: str) -> Iterator[tuple[int, object]]:
+        """(index, ``fn`` of item index) as the workers finish them; the first error is raised here."""
         from distributed import as_completed
 
         if self.client is None:
@@ -99,13 +107,15 @@ class DaskExecutor:
         futures = [self.client.submit(run, x, retries=self.retries, pure=False, priority=len(items) - i,
                                       key=f"{getattr(fn, '__name__', 'task')}-{os.urandom(8).hex()}-{i}")
                    for i, x in enumerate(items)]
-        at, results = {f.key: i for i, f in enumerate(futures)}, [None] * len(futures)
+        at = {f.key: i for i, f in enumerate(futures)}
+        pending = {f.key: f for f in futures}
+        del futures  # a result handed on is let go of, on the worker too (a stream's episodes are not held there)
         try:  # results come here as tasks finish (while the workers run the next ones), not all at the end
-            for f, r in progress(as_completed(futures, with_results=True), len(futures), desc):
-                results[at[f.key]] = r  # a task that raised raises its own exception here (a GnnnavError stays one)
-            return results
+            for f, r in progress(as_completed(list(pending.values()), with_results=True), len(at), desc):
+                del pending[f.key]
+                yield at[f.key], r  # a task that raised raises its own exception here (a GnnnavError stays one)
         finally:
-            self.client.cancel(futures)
+            self.client.cancel(list(pending.values()))
 
     def rollouts(self, tasks: list[RolloutTask], progress=no_progress) -> list:
         """All tasks' episodes, in task order, run in pieces of ``chunk`` batches."""
@@ -117,6 +127,19 @@ class DaskExecutor:
         for i, part in zip(order, done):
             parts[i] = part
         return [e for part in parts for e in part]
+
+    def stream(self, tasks: list[RolloutTask], progress=no_progress) -> Iterator:
+        """All tasks' episodes, in task order, piece by piece as they come back: pieces run in task order, and one
+        that finishes before those ahead of it is held until they have been handed on."""
+        pieces = [p for t in tasks for p in split_task(t, self.chunk)]
+        held, ahead = {}, 0
+        for i, part in self._completed(run_task, pieces, progress, "rollout tasks"):
+            held[i] = part
+            while ahead in held:
+                part = held.pop(ahead)
+                ahead += 1
+                while part:
+                    yield part.pop(0)
 
 
 # The environment of a LocalCluster's worker processes, over Dask's pre-spawn-environ (None: unset).

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from stages.exec.tasks import RolloutTask, run_task
+from collections.abc import Iterator
+
+from stages.exec.tasks import RolloutTask, run_task, stream_task
 from stages.sim.rollout import no_progress
 
 
@@ -24,3 +26,8 @@ class LocalExecutor:
     def rollouts(self, tasks: list[RolloutTask], progress=no_progress) -> list:
         """All tasks' episodes, in task order."""
         return [e for t in tasks for e in run_task(t, progress)]
+
+    def stream(self, tasks: list[RolloutTask], progress=no_progress) -> Iterator:
+        """All tasks' episodes, in task order, each as its batch ends."""
+        for t in tasks:
+            yield from stream_task(t, progress)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import json
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
 from stages.artefacts import Episode, MapData, RouterGraph, read_maps, read_routers, sha256_file
@@ -81,15 +82,20 @@ def _given(path: str, stamp: tuple):
 
 
 def run_task(task: RolloutTask, progress=ro.no_progress) -> list[Episode]:
-    """Read the task's inputs, build its policy, roll it out."""
+    """Read the task's inputs, build its policy, roll it out; all its episodes."""
+    return list(stream_task(task, progress))
+
+
+def stream_task(task: RolloutTask, progress=ro.no_progress) -> Iterator[Episode]:
+    """``run_task``'s episodes, each handed on as its batch ends (``rollout.stream``)."""
     maps, graphs = read_inputs(task.maps, task.routers)
     given = None if task.instances is None else _given(task.instances, (os.stat(task.instances).st_mtime_ns,))
     if task.policy.checkpoint is not None:  # a worker process starts with torch's default threads
         import torch
 
         torch.set_num_threads(task.config.learn.threads)
-    return ro.run(task.config, maps, graphs, task.robots, list(task.episodes), task.seed, task.horizon,
-                  _policy(task.policy), progress, given=given)
+    yield from ro.stream(task.config, maps, graphs, task.robots, list(task.episodes), task.seed, task.horizon,
+                         _policy(task.policy), progress, given=given)
 
 
 @dataclass(frozen=True)

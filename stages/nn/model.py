@@ -233,6 +233,25 @@ class SumMax(torch.autograd.Function):
         return (g_max / ties).index_select(0, dst).mul_(is_max).add_(g_sum.index_select(0, dst)), None, None
 
 
+# Edges whose messages an inference round computes at once (``EntityConv._aggregate_chunks``): a round of four
+# 1000-robot environments has 1.6 M edges, whose (E, 64) messages and temporaries took 0.6 GB at the same time.
+EDGE_CHUNK = 1 << 16
+
+
+def edge_chunks(n: int, E: int) -> list[tuple[int, int]]:
+    """(lo, hi) pieces of a round's edges 0:E, robot senders 0:n first, for ``EntityConv._aggregate_chunks``: none
+    straddles n and none but a sender kind's only one has fewer than EDGE_CHUNK // 2 edges. Why: BLAS computes the
+    rows of a product of a few rows by another kernel (here 1 to 11 rows, with two threads, came out one ulp
+    apart), so short pieces would not give the whole round's floats."""
+    out = []
+    for a, b in ((0, n), (n, E)):
+        cuts = list(range(a, b, EDGE_CHUNK)) + [b]
+        if len(cuts) > 2 and cuts[-1] - cuts[-2] < EDGE_CHUNK // 2:
+            del cuts[-2]  # a short last piece joins the one before it
+        out += [(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo]
+    return out
+
+
 class EntityConv(nn.Module):
     """One round of Eq. (2), laid out like PyG's MessagePassing: message / aggregate / update.
 
@@ -275,9 +294,17 @@ class EntityConv(nn.Module):
 
     def message(self, h, p: ConvInputs, k: int):
         """Round k's messages (E_k, H); with ``sum_first`` the activations before the last Linear."""
-        n = p.g.n_robot_src[k]
+        return self._messages(self._node_part(h, p), p, k, 0, len(p.g.gather[k]))
+
+    def _node_part(self, h, p: ConvInputs):
+        """The first Linear's h(s) part of every node, for either kind. Shapes: h (V, H) -> (2V, H)."""
+        return F.linear(h, p.node_w).view(2 * len(h), self.hidden)
+
+    def _messages(self, nodes, p: ConvInputs, k: int, lo: int, hi: int):
+        """The messages of round k's edges lo:hi (``message``'s rows). Shapes: nodes (2V, H) -> (hi - lo, H)."""
+        n = min(max(p.g.n_robot_src[k] - lo, 0), hi - lo)  # robot senders come first
         # In place on the gathered rows: every new (E_k, H) tensor of a 25-round unroll is written outside the cache.
-        z = F.linear(h, p.node_w).view(2 * len(h), self.hidden).index_select(0, p.g.gather[k]).addmm_(p.g.edge_x[k], p.edge_w)
+        z = nodes.index_select(0, p.g.gather[k][lo:hi]).addmm_(p.g.edge_x[k][lo:hi], p.edge_w)
         for wa, ba, wr, br in p.per_edge:
             za, zr = z.relu_().split([n, len(z) - n])  # one split: its backward is one cat, two slices' are two zero-fills
             z = torch.cat([F.linear(za, wa, ba), F.linear(zr, wr, br)])
@@ -296,7 +323,31 @@ class EntityConv(nn.Module):
 
     def propagate(self, h, p: ConvInputs, k: int):
         """Round k of an unroll. Shapes: h (V, H) -> (V, H)."""
-        return self.update(self.aggregate(self.message(h, p, k), p, k, len(h)))
+        if torch.is_grad_enabled() or len(p.g.gather[k]) <= EDGE_CHUNK:
+            return self.update(self.aggregate(self.message(h, p, k), p, k, len(h)))
+        return self.update(self._aggregate_chunks(h, p, k))
+
+    def _aggregate_chunks(self, h, p: ConvInputs, k: int):
+        """``aggregate(message(...))`` without autograd, about EDGE_CHUNK edges at a time (``edge_chunks``): the same
+        floats (each node's sum adds its messages in the same order, a max is exact, a product's rows do not depend on
+        how many rows it has past a few), without the (E_k, H) messages and their temporaries at once.
+        Shapes: h (V, H) -> (V, H)."""
+        V, H, E = len(h), self.hidden, len(p.g.gather[k])
+        nodes = self._node_part(h, p)
+        total = torch.zeros(2 * V if self.sum_first else V, H, dtype=h.dtype)
+        top = None if self.sum_first or self.combine is None else torch.full((V, H), -torch.inf, dtype=h.dtype)
+        into = p.g.scatter[k] if self.sum_first else p.g.dst[k]
+        for lo, hi in edge_chunks(p.g.n_robot_src[k], E):
+            msg = self._messages(nodes, p, k, lo, hi)
+            total.index_add_(0, into[lo:hi], msg)
+            if top is not None:
+                top.scatter_reduce_(0, into[lo:hi, None].expand_as(msg), msg, "amax", include_self=True)
+        if self.sum_first:
+            return torch.addmm(p.bias[k], total.view(V, 2 * H), p.last_w.T)
+        if top is None:
+            return total
+        top.masked_fill_(top == -torch.inf, 0.0)  # a node without edges: SumMax's zero start
+        return F.linear(torch.cat([total, top], dim=1), self.combine.weight, self.combine.bias)
 
     def forward(self, h, pos, types, is_robot, edge_index, scale: float):
         """One round on one graph. Shapes: h (V, H), pos (V, 2), types (V, 3), is_robot (V,), edge_index (2, E)."""

@@ -1,11 +1,13 @@
 """Seeded rollouts of a policy: instances from ``instances``, batches through ``loop.simulate``.
 
 Environments are simulated in lockstep batches of ``batch_size`` (``sim.batch``, fewer in crowds:
-``sim.batch_robots``): the modulator runs once per step for the whole batch.
+``sim.batch_robots``): the modulator runs once per step for the whole batch. ``stream`` hands each episode
+on as its batch ends; ``run`` keeps them all.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Protocol
 
 import numpy as np
@@ -43,17 +45,25 @@ def no_progress(it, total, desc):
 
 def run(config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int, episodes: list[int], seed: int, horizon: int,
         policy: Policy, progress=no_progress, modulator=modulator_for, given=None) -> list[Episode]:
-    """Rollouts of the given episode indices with ``robots`` robots each; ``modulator(config, maps)``
-    builds each batch's modulator (default: the one ``sim.modulator`` names). ``given`` (an
-    ``InstanceSet``'s ``by_episode()``): episode e is given[e]'s map, starts, targets and headings instead of
-    the seeded draw; given instances without headings get the seeded ones (``start_headings``)."""
+    """Rollouts of the given episode indices with ``robots`` robots each, all kept (``stream`` hands them on as
+    their batch ends)."""
+    return list(stream(config, maps, graphs, robots, episodes, seed, horizon, policy, progress, modulator, given))
+
+
+def stream(config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int, episodes: list[int], seed: int,
+           horizon: int, policy: Policy, progress=no_progress, modulator=modulator_for, given=None) -> Iterator[Episode]:
+    """Rollouts of the given episode indices with ``robots`` robots each, in order, each handed on when its batch
+    ends: a caller that writes and drops them holds one batch at a time, whatever the number of episodes (a
+    1000-robot episode of 2 500 steps is about 0.2 GB). ``modulator(config, maps)`` builds each batch's modulator
+    (default: the one ``sim.modulator`` names). ``given`` (an ``InstanceSet``'s ``by_episode()``): episode e is
+    given[e]'s map, starts, targets and headings instead of the seeded draw; given instances without headings get
+    the seeded ones (``start_headings``)."""
     sc = config.sim
     missing = [m.map_id for m in maps if m.map_id not in graphs]
     if missing:
         raise GnnnavError(f"routers file has no graph for map {missing[0]}; rebuild it with gnnnav routers build")
     robot = robot_model(config)
     limits = Limits(horizon, sc.dt, config.reach_tolerance, sc.deadlock_window)
-    out: list[Episode] = []
     size = batch_size(config, robots)
     batches = [episodes[i:i + size] for i in range(0, len(episodes), size)]
     plans, spaces = {}, {}
@@ -74,5 +84,7 @@ def run(config, maps: list[MapData], graphs: dict[str, RouterGraph], robots: int
             envs.append(Instance(e, m, starts, targets, headings))
         controller = policy.controller(config, [plans[i.map.map_id] for i in envs], np.stack([i.targets for i in envs]),
                                        [graphs[i.map.map_id] for i in envs])
-        out.extend(simulate(envs, robot, modulator(config, [i.map for i in envs]), controller, limits))
-    return out
+        done = simulate(envs, robot, modulator(config, [i.map for i in envs]), controller, limits)
+        del controller, envs  # the batch's state is not kept while the caller takes its episodes
+        while done:
+            yield done.pop(0)
