@@ -212,6 +212,7 @@ class CaptConfig:
     hold_hidden: bool = False  # a kept route's hidden next node stays the waypoint while the car nears it (cars: configs/car.yaml)
     hold_ahead: bool = False  # a path point further on that went out of sight stays the waypoint while the robot nears it, not the node behind it (crowds: configs/scale.yaml)
     handoff_passing: bool = False  # a stalled robot also hands off to a stalled robot over its target, as to a parked one (crowds: configs/scale.yaml)
+    spare_stuck: bool = False  # with unjam: a robot that gave way and could not move (a wall behind it) is spared the next time, its blocker backs away instead (crowds: configs/scale.yaml)
 
 
 @dataclass

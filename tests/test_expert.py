@@ -759,6 +759,35 @@ def test_a_robot_behind_its_blocker_on_both_ways_backs_away():
     assert u[0, 0, 0] > 0  # done: back on its way (east, to its target)
 
 
+def test_with_spare_stuck_a_robot_that_could_not_back_away_is_spared_and_its_blocker_backs_away():
+    """capt.spare_stuck: the robot behind its blocker backed away and did not move (a wall behind it: two robots
+    stood 1 900 steps of a 300-robot episode so); the next time the pair jams, its blocker backs away from it
+    instead. Without the rule, or when the robot did move, it backs away again."""
+    from dataclasses import replace
+
+    from stages.policies.expert import YIELD_STEPS
+
+    x = np.array([[100.0, 150.0], [121.0, 150.0]])
+    t = np.array([[250.0, 150.0], [260.0, 150.0]])
+    way = np.array([[121.0, 150.0], [100.0, 160.0]])  # each heads into the other
+    cost = np.array([[150.0, 160.0], [129.0, 139.0]])  # robot 1 is ahead of robot 0 on both ways
+
+    def jam_again(spare: bool, moved: float):
+        ex = _stalled_pair(x, t, way, cost)
+        assert ex.yield_until[0].tolist() == [ex.steps + YIELD_STEPS, 0]  # the first time robot 0 backs away
+        ex.p = replace(ex.p, spare_stuck=spare)
+        ex.steps = int(max(ex.frozen_until[0], ex.yield_until[0].max())) + 1
+        ex.assignment[0], ex.stalled[:], ex.best_togo[:] = [0, 1], 6, 1.0  # stalled again, as before the swap
+        now = x + [[-moved, 0.0], [0.0, 0.0]]
+        ex._handoff(now[None], np.ones((1, 2)), np.ones(1, bool), lambda b, i, j: cost[i, j])
+        giving = ex.yield_until[0] > ex.steps
+        return giving.tolist(), ex.yield_to[0, giving].tolist()
+
+    assert jam_again(True, 0.5) == ([False, True], [0])  # robot 1 backs away from robot 0
+    assert jam_again(False, 0.5) == ([True, False], [1])
+    assert jam_again(True, 5.0) == ([True, False], [1])  # robot 0 did move: it is asked again
+
+
 def test_a_robot_backing_away_makes_the_one_behind_it_back_away_too():
     """capt.unjam: the robot it would back into backs away as well, and the one behind that, but a
     parked robot stays (three in a one-lane corridor: the middle one backing into the third stood still)."""

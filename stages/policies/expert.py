@@ -89,6 +89,11 @@ Choices where the paper is silent (all in the ``capt`` config section):
   1000-robot scene a robot stalled over another's target and that one, just below it, stood still for good.
   Only a stalled one: handing off to robots still passing by, two robots passed two targets back and forth
   for good (1 of 64 episodes at 100 robots);
+* ``spare_stuck`` (an extension, with ``unjam``; on in configs/scale.yaml): a robot that backed away from its
+  blocker and is still within STILL of where it started (a wall behind it) is spared the next time the two
+  jam, and the blocker backs away from it instead, as the GNN's give-way does (``_could_not``). In a 300-robot
+  episode a robot pressed into the corner of a wall and an obstacle was told to back away into that corner
+  every 22 steps, and the two stood for 1 900 steps;
 
 Router-router edges are the routers file's polylines; their interior vertices
 join the graph as pass-through nodes, so each hop is a straight drivable segment.
@@ -119,7 +124,7 @@ from scipy.sparse.csgraph import dijkstra
 from stages.geometry.points import clip_norm
 from stages.geometry.spatial import CROWD, block_reach, cell_of, keep_nearest, knn_points, point_grid, ring_cells
 from stages.geometry.visibility import segment_free_grid, visibility_matrix
-from stages.policies.giveway import back_away, chain
+from stages.policies.giveway import STILL, back_away, chain
 from stages.scenes.plan import MapPlan
 
 BIG = 1e12  # finite stand-in for "no path" in the assignment
@@ -163,6 +168,7 @@ class CaptParams:
     hold_hidden: bool = False
     hold_ahead: bool = False  # capt.hold_ahead
     handoff_passing: bool = False  # capt.handoff_passing
+    spare_stuck: bool = False  # capt.spare_stuck
 
     @staticmethod
     def from_config(config) -> "CaptParams":
@@ -171,7 +177,7 @@ class CaptParams:
                           e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance, e.pass_radius,
                           park_radius=e.park_radius, handoff_cone=e.handoff_cone, carry_costs=e.carry_costs,
                           hold_hidden=e.hold_hidden, unjam=e.unjam, enter_relays=e.enter_relays, hold_ahead=e.hold_ahead,
-                          handoff_passing=e.handoff_passing)
+                          handoff_passing=e.handoff_passing, spare_stuck=e.spare_stuck)
 
 
 class ExpertBatch:
@@ -224,6 +230,7 @@ class ExpertBatch:
         self.frozen_until = np.zeros(B, np.int64)  # a hand-off holds the assignment for a while
         self.yield_until = np.zeros((B, N), np.int64)  # a robot backs away from yield_to until then (unjam)
         self.yield_to = np.zeros((B, N), np.int64)
+        self.backed_from = np.full((B, N, 2), np.nan)  # where each robot stood when it last started backing away
         self.carried = None  # (positions, e_ij) of the last step (carry_costs)
         self.steps = 0
         if not hasattr(self, "_crowd"):
@@ -545,6 +552,8 @@ class ExpertBatch:
                 cycle, by = ids[members], ids[blocker[members]]
                 for i, k in zip(cycle, by):  # before the targets go round: whose blocker is ahead on both ways
                     if all(pair_cost(b, k, j) < pair_cost(b, i, j) for j in (a[b, i], a[b, k])):
+                        if p.spare_stuck and self._could_not(b, i, x[b]) and not self._could_not(b, k, x[b]):
+                            i, k = k, i
                         self._give_way(b, i, k, x[b], parked[b])
                 a[b, cycle] = a[b, by]
                 self.frozen_until[b] = self.steps + p.handoff_after
@@ -558,6 +567,12 @@ class ExpertBatch:
         would back into (``giveway.chain``). Shapes: x (N, 2), parked (N,)."""
         for j, frm in chain(x, i, k, parked, 4 * self.p.radius):
             self.yield_until[b, j], self.yield_to[b, j] = self.steps + YIELD_STEPS, frm
+            self.backed_from[b, j] = x[j]
+
+    def _could_not(self, b: int, i: int, x: np.ndarray) -> bool:
+        """Robot i of environment b backed away before (and is done) and is still within STILL of where it started:
+        something (a wall, a robot) stood behind it (``capt.spare_stuck``, the GNN give-way's rule)."""
+        return bool(self.yield_until[b, i] < self.steps and np.linalg.norm(x[i] - self.backed_from[b, i]) < STILL)
 
 
 def _on_the_way(rel: np.ndarray, d: np.ndarray, way: np.ndarray, width: float, reach: float) -> np.ndarray:
