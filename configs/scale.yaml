@@ -51,9 +51,11 @@ evaluate:
   seed: 7
 capt:
   # the expert's crowd rules (stages/policies/expert.py, docs/scale.md; off by default, where the shipped models
-  # learned its labels without them): on fresh seeds of these scenes they fixed 7 of 8 stalls, broke none
+  # learned its labels without them): on fresh seeds of these scenes they fixed 8 of 9 stalls, broke none
   handoff_passing: true  # a stalled robot hands off to a stalled robot on its target, as to a parked one
   spare_stuck: true      # a robot that backed away and could not move (a wall behind it) is spared the next
                          # time; its blocker backs away instead
+  count_after_yield: true  # a robot backing away after taking a parked robot's target is not stalled: its
+                           # stall count starts afresh when it is done
   hold_ahead: true       # a robot that lost sight of the path point further on it headed for, seeing only a node
                          # behind it, keeps heading on while it nears it: robots rocked between the two for good

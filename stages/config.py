@@ -213,6 +213,7 @@ class CaptConfig:
     hold_ahead: bool = False  # a path point further on that went out of sight stays the waypoint while the robot nears it, not the node behind it (crowds: configs/scale.yaml)
     handoff_passing: bool = False  # a stalled robot also hands off to a stalled robot over its target, as to a parked one (crowds: configs/scale.yaml)
     spare_stuck: bool = False  # with unjam: a robot that gave way and could not move (a wall behind it) is spared the next time, its blocker backs away instead (crowds: configs/scale.yaml)
+    count_after_yield: bool = False  # with unjam: a robot backing away after taking a parked robot's target is not stalled; its stall count starts afresh when it is done (crowds: configs/scale.yaml)
 
 
 @dataclass

@@ -788,6 +788,43 @@ def test_with_spare_stuck_a_robot_that_could_not_back_away_is_spared_and_its_blo
     assert jam_again(True, 5.0) == ([True, False], [1])  # robot 0 did move: it is asked again
 
 
+def test_with_count_after_yield_a_robot_backing_away_after_a_hand_off_is_not_stalled():
+    """capt.count_after_yield: a robot backing away after taking a parked robot's target (farther from its target
+    each step) does not count as stalled, and when it is done its count starts from where it stands. Without the
+    rule the steps backing away counted: in a 1000-robot episode such a robot, on its way back, was counted stalled
+    again before it could get nearer than where it started, and the two passed two targets back and forth every
+    22 steps for 2 000 steps."""
+    from dataclasses import replace
+
+    from stages.policies.expert import YIELD_STEPS
+
+    x = np.array([[100.0, 150.0], [145.0, 150.0]])
+    t = np.array([[250.0, 150.0], [145.0, 150.0]])  # robot 1 parked on its target, on robot 0's way
+
+    def counts(rule: bool):
+        ex = _stalled_pair(x, t, [[250.0, 150.0], [145.0, 150.0]], np.full((2, 2), 100.0))
+        assert ex.yield_until[0, 0] == ex.steps + YIELD_STEPS  # robot 0 took robot 1's target and backs away
+        ex.p = replace(ex.p, count_after_yield=rule)
+        out = []
+        for s in range(YIELD_STEPS + 3):
+            ex.steps += 1
+            ex._handoff(x[None], np.array([[50.0 + s, 1.0]]), np.ones(1, bool), lambda b, i, j: 100.0)
+            out.append(int(ex.stalled[0, 0]))
+        return out
+
+    assert counts(True) == [0] * YIELD_STEPS + [1, 2, 3]
+    assert counts(False) == list(range(YIELD_STEPS + 3))
+    # backing away from a blocker ahead on both ways (unjam's give-way, no parked robot) still counts
+    x2, t2 = np.array([[100.0, 150.0], [121.0, 150.0]]), np.array([[250.0, 150.0], [260.0, 150.0]])
+    ex = _stalled_pair(x2, t2, [[121.0, 150.0], [100.0, 160.0]], np.array([[150.0, 160.0], [129.0, 139.0]]))
+    assert ex.yield_until[0, 0] == ex.steps + YIELD_STEPS
+    ex.p = replace(ex.p, count_after_yield=True)
+    for s in range(3):
+        ex.steps += 1
+        ex._handoff(x2[None], np.array([[50.0 + s, 1.0]]), np.ones(1, bool), lambda b, i, j: 100.0)
+    assert ex.stalled[0, 0] == 2
+
+
 def test_a_robot_backing_away_makes_the_one_behind_it_back_away_too():
     """capt.unjam: the robot it would back into backs away as well, and the one behind that, but a
     parked robot stays (three in a one-lane corridor: the middle one backing into the third stood still)."""

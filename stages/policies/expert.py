@@ -94,6 +94,12 @@ Choices where the paper is silent (all in the ``capt`` config section):
   jam, and the blocker backs away from it instead, as the GNN's give-way does (``_could_not``). In a 300-robot
   episode a robot pressed into the corner of a wall and an obstacle was told to back away into that corner
   every 22 steps, and the two stood for 1 900 steps;
+* ``count_after_yield`` (an extension, with ``unjam``; on in configs/scale.yaml): a robot that took a parked
+  robot's target and backs away from it is not stalled while it does, and its stall count starts from where it
+  stands when it is done. Counted, those steps made it stalled again on its way back, before it could come nearer
+  than where it had started, and it handed off to the other again: in a 1000-robot episode two robots passed two
+  targets back and forth every 22 steps for good. Only after that hand-off: not counting every robot's backing
+  away (``unjam``'s too) broke a 300-robot episode;
 
 Router-router edges are the routers file's polylines; their interior vertices
 join the graph as pass-through nodes, so each hop is a straight drivable segment.
@@ -169,6 +175,7 @@ class CaptParams:
     hold_ahead: bool = False  # capt.hold_ahead
     handoff_passing: bool = False  # capt.handoff_passing
     spare_stuck: bool = False  # capt.spare_stuck
+    count_after_yield: bool = False  # capt.count_after_yield
 
     @staticmethod
     def from_config(config) -> "CaptParams":
@@ -177,7 +184,8 @@ class CaptParams:
                           e.handoff_after, e.via_hold, config.robot.radius, config.reach_tolerance, e.pass_radius,
                           park_radius=e.park_radius, handoff_cone=e.handoff_cone, carry_costs=e.carry_costs,
                           hold_hidden=e.hold_hidden, unjam=e.unjam, enter_relays=e.enter_relays, hold_ahead=e.hold_ahead,
-                          handoff_passing=e.handoff_passing, spare_stuck=e.spare_stuck)
+                          handoff_passing=e.handoff_passing, spare_stuck=e.spare_stuck,
+                          count_after_yield=e.count_after_yield)
 
 
 class ExpertBatch:
@@ -231,6 +239,7 @@ class ExpertBatch:
         self.yield_until = np.zeros((B, N), np.int64)  # a robot backs away from yield_to until then (unjam)
         self.yield_to = np.zeros((B, N), np.int64)
         self.backed_from = np.full((B, N, 2), np.nan)  # where each robot stood when it last started backing away
+        self.handed = np.zeros((B, N), bool)  # backing away after taking a parked robot's target (count_after_yield)
         self.carried = None  # (positions, e_ij) of the last step (carry_costs)
         self.steps = 0
         if not hasattr(self, "_crowd"):
@@ -477,6 +486,11 @@ class ExpertBatch:
         a = self.assignment
         swapped = []
         better = togo < self.best_togo - 0.5
+        if p.count_after_yield:  # backing away is no stall: the count starts from where the robot is when done
+            self.handed &= self.yield_until >= self.steps
+            giving = self.handed
+            better |= giving
+            self.best_togo[giving] = np.inf
         self.stalled = np.where(better, 0, self.stalled + 1)
         self.best_togo = np.minimum(self.best_togo, togo)
         parked = np.linalg.norm(x - np.take_along_axis(self.targets, a[:, :, None], axis=1), axis=-1) < p.reach
@@ -504,6 +518,7 @@ class ExpertBatch:
             a[b, i], a[b, k] = a[b, k], a[b, i]
             if p.unjam:  # the robot that takes k's place backs off, so that k can leave it (and turn a corner)
                 self._give_way(b, i, k, x[b], parked[b])
+                self.handed[b, i] = True
             swapped += [(b, i), (b, k)]
             self.frozen_until[b] = self.steps + p.handoff_after
             self.stalled[b, [i, k]] = 0
