@@ -16,8 +16,10 @@ over 128 KiB -- torch's and numpy's per-step arrays -- is a fresh ``mmap`` and `
 page faults. This process with that variable set runs as slowly as the worker. So the
 LocalCluster started here does not set it, and any worker (of a cluster started elsewhere too)
 that starts with Dask's value gets, before its first task, the thresholds the dynamic ones settle
-at (``_restore_malloc``). Pieces are submitted largest first, so two workers do not wait on one
-long piece at the end.
+at (``_restore_malloc``). ``rollouts`` submits pieces largest first, so two workers do not wait on one
+long piece at the end; ``stream`` (``gnnnav rollout``) submits them in task order, so that each can be
+handed on as soon as those ahead of it have been and the client holds the pieces in flight, not the run
+(with several robot counts the largest may then come last).
 """
 
 from __future__ import annotations
