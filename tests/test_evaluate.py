@@ -72,6 +72,37 @@ def test_greedy_heads_to_the_nearest_visible_target():
     assert np.all(u == 0)
 
 
+def test_greedy_in_a_crowd_picks_what_the_dense_form_picks():
+    """From CROWD robots greedy tests each robot's nearest targets first (k-d tree), more while it sees none: the same
+    choices as the (N, M) form, robots whose nearest targets are all hidden and ones that see no target included
+    (a closed box: they take the nearest)."""
+    from scipy.spatial import cKDTree
+
+    from stages.config import Config
+    from stages.geometry.spatial import CROWD
+    from stages.policies import greedy as G
+    from stages.scenes.plan import plan_map
+    from stages.scenes.routers import build
+    from tests.conftest import box_ring, room
+
+    c = Config()
+    m = room([box_ring(140, 0, 160, 250), box_ring(200, 200, 260, 210), box_ring(40, 40, 80, 80)])
+    plan = plan_map(m, build(m, c), c.robot.radius, c.orca.buffer)
+    rng = np.random.default_rng(3)
+    free = lambda n: np.array([p for p in rng.uniform(5, 295, (4 * n, 2)) if not (130 < p[0] < 170 and p[1] < 260)
+                               and not (p[0] < 170 and p[1] < 100)
+                               and not (190 < p[0] < 270 and 190 < p[1] < 220) and not (30 < p[0] < 90 and 30 < p[1] < 90)][:n])
+    for n in (CROWD, 90):
+        x, t = free(n), free(n)
+        x[0] = [60.0, 60.0]  # inside the closed box: sees no target
+        x[1:4] = [[118.0, 20.0], [118.0, 30.0], [118.0, 12.0]]  # beside the wall, more hidden targets nearest than
+        t[:12] = np.c_[np.full(12, 182.0), np.linspace(8.0, 60.0, 12)]  # G.NEAREST_FIRST: tested twice as many
+        assert all((t[np.linalg.norm(t - x[i], axis=1).argsort()[:G.NEAREST_FIRST], 0] > 160).all() for i in (1, 2, 3))
+        dense = G._nearest_seen(plan, x, t)
+        assert np.array_equal(G._nearest_seen_crowd(plan, x, t, cKDTree(t)), dense)
+        assert (t[dense[1:4], 0] < 140).all() and np.linalg.norm(t - x[0], axis=1).argmin() == dense[0]
+
+
 def two_maps_and_a_checkpoint(invoke, tmp_path) -> None:
     """m.h5 (2 grid maps), r.h5 (their routers), c.pt (an untrained small GNN) in tmp_path."""
     import torch
