@@ -136,7 +136,7 @@ def evaluate(maps: list, routers: dict, checkpoint=None, robots=None, episodes: 
 
     config = _config(config)
     ec = config.evaluate
-    if comm_range is not None:  # as evaluate_at: only the GNN's graph reads d_l
+    if comm_range is not None:  # as stream_at: only the GNN's graph reads d_l
         config = replace(config, scenario=replace(config.scenario, comm_range=comm_range))
     counts = list(ec.robots if robots is None else ([robots] if isinstance(robots, int) else robots))
     ids = list(range(ec.episodes if episodes is None else episodes))

@@ -134,16 +134,9 @@ def default_model(cfg: Config) -> Path:
     return path
 
 
-def warn_horizon(episodes, cfg: Config, horizon: int) -> None:
-    """A warning on stderr when episodes ran out of time with most robots still on their way (the horizon,
-    not the policy, failed them)."""
-    from stages.evaluate.metrics import cut_short
-
-    warn_cut(len(cut_short(episodes, cfg.scenario.comm_interval)), len(episodes), horizon)
-
-
 def warn_cut(cut: int, total: int, horizon: int) -> None:
-    """``warn_horizon``'s warning, from the counts: ``cut`` of ``total`` episodes timed out cut short."""
+    """A warning on stderr when ``cut`` of ``total`` episodes ran out of time with most robots still on their way
+    (``metrics.cut_short``: the horizon, not the policy, failed them)."""
     if cut:
         typer.echo(f"warning: {cut} of {total} episodes timed out at H = {horizon} with most robots still "
                    f"travelling: the horizon looks too short for these maps; rerun with --horizon {2 * horizon} or more", err=True)
@@ -151,16 +144,18 @@ def warn_cut(cut: int, total: int, horizon: int) -> None:
 
 class Tally:
     """What a command says of episodes it writes as they come (``rollout.stream``): how many, how many succeeded,
-    how many timed out cut short (``warn_horizon``). ``passed(episodes)`` hands them on, keeping none."""
+    how many timed out cut short (``warn_cut``), and each one's ``metrics.numbers`` (for its metrics).
+    ``passed(episodes)`` hands them on, keeping none."""
 
     def __init__(self, cfg: Config):
-        self.window, self.total, self.ok, self.cut = cfg.scenario.comm_interval, 0, 0, 0
+        self.window, self.total, self.ok, self.cut, self.numbers = cfg.scenario.comm_interval, 0, 0, 0, []
 
     def passed(self, episodes):
-        from stages.evaluate.metrics import cut_short
+        from stages.evaluate.metrics import cut_short, numbers
 
         for ep in episodes:
             self.total, self.ok, self.cut = self.total + 1, self.ok + ep.success, self.cut + len(cut_short([ep], self.window))
+            self.numbers.append(numbers(ep))
             yield ep
             del ep  # not held while the next one is simulated
 

@@ -8,8 +8,8 @@ from typing import Optional
 
 import typer
 
-from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, ShieldOpt, WorkersOpt, check_out_dir, config,
-                               default_model, executor, handle_errors, parse_shard, progress, torch_threads, warn_horizon,
+from gnnnav_cli.common import (ConfigOpt, ExecutorOpt, InstancesOpt, ModulatorCkptOpt, ModulatorOpt, SchedulerOpt, ShieldOpt, Tally, WorkersOpt,
+                               check_out_dir, config, default_model, executor, handle_errors, parse_shard, progress, torch_threads, warn_cut,
                                with_modulator)
 from gnnnav_cli.learn import given_episodes, run_options
 from stages.artefacts import merge_shards, sha256_file, sha256_json, write_rollouts
@@ -84,15 +84,17 @@ def evaluate(
             folder, shown = (staged / f"dl{d:g}", out / f"dl{d:g}") if sweep else (staged, out)
             if sweep:
                 typer.echo(f"== d_l = {d:g}")
-            at, runs, result = ev.evaluate_at(ex, cfg, d, str(maps_path), str(routers_path), policies, counts, ids, seed, horizon,
-                                              progress, instances_path)
+            at, runs = ev.stream_at(ex, cfg, d, str(maps_path), str(routers_path), policies, counts, ids, seed, horizon,
+                                    progress, instances_path)
             summary = {"horizon": horizon, "seed": seed, "robots": counts, "comm_range": d, "episodes_per_count": len(ids),
                        "shard": shard or "0/1", "inputs": hashes, "paths": inputs}
             summary["run_id"] = run_id(summary, cfg)
-            out_runs(folder, at, runs, horizon, n_ep, counts, seed, shard, inputs, hashes, summary["run_id"])
+            tallies = out_runs(folder, at, runs, horizon, n_ep, counts, seed, shard, inputs, hashes, summary["run_id"])
+            result = ev.compare_numbers({name: t.numbers for name, t in tallies.items()})
             write_evaluation(folder, summary, result, ev.table(result))
             echo_table(shown, result)
-            warn_horizon(runs["expert"], cfg, horizon)  # the expert's time-outs say whether H fits these maps
+            expert = tallies["expert"]  # its time-outs say whether H fits these maps
+            warn_cut(expert.cut, expert.total, horizon)
             folders.append(folder.name)
         if sweep:
             write_sweep(staged, ranges, folders)
@@ -108,14 +110,19 @@ def run_id(summary: dict, cfg=None) -> str:
     return sha256_json({k: summary.get(k) for k in keys} | sim)[:16]
 
 
-def out_runs(folder: Path, cfg, runs: dict, horizon: int, n_ep: int, counts, seed, shard, inputs, hashes, rid: str) -> None:
-    """One rollouts file per policy of an evaluation folder."""
+def out_runs(folder: Path, cfg, runs, horizon: int, n_ep: int, counts, seed, shard, inputs, hashes, rid: str) -> dict:
+    """One rollouts file per policy of an evaluation folder, from ``runs``' (policy, episodes) pairs (``ev.stream``:
+    each episode written as it comes, none kept); each policy's ``Tally``."""
     from gnnnav_cli.learn import rollout_hash
 
     folder.mkdir(parents=True, exist_ok=True)
     run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1", "run_id": rid}
-    for name, eps in runs.items():
-        write_rollouts(folder / f"{name}.h5", eps, rollout_hash(cfg, horizon, name), inputs, run_attrs | {"policy": name}, hashes)
+    tallies = {}
+    for name, eps in runs:
+        tallies[name] = Tally(cfg)
+        write_rollouts(folder / f"{name}.h5", tallies[name].passed(eps), rollout_hash(cfg, horizon, name), inputs,
+                       run_attrs | {"policy": name}, hashes)
+    return tallies
 
 
 def echo_table(out: Path, result: dict) -> None:

@@ -136,7 +136,8 @@ def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
         assert all(np.array_equal(a.positions[0], b.positions[0]) for a, b in zip(eps, runs["expert"]))
     summary = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert summary["schema"] == "gnnnav/evaluation" and summary["policies"]["expert"]["3"]["episodes"] == 2 and "greedy" in (tmp_path / "ev" / "table.txt").read_text()
-    assert summary["policies"]["gnn"]["3"]["success_rate"] == compare(runs)["gnn"][3]["success_rate"]
+    for p, rows in compare(runs).items():  # the metrics of episodes written as they came are those of the files
+        assert json.dumps(summary["policies"][p]["3"], sort_keys=True) == json.dumps(rows[3], sort_keys=True)
     for p in ("gnn", "greedy"):  # gnnnav metrics judges the same rollouts the same way
         assert invoke("metrics", tmp_path / "ev" / f"{p}.h5", "--out", tmp_path / f"{p}.json").exit_code == 0
         alone = json.loads((tmp_path / f"{p}.json").read_text())["by_robots"]["3"]
@@ -163,6 +164,30 @@ def test_cli_evaluate_writes_three_rollouts_and_metrics(invoke, tmp_path):
     assert pages and all(f"]({p.name})" in md and p.with_suffix(".gif").exists() for p in pages)
     r = invoke("report", "--eval", str(tmp_path / "ev"), "--out", tmp_path / "rep2")
     assert r.exit_code == 2 and "LABEL=DIR" in r.output and not (tmp_path / "rep2").exists()
+
+
+def test_an_evaluation_streams_each_policy_s_episodes_as_run_returns_them(invoke, tmp_path):
+    """ev.stream (gnnnav evaluate's): (policy, episodes) pairs in the policies' order, each policy's episodes the
+    ones ev.run returns, their compare_numbers compare's."""
+    from stages.config import Config
+    from stages.evaluate import evaluate as ev
+    from stages.evaluate.metrics import numbers
+    from stages.exec import LocalExecutor
+    from stages.policies import PolicySpec
+
+    two_maps_and_a_checkpoint(invoke, tmp_path)
+    c, where = Config(), (str(tmp_path / "m.h5"), str(tmp_path / "r.h5"))
+    policies = {"gnn": PolicySpec("gnn", str(tmp_path / "c.pt")), "expert": PolicySpec("expert"), "greedy": PolicySpec("greedy")}
+    runs = ev.run(LocalExecutor(), c, *where, policies, [2, 3], [0, 1, 2], 4, 30)
+    streamed, recs = [], {}
+    for name, eps in ev.stream(LocalExecutor(), c, *where, policies, [2, 3], [0, 1, 2], 4, 30):
+        eps = list(eps)
+        streamed.append(name)
+        recs[name] = [numbers(e) for e in eps]
+        assert [e.episode_id for e in eps] == [e.episode_id for e in runs[name]] and len(eps) == 6
+        assert all(np.array_equal(a.positions, b.positions) for a, b in zip(eps, runs[name]))
+    assert streamed == ["gnn", "expert", "greedy"]
+    assert json.dumps(ev.compare_numbers(recs), sort_keys=True) == json.dumps(compare(runs), sort_keys=True)
 
 
 def test_report_tables_put_the_paper_beside_ours():

@@ -90,7 +90,7 @@ def test_an_evaluation_folder_is_replaced_whole_and_a_mixed_one_refused(invoke, 
 
     def broken(*a, **k):
         raise KeyboardInterrupt  # the user stops it half-way
-    monkeypatch.setattr(ev, "compare", broken)
+    monkeypatch.setattr(ev, "compare_numbers", broken)  # after the three rollouts files are written
     invoke(*base, "--seed", "2", "--out", tmp_path / "ev")
     monkeypatch.undo()
     assert {p.name: p.read_bytes() for p in (tmp_path / "ev").iterdir()} == before  # the old run, untouched

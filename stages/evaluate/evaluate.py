@@ -17,11 +17,12 @@ The greedy baseline is described in ``stages.policies.greedy``.
 from __future__ import annotations
 
 from dataclasses import replace
+from itertools import islice
 
 import numpy as np
 
 from stages.errors import GnnnavError
-from stages.evaluate.metrics import path_lengths, summarize
+from stages.evaluate.metrics import numbers, summarize_numbers
 from stages.sim import rollout as ro
 
 POLICIES = ("gnn", "expert", "greedy")
@@ -29,16 +30,21 @@ POLICIES = ("gnn", "expert", "greedy")
 
 def trajectory_optimality(policy_eps, expert_eps) -> dict[int, dict]:
     """TO per robot count over the episodes both solved (paired by episode id and map)."""
-    ref = {(e.episode_id, e.map_id): e for e in expert_eps}
+    return trajectory_optimality_numbers([numbers(e) for e in policy_eps], [numbers(e) for e in expert_eps])
+
+
+def trajectory_optimality_numbers(policy, expert) -> dict[int, dict]:
+    """``trajectory_optimality`` from the episodes' ``metrics.numbers``."""
+    ref = {(e["episode_id"], e["map_id"]): e for e in expert}
     out: dict[int, dict] = {}
     pairs: dict[int, list] = {}
-    for e in policy_eps:
-        r = ref.get((e.episode_id, e.map_id))
+    for e in policy:
+        r = ref.get((e["episode_id"], e["map_id"]))
         if r is None:
-            raise ValueError(f"episode {e.episode_id} on map {e.map_id} has no expert episode to compare with")
-        pairs.setdefault(len(e.targets), [])
-        if e.success and r.success:
-            pairs[len(e.targets)].append((path_lengths(e).mean(), path_lengths(r).mean()))
+            raise ValueError(f"episode {e['episode_id']} on map {e['map_id']} has no expert episode to compare with")
+        pairs.setdefault(e["robots"], [])
+        if e["success"] and r["success"]:
+            pairs[e["robots"]].append((e["path"], r["path"]))
     for n, p in sorted(pairs.items()):
         a = np.array(p).reshape(-1, 2)
         out[n] = {"trajectory_optimality": float(a[:, 0].mean() / a[:, 1].mean()) if len(a) else float("nan"), "both_solved": len(a)}
@@ -47,11 +53,16 @@ def trajectory_optimality(policy_eps, expert_eps) -> dict[int, dict]:
 
 def compare(runs: dict[str, list]) -> dict[str, dict[int, dict]]:
     """Metrics of every policy per robot count, with TO against ``runs['expert']``."""
+    return compare_numbers({name: [numbers(e) for e in eps] for name, eps in runs.items()})
+
+
+def compare_numbers(runs: dict[str, list]) -> dict[str, dict[int, dict]]:
+    """``compare`` from the episodes' ``metrics.numbers``, per policy."""
     expert = runs["expert"]
     out = {}
-    for name, eps in runs.items():
-        s = summarize(eps)
-        to = trajectory_optimality(eps, expert)
+    for name, recs in runs.items():
+        s = summarize_numbers(recs)
+        to = trajectory_optimality_numbers(recs, expert)
         for n, row in s.items():
             row["collision_rate"] = row["collision_episodes"] / row["episodes"]
             row.update(to[n])
@@ -91,13 +102,26 @@ def run(executor, config, maps: str, routers: str, policies: dict, robots: list[
     return runs
 
 
-def evaluate_at(executor, config, comm_range: float, maps: str, routers: str, policies: dict, robots: list[int],
-                episodes: list[int], seed: int, horizon: int, progress=ro.no_progress, instances=None):
+def stream(executor, config, maps: str, routers: str, policies: dict, robots: list[int], episodes: list[int], seed: int,
+           horizon: int, progress=ro.no_progress, instances=None):
+    """``run``'s rollouts as they come (``executor.stream``): (policy name, its episodes) pairs in ``policies``' order;
+    take each pair's episodes to the end before the next pair (they are one stream, cut in turn)."""
+    from stages.exec import rollout_tasks
+
+    tasks = {name: rollout_tasks(config, maps, routers, robots, episodes, seed, horizon, spec, instances)
+             for name, spec in policies.items()}
+    # One stream for all policies: a cluster works on the three at once.
+    done = executor.stream([t for ts in tasks.values() for t in ts], progress)
+    for name, ts in tasks.items():  # one episode per episode id, in task order
+        yield name, islice(done, sum(len(t.episodes) for t in ts))
+
+
+def stream_at(executor, config, comm_range: float, maps: str, routers: str, policies: dict, robots: list[int],
+              episodes: list[int], seed: int, horizon: int, progress=ro.no_progress, instances=None):
     """One evaluation with the GNN's graph built at d_l = ``comm_range`` (only the GNN reads it: the
-    expert is centralized, greedy silent). Returns (the config it ran with, runs, compared metrics)."""
+    expert is centralized, greedy silent). Returns (the config it runs with, ``stream``'s pairs)."""
     at = replace(config, scenario=replace(config.scenario, comm_range=comm_range))
-    runs = run(executor, at, maps, routers, policies, robots, episodes, seed, horizon, progress, instances)
-    return at, runs, compare(runs)
+    return at, stream(executor, at, maps, routers, policies, robots, episodes, seed, horizon, progress, instances)
 
 
 def merged_summary(shards: list, parts: list[dict]) -> dict:

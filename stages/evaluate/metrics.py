@@ -35,11 +35,19 @@ def standard_error(values) -> float:
 
 def summarize(episodes) -> dict[int, dict]:
     """Metrics per robot count, keyed by N (sorted). ``episodes``: any iterable (``iter_rollouts``' included): each is
-    reduced to its numbers as it comes and not kept."""
-    groups: dict[int, list] = defaultdict(list)
+    reduced to its ``numbers`` as it comes and not kept."""
+    records = []
     for ep in episodes:
-        groups[len(ep.targets)].append(_numbers(ep))
+        records.append(numbers(ep))
         del ep  # not held while the next one is read
+    return summarize_numbers(records)
+
+
+def summarize_numbers(records) -> dict[int, dict]:
+    """``summarize`` from the episodes' ``numbers``."""
+    groups: dict[int, list] = defaultdict(list)
+    for r in records:
+        groups[r["robots"]].append(r)
     out = {}
     for n in sorted(groups):
         eps = groups[n]
@@ -66,9 +74,10 @@ def summarize(episodes) -> dict[int, dict]:
     return out
 
 
-def _numbers(ep) -> dict:
-    """What ``summarize`` needs of one episode."""
-    return {"success": ep.success, "free": ep.collisions.sum() == 0, "reached": ep.reached.mean(),
+def numbers(ep) -> dict:
+    """What ``summarize`` and the evaluation's TO need of one episode: a few numbers, so that the episodes
+    themselves need not be kept."""
+    return {"episode_id": ep.episode_id, "map_id": ep.map_id, "robots": len(ep.targets), "success": ep.success, "free": ep.collisions.sum() == 0, "reached": ep.reached.mean(),
             "path": path_lengths(ep).mean(), "steps": len(ep.controls), "failure": ep.failure,
             "robot_robot": int(ep.collisions[:, 0].sum()), "robot_obstacle": int(ep.collisions[:, 1].sum()), "policy": ep.policy}
 
