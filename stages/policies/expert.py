@@ -130,7 +130,7 @@ from scipy.sparse.csgraph import dijkstra
 from stages.geometry.points import clip_norm
 from stages.geometry.spatial import CROWD, block_reach, cell_of, keep_nearest, knn_points, point_grid, ring_cells
 from stages.geometry.visibility import segment_free_grid, visibility_matrix
-from stages.policies.giveway import STILL, back_away, chain
+from stages.policies.giveway import back_away, chain, could_not_back
 from stages.scenes.plan import MapPlan
 
 BIG = 1e12  # finite stand-in for "no path" in the assignment
@@ -488,9 +488,8 @@ class ExpertBatch:
         better = togo < self.best_togo - 0.5
         if p.count_after_yield:  # backing away is no stall: the count starts from where the robot is when done
             self.handed &= self.yield_until >= self.steps
-            giving = self.handed
-            better |= giving
-            self.best_togo[giving] = np.inf
+            better |= self.handed
+            self.best_togo[self.handed] = np.inf
         self.stalled = np.where(better, 0, self.stalled + 1)
         self.best_togo = np.minimum(self.best_togo, togo)
         parked = np.linalg.norm(x - np.take_along_axis(self.targets, a[:, :, None], axis=1), axis=-1) < p.reach
@@ -567,9 +566,8 @@ class ExpertBatch:
                 cycle, by = ids[members], ids[blocker[members]]
                 for i, k in zip(cycle, by):  # before the targets go round: whose blocker is ahead on both ways
                     if all(pair_cost(b, k, j) < pair_cost(b, i, j) for j in (a[b, i], a[b, k])):
-                        if p.spare_stuck and self._could_not(b, i, x[b]) and not self._could_not(b, k, x[b]):
-                            i, k = k, i
-                        self._give_way(b, i, k, x[b], parked[b])
+                        spare = p.spare_stuck and self._could_not(b, i, x[b]) and not self._could_not(b, k, x[b])
+                        self._give_way(b, *((k, i) if spare else (i, k)), x[b], parked[b])
                 a[b, cycle] = a[b, by]
                 self.frozen_until[b] = self.steps + p.handoff_after
                 self.stalled[b, cycle] = 0
@@ -587,7 +585,7 @@ class ExpertBatch:
     def _could_not(self, b: int, i: int, x: np.ndarray) -> bool:
         """Robot i of environment b backed away before (and is done) and is still within STILL of where it started:
         something (a wall, a robot) stood behind it (``capt.spare_stuck``, the GNN give-way's rule)."""
-        return bool(self.yield_until[b, i] < self.steps and np.linalg.norm(x[i] - self.backed_from[b, i]) < STILL)
+        return could_not_back(self.yield_until[b, i], self.steps, x[i], self.backed_from[b, i])
 
 
 def _on_the_way(rel: np.ndarray, d: np.ndarray, way: np.ndarray, width: float, reach: float) -> np.ndarray:

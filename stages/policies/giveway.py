@@ -29,6 +29,12 @@ from scipy.spatial import cKDTree
 STILL = 2.0  # units a robot must have moved over the last give_way_after steps not to count as stalled
 
 
+def could_not_back(until: int, now: int, at: np.ndarray, started: np.ndarray) -> bool:
+    """A robot that backed away until step ``until`` (done by ``now``) and stands ``at`` within STILL of where it
+    ``started``: something (a wall, a robot) stood behind it. NaN ``started`` (it never backed away): False."""
+    return bool(until < now and np.linalg.norm(at - started) < STILL)
+
+
 def near(x: np.ndarray, i: int, reach: float, tree: cKDTree) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The robots closer than ``reach`` to robot i (itself included), in index order, their offsets from it and
     their distances: a k-d tree query, so the work is bounded by the robots within reach, not N. Shapes: x (N, 2)
@@ -118,4 +124,4 @@ class GiveWay:
     def _could_not(self, b: int, i: int, x: np.ndarray) -> bool:
         """Robot i of environment b gave way before (and is done) and is still within STILL of where it started:
         something (a wall, a robot) stood behind it."""
-        return bool(self.until[b, i] < self.t and np.linalg.norm(x[i] - self.backed_from[b, i]) < STILL)
+        return could_not_back(self.until[b, i], self.t, x[i], self.backed_from[b, i])
