@@ -7,10 +7,10 @@ field when the model has one) for one environment of 5 and of 15 robots on the s
 scene, each model timed in turn in one process (the ratios are what to compare; run on an idle core).
 `--crowd MODEL.pt`: the same round at 100, 300 and 1000 robots on a 2400 x 2400 grid scene, unbounded (every
 target and router in sight within range, as the model was trained) against bounded locality
-(``--bounds`` sense_k,router_k,router_robots,target_k,router_targets, by default 8,32,16,8,16:
+(``--bounds`` sense_k,router_k,router_robots,target_k,router_targets[,route_routers], by default 8,32,16,8,16:
 stages/nn/graphs.py, Locality), the same weights and scene, in turn in one process: ms per round, the
 robots' largest in-degree and the edges per round.
-Usage: python benchmarks/bench_models.py [MODEL.pt ...] | --crowd MODEL.pt [--bounds 8,32,16,8,16]
+Usage: python benchmarks/bench_models.py [MODEL.pt ...] | --crowd MODEL.pt [--bounds 8,32,16,8,16[,16]]
 """
 
 import os
@@ -77,7 +77,8 @@ def crowd(path, bounded=Locality(8, 32, 16, 8, 16)):
             tr = ctl.target_router[0]
             row.append(f"{name} {ms:8.1f} ms, robot in-degree <= {int((rr.sum(1) + rt.sum(1)).max())}, "
                        f"router robot-edges <= {int(rr.sum(0).max())}, target-edges <= {int(tr.sum(0).max())}, "
-                       f"{int(rr.sum() + rt.sum())} robot edges, {int(tr.sum())} target edges")
+                       f"{int(rr.sum() + rt.sum())} robot edges, {int(tr.sum())} target edges, received <= "
+                       f"{ctl.costs[-1][3][0] if ctl.costs[-1][3] else '-'} bytes")
         print(f"  N={n:<5} " + " | ".join(row))
 
 

@@ -6,7 +6,7 @@
    and over all), collision episodes (steps with robot-robot / robot-obstacle overlap, the closest two
    robots came), seconds per environment-step (environments run sim.batch at a time in lockstep), for
    the GNN the ms per communication round of the batch (its environments together) and the bytes a robot receives per round (its
-   senders times ``NavGNN.sender_bytes``, plus ``NavGNN.robot_bytes``: largest and mean), and the peak resident memory of the process
+   ``NavGNN.received_bytes``: largest and mean), and the peak resident memory of the process
    that ran it (a fresh process each).
 2. Time per step against N in one run, one thread: the full expert step, ORCA alone, one GNN
    communication round (graph construction + one message-passing round; a robot talks every
@@ -73,9 +73,9 @@ def scenario(args):
     t = time.perf_counter()
     eps = ro.run(cfg, maps, graphs, n, list(range(episodes)), cfg.evaluate.seed, horizon, policy)
     seconds = time.perf_counter() - t
-    costs = np.array([c for r in rounds for c in r[1:]]).reshape(-1, 3)  # rounds after each batch's first (warm-up)
-    per = policy.model.sender_bytes() if policy_name == "gnn" else None
-    extra = policy.model.robot_bytes() if policy_name == "gnn" else 0
+    later = [c for r in rounds for c in r[1:]]  # rounds after each batch's first (warm-up)
+    costs = np.array([c[:3] for c in later]).reshape(-1, 3)
+    got = np.array([c[3] for c in later if c[3] is not None]).reshape(-1, 2)
     s = summarize(eps)[n]
     steps = sum(len(e.controls) for e in eps)
     gap = min(_closest(e) for e in eps) - 2 * cfg.robot.radius  # < 0: the deepest robot-robot overlap
@@ -87,8 +87,8 @@ def scenario(args):
             "robot_obstacle_steps": int(sum((np.asarray(e.collisions)[:, 1] > 0).sum() for e in eps)),
             "closest_gap": float(gap), "seconds_per_env_step": seconds / steps,
             "ms_per_round": float(costs[:, 0].mean() * 1e3) if len(costs) else None,
-            "received_bytes_max": int(costs[:, 1].max() * per + extra) if per and len(costs) else None,
-            "received_bytes_mean": float(costs[:, 2].mean() * per + extra) if per and len(costs) else None,
+            "received_bytes_max": int(got[:, 0].max()) if len(got) else None,
+            "received_bytes_mean": float(got[:, 1].mean()) if len(got) else None,
             "peak_rss_mib": _peak_rss_mib()}
 
 

@@ -107,10 +107,11 @@ def reread(
     checkpoint: Path = typer.Argument(..., help="GNN checkpoint (.pt) to copy."),
     out: Path = typer.Option(..., "--out", help="Checkpoint to write (.pt): the same weights."),
     sets: list[str] = typer.Option(..., "--set", help="learn.KEY=VALUE, repeatable: route_target, route_rounds, route_k "
-                                   "and the locality bounds (sense_k, router_k, router_robots, target_k, router_targets)."),
+                                   "and the locality bounds (sense_k, router_k, router_robots, target_k, router_targets, "
+                                   "route_routers)."),
 ):
     """A copy of a GNN checkpoint read another way: the route field's target and the locality bounds (e.g. the
-    disk default for crowds, models/point-crowd.pt: --set route_target=auction --set sense_k=16 ...; models/README.md)."""
+    disk model for crowds, models/point-crowd.pt: --set route_target=auction --set sense_k=16 ...; models/README.md)."""
     from stages.artefacts.checkpoint import load_checkpoint, reread as reread_checkpoint, write_checkpoint
     from stages.nn.model import model_from_checkpoint
 

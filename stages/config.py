@@ -226,7 +226,7 @@ class RolloutConfig:
     seed: int = 0  # instance seed (--seed)
 
 
-LOCALITY_KEYS = ("sense_k", "router_k", "router_robots", "target_k", "router_targets")  # learn keys of the bounds
+LOCALITY_KEYS = ("sense_k", "router_k", "router_robots", "target_k", "router_targets", "route_routers")  # learn keys of the bounds
 # on what a node hears (stages/nn/graphs.py, Locality), in Locality's field order
 
 
@@ -251,6 +251,8 @@ class LearnConfig:
     router_robots: int = 0  # a router talks to at most this many robots, the nearest (0: all)
     target_k: int = 0  # a target talks to at most this many routers, the nearest it sees within d_l (0: all)
     router_targets: int = 0  # a router talks to at most this many targets, the nearest (0: all)
+    route_routers: int = 0  # with route_passes: a robot's messages come from at most this many routers of least route excess
+    # besides its router_k nearest; every router in sight still relays its route field (stages/nn/graphs.py, Locality)
     relays: bool = False  # the routers' polyline vertices join the GNN as relay routers (stages/nn/graphs.py)
     route_passes: int = 0  # > 0: routers and targets also relay a distance to the nearest free target, this many exchanges per round (stages/nn/model.py)
     route_prior: float = 0.0  # with route_passes: the initial weight (learned) on a sender's route excess in a travelling robot's logit; <= 0
@@ -295,6 +297,8 @@ class LearnConfig:
             bad.append(("route_prior", "a number <= 0, and 0 unless route_passes > 0 (it weighs the route field)"))
         if self.route_target != "nearest" and not self.route_passes:
             bad.append(("route_target", "nearest unless route_passes > 0 (it chooses where the route field leads)"))
+        if self.route_routers and not self.route_passes:
+            bad.append(("route_routers", "0 unless route_passes > 0 (it keeps the routers of least route excess)"))
         return bad
 
 
@@ -582,7 +586,7 @@ RANGES = {
                    "park_radius": _NONNEG},
     RolloutConfig: {"robots": _COUNT, "episodes": _COUNT, "horizon": _COUNT, "seed": _SEED},
     LearnConfig: {"robots": _COUNT, "hidden": _COUNT, "layers": _COUNT, "head_layers": _COUNT, "passes": _COUNT,
-                    "warmup_passes": _NONNEG, "route_passes": _NONNEG, "route_rounds": _NONNEG, "route_k": _COUNT, "sense_k": _NONNEG, "router_k": _NONNEG, "router_robots": _NONNEG, "target_k": _NONNEG, "router_targets": _NONNEG, "position_scale": _POSITIVE, "sense_range": _NONNEG, "pretrain_envs": _COUNT,
+                    "warmup_passes": _NONNEG, "route_passes": _NONNEG, "route_rounds": _NONNEG, "route_k": _COUNT, "sense_k": _NONNEG, "router_k": _NONNEG, "router_robots": _NONNEG, "target_k": _NONNEG, "router_targets": _NONNEG, "route_routers": _NONNEG, "position_scale": _POSITIVE, "sense_range": _NONNEG, "pretrain_envs": _COUNT,
                     "dagger_envs": _NONNEG, "rounds": _NONNEG, "epochs": _NONNEG, "pretrain_epochs": _NONNEG, "lr": _POSITIVE,
                     "batch": _COUNT, "threads": _COUNT, "ema_decay": (lambda v: 0 <= v < 1, "a number in [0, 1)"),
                     "val_episodes": _NONNEG, "val_robots": _NONNEG, "seed": _SEED},

@@ -717,6 +717,27 @@ def test_unbounded_visibility_in_crowds_from_a_k_d_tree_is_the_dense_form_s():
         assert len(rows) > 500 and np.array_equal(rows, dense[0]) and np.array_equal(cols, dense[1])
 
 
+def test_a_router_s_nearest_robots_tested_nearest_first_are_those_of_testing_every_pair():
+    """With a bound on the routers' side only (``router_robots``, ``router_targets``), from 64 points each router's
+    candidates are tested nearest first until it has its k (``nearest_visible_per_column``): the same pairs in the
+    same order as testing every pair in range and then keeping each router's k nearest, robots that stand on
+    the same point (equal distances: the lower index first) included."""
+    from stages.nn import graphs as G
+
+    c, m, g, plan, x, targets = crowd_scene(1000)
+    x = x.copy()
+    x[1::50] = x[::50][: len(x[1::50])]  # pairs of robots on one point
+    _, _, _, _, routers, _ = crowd_scene(300)  # 300 router nodes spread over the room (relays, say)
+    for points in (x, targets):
+        seen = G._seen_from(plan, points)
+        for k in (1, 4, 16, 10_000):
+            every = G._nearest_per_column(points, routers, *G._visible_pairs(plan, points, seen, routers, 700.0), k)
+            rows, cols = G._capped(plan, points, seen, routers, 700.0, 0, k)
+            assert len(rows) > 200 and np.array_equal(rows, every[0]) and np.array_equal(cols, every[1])
+            counts = np.bincount(cols)
+            assert counts.max() <= k and (k > 16 or counts.max() == k)  # the small bounds bind
+
+
 def test_bounded_locality_caps_the_target_router_edges_at_1000_robots():
     """``learn.target_k`` / ``router_targets``: every target talks to at most 8 routers, the nearest it sees, and
     every router to at most 16 targets; unbounded, targets talk to dozens of routers and routers to dozens of targets."""
@@ -757,8 +778,9 @@ def test_at_1000_robots_the_auction_field_relays_route_k_pairs_a_node_and_the_ta
     finally:
         A.knearest_field = field
     assert sizes == [4, 4]
-    seconds, top, mean = ctl.costs[1]
+    seconds, top, mean, (most, avg) = ctl.costs[1]
     assert top <= 8 + len(ctl.routers[0][0]) + 1 and model.sender_bytes() == 4 * 16 + 12 * 4 and model.robot_bytes() == 12 * 4 * 8
+    assert most == top * model.sender_bytes() + model.robot_bytes() and np.isclose(avg, mean * model.sender_bytes() + model.robot_bytes())
     holders = ctl.auction.holder[ctl.auction.holder >= 0]
     assert len(holders) > 900 and len(set(holders.tolist())) == len(holders) and (holders < 1000).all()  # robots' rows
 
@@ -799,8 +821,8 @@ def test_a_crowd_round_keeps_its_costs_and_no_dense_trace():
     ctl.communicate(x[None])
     ctl.communicate(x[None])
     assert ctl.trace(0, 40) == {} and len(ctl.costs) == 2
-    seconds, top, mean = ctl.costs[1]
-    assert seconds > 0 and top <= 4 + 3 + 1 and 1 <= mean <= top
+    seconds, top, mean, (most, _) = ctl.costs[1]
+    assert seconds > 0 and top <= 4 + 3 + 1 and 1 <= mean <= top and most == top * 4 * 16
     assert model.sender_bytes() == 4 * 16
     routed = NavGNN(16, 1, 1, 2, 100.0, 700.0, 1, "pointer", c.label_reach, route_passes=8, route_target="matched", route_rounds=3)
     assert routed.sender_bytes() == 4 * 16 * 2 + 12 * 4
@@ -878,6 +900,72 @@ def test_with_bounded_locality_a_robot_s_output_ignores_a_target_outside_its_nei
             outs[name, moved] = ctl.hold[0, 0].copy()
     assert np.array_equal(outs["bounded", False], outs["bounded", True])
     assert not np.array_equal(outs["unbounded", False], outs["unbounded", True])
+
+
+def test_route_picked_keeps_each_robot_s_best_routes_and_nearest_routers_and_drops_the_rest_both_ways():
+    """``learn.route_routers``: of a robot's router senders the ``best`` of least route excess that know a way (ties:
+    the nearer) and the ``nearest`` stay; a dropped router loses both edges of its pair; target, self and router
+    edges stay."""
+    from stages.nn.graphs import route_picked
+
+    # nodes: robot 0, routers 1-5, target 6; router r is 10 r from the robot
+    src = np.array([1, 2, 3, 4, 5, 6, 0, 0, 0, 0, 0, 0, 1])
+    dst = np.array([0, 0, 0, 0, 0, 0, 0, 1, 2, 3, 4, 5, 2])
+    pos = np.array([[0.0, 0.0], [10, 0], [20, 0], [30, 0], [40, 0], [50, 0], [0, 5]])
+    rel = (pos[src] - pos[dst]).T
+    # the route field's [excess, known] per edge into the robot (edge order): router 3 best, 2 and 4 tie, 5 knows no way
+    field = np.array([[3.0, 0.5, 0.0, 0.5, 0.0, 1.0, 0.0], [1, 1, 1, 1, 0, 1, 0]])
+    robot, router = np.arange(7) == 0, (np.arange(7) >= 1) & (np.arange(7) <= 5)
+    keep = route_picked(src, dst, rel, field, robot, router, nearest=1, best=2)
+    kept = {(int(a), int(b)) for a, b in zip(src[keep], dst[keep])}
+    assert kept == {(1, 0), (2, 0), (3, 0), (6, 0), (0, 0), (0, 1), (0, 2), (0, 3), (1, 2)}
+    assert route_picked(src, dst, rel, field, robot, router, nearest=0, best=10).sum() == len(src) - 2  # router 5 only
+
+
+def test_with_route_routers_a_round_s_messages_come_from_the_best_and_nearest_routers_with_the_full_field():
+    """``RoundGraphs.build`` with ``route_routers``: the route field runs on every robot-router pair in sight and the
+    messages on the picked ones: each robot hears at most ``router_k`` + ``route_routers`` routers, among them its
+    least-excess sender of the full graph, and every kept edge carries the full graph's field inputs."""
+    from stages.nn.graphs import Locality, node_types, pair_edges, reach_flags, robot_edge_pairs
+    from stages.nn.model import RoundGraphs
+    from stages.policies.gnn import GNNController
+
+    c, m, g, plan, x, targets = crowd_scene(80, 1400.0)
+    lattice = np.stack(np.meshgrid(np.arange(50.0, 1400, 100), np.arange(50.0, 1400, 100)), -1).reshape(-1, 2)
+    free = ~np.any([(np.abs(lattice - q).max(axis=1) < 90) for q in ((350, 350), (1050, 350), (350, 1050), (1050, 1050))], axis=0)
+    idx = -np.ones(len(lattice), np.int64)
+    idx[free] = np.arange(free.sum())
+    grid = idx.reshape(14, 14)
+    pairs = [(a, b) for u, v in ((grid[:, :-1], grid[:, 1:]), (grid[:-1], grid[1:])) for a, b in zip(u.ravel(), v.ravel()) if a >= 0 and b >= 0]
+    g = SimpleNamespace(router_positions=lattice[free], router_edges=np.array(pairs))  # 180 routers on a lattice
+    loc = Locality(routers=2, route_routers=3)
+    model = NavGNN(16, 1, 1, 1, 100.0, 700.0, 1, "pointer", c.label_reach, route_passes=8, route_prior=-4.0, locality=loc)
+    ctl = GNNController(model, c, [plan], targets[None], [g])
+    (routers, router_edges), N = ctl.routers[0], len(x)
+    rr, rt = robot_edge_pairs(plan, x, c.scenario.comm_range, model.sense_range, targets, routers, loc)
+    assert np.array_equal(np.concatenate(rr), np.concatenate(robot_edge_pairs(plan, x, c.scenario.comm_range, 700.0, targets,
+                                                                              routers)[0]))  # no nearest cap in sight
+    rf, tf = reach_flags(x, targets, c.reach_tolerance)
+    args = (np.concatenate([x, routers, targets]).astype(np.float32)[None], node_types(N, len(routers), rf, tf)[None],
+            ctl.is_robot.numpy(), pair_edges(N, len(routers), router_edges, rr, ctl.target_pairs[0], rt), 100.0, 8)
+    full, picked = RoundGraphs.build(*args), RoundGraphs.build(*args, locality=loc)
+    rows = {}
+    for name, gr in (("full", full), ("picked", picked)):
+        router_src = (gr.head_src >= N) & (gr.head_src < N + len(routers))
+        rows[name] = {(int(s), int(d)): tuple(v) for s, d, v, r in zip(gr.head_src, gr.head_dst, gr.head_x[:, 5:].tolist(), router_src) if r}
+    per_robot = np.bincount([d for _, d in rows["picked"]], minlength=N)
+    assert 3 <= per_robot.min() and 3 < per_robot.max() <= 5 and np.bincount([d for _, d in rows["full"]]).min() > 20
+    assert all(rows["full"][k] == v for k, v in rows["picked"].items())
+    for d in range(N):  # the least-excess router of the full graph stays
+        heard = [(v[0], k[0]) for k, v in rows["full"].items() if k[1] == d and v[1] > 0]
+        assert not heard or (min(heard)[1], d) in rows["picked"]
+    dropped = len(rows["full"]) - len(rows["picked"])  # pairs, each with its robot -> router edge
+    assert sum(len(e) for e in picked.dst) == sum(len(e) for e in full.dst) - 2 * dropped
+    heard = np.bincount(rr[0], minlength=N) + np.bincount(rt[0], minlength=N) + 1
+    ctl.communicate(x[None])
+    _, top, _, (most, avg) = ctl.costs[0]  # every router in sight sends its field, the picked ones their states too
+    got = model.received_bytes(heard, np.bincount(picked.head_dst.numpy(), minlength=N))
+    assert top == heard.max() and most == got.max() and np.isclose(avg, got.mean()) and most < top * model.sender_bytes()
 
 
 def test_a_checkpoint_carries_its_locality_and_older_ones_are_unbounded(tmp_path):

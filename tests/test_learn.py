@@ -368,14 +368,17 @@ def test_cli_reread_copies_a_checkpoint_with_other_read_settings_and_refuses_wei
     assert "sense_k 4, router_k 3" in invoke("inspect", out).output
     for bad, says in ((["hidden=8"], "learn.hidden: not a key a checkpoint can be reread with"),
                       (["route_target=auction"], "learn.route_target: expected nearest unless route_passes > 0"),
+                      (["route_routers=4"], "learn.route_routers: expected 0 unless route_passes > 0"),
                       (["sense_k=-1"], "learn.sense_k: expected 0 or more, got -1"),
                       (["sense_k"], "expected learn.KEY=VALUE")):
         r = invoke("reread", src, "--out", tmp_path / "no.pt", *[x for v in bad for x in ("--set", v)])
         assert r.exit_code == 2 and says in r.output and not (tmp_path / "no.pt").exists(), r.output
     assert invoke("reread", src, "--out", src, "--set", "sense_k=4").exit_code == 2  # never over its input
     crowd = tmp_path / "crowd.pt"  # the shipped model with the bounded auction field
-    assert invoke("reread", "models/point-assign.pt", "--out", crowd, "--set", "route_target=auction").exit_code == 0
-    assert GNNPolicy.from_checkpoint(crowd).model.route_target == "auction"
+    assert invoke("reread", "models/point-assign.pt", "--out", crowd, "--set", "route_target=auction",
+                  "--set", "route_routers=16").exit_code == 0
+    model = GNNPolicy.from_checkpoint(crowd).model
+    assert model.route_target == "auction" and model.locality.route_routers == 16
 
 
 def test_label_kinds_sort_the_expert_waypoints_by_what_the_robot_can_name():

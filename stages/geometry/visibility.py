@@ -138,6 +138,55 @@ def visibility_pairs_grid(p, q, rows, cols, edges, meta, start, items):
 
 
 @nb.njit(cache=True)
+def _grouped(keys, n, items):
+    """A stable counting sort of ``items`` (indices into ``keys``) by their key in [0, n): the sorted items and where
+    each key's run starts (n + 1)."""
+    start = np.zeros(n + 1, np.int64)
+    for t in items:
+        start[keys[t] + 1] += 1
+    for k in range(n):
+        start[k + 1] += start[k]
+    fill = start[:n].copy()
+    out = np.empty(items.shape[0], np.int64)
+    for t in items:
+        out[fill[keys[t]]] = t
+        fill[keys[t]] += 1
+    return out, start
+
+
+@nb.njit(cache=True)
+def nearest_visible_per_column(p, seen, q, rows, cols, reach, k, edges, meta, start, items):
+    """Of the candidate pairs (rows, cols) joining points ``p`` to ``q``, those within ``reach`` (from p) whose
+    segment seen[i]-q[j] is free, the k nearest to each q[j] (ties: the lower i), without testing the farther
+    ones: each column's candidates are tested nearest first until k are free. The same pairs as testing every
+    candidate and then keeping each column's k nearest; in no particular order.
+    Shapes: p, seen (n, 2), q (m, 2), rows and cols (K,) -> kept rows, cols (<= K,)."""
+    n, m = p.shape[0], q.shape[0]
+    by_row, _ = _grouped(rows, n, np.arange(rows.shape[0]))
+    order, col_start = _grouped(cols, m, by_row)  # candidates grouped by column, in row order
+    out_r = np.empty(min(rows.shape[0], k * m), np.int64)
+    out_c = np.empty(out_r.shape[0], np.int64)
+    n_out = 0
+    for j in range(m):
+        lo, hi = col_start[j], col_start[j + 1]
+        d = np.empty(hi - lo)
+        for t in range(lo, hi):
+            i = rows[order[t]]
+            dx, dy = p[i, 0] - q[j, 0], p[i, 1] - q[j, 1]
+            d[t - lo] = np.sqrt(dx * dx + dy * dy)
+        kept = 0
+        for s in np.argsort(d, kind="mergesort"):
+            if kept == k or d[s] > reach:
+                break
+            i = rows[order[lo + s]]
+            if segment_free_grid(seen[i, 0], seen[i, 1], q[j, 0], q[j, 1], edges, meta, start, items):
+                out_r[n_out], out_c[n_out] = i, j
+                n_out += 1
+                kept += 1
+    return out_r[:n_out], out_c[:n_out]
+
+
+@nb.njit(cache=True)
 def visibility_where(p, q, mask, edges):
     """visibility_matrix on the pairs ``mask`` selects (False elsewhere): range tests first, then segments."""
     out = np.zeros((p.shape[0], q.shape[0]), np.bool_)

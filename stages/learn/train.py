@@ -18,7 +18,7 @@ def batch_loss(model: NavGNN, batch: Batch, scale: float, loss: str = "mse") -> 
     """The loss averaged over the live (robot, round) pairs of a recurrent unroll: Eq. (3)'s squared
     error (``mse``) or ``sender_loss`` (``ce``)."""
     g = RoundGraphs.build(batch.pos, batch.types, batch.is_robot, batch.edges, scale, model.route_passes,
-                          model.route_target, model.route_rounds, route_k=model.route_k)
+                          model.route_target, model.route_rounds, route_k=model.route_k, locality=model.locality)
     live = batch.live.reshape(-1)
     if loss == "ce":
         _, h_all = model.states(model.initial_state(batch.n_nodes), g, model.warmup_passes)

@@ -94,8 +94,8 @@ def _exchanges(D, L, H, indptr, order, src, length, passes):
                 if not changed[u]:
                     continue
                 for k in range(K):
-                    if L[u, k] < 0:
-                        break
+                    if L[u, k] < 0 or (NL[v, K - 1] >= 0 and D[u, k] + w > ND[v, K - 1]):
+                        break  # u's list is ascending: v's full list takes none of the rest either
                     if _insert(ND[v], NL[v], NH[v], D[u, k] + w, L[u, k], e):
                         now[v] = True
         D, L, H, changed = ND, NL, NH, now
@@ -128,8 +128,8 @@ def _candidates(D, L, n, s, r, length, k):
     H = np.full((n, k), -1, np.int64)
     for p in range(len(s)):
         for j in range(D.shape[1]):
-            if L[s[p], j] < 0:
-                break
+            if L[s[p], j] < 0 or (T[r[p], k - 1] >= 0 and length[p] + D[s[p], j] > C[r[p], k - 1]):
+                break  # the sender's list is ascending: the robot's full list takes none of the rest either
             _insert(C[r[p]], T[r[p]], H[r[p]], length[p] + D[s[p], j], L[s[p], j], p)
     return C, T
 

@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stages.config import LOCALITY_KEYS
-from stages.geometry.visibility import into_space, visibility_pairs_grid, visibility_where
+from stages.geometry.visibility import into_space, nearest_visible_per_column, visibility_pairs_grid, visibility_where
 from stages.geometry.spatial import CROWD  # from it unbounded visibility takes the k-d tree path
 from stages.scenes.plan import MapPlan
 
@@ -56,9 +56,16 @@ class Locality:
     * ``target_routers``: a target talks to at most this many routers, the nearest it sees within d_l
       (``learn.target_k``);
     * ``targets_per_router``: a router talks to at most this many targets, the nearest that kept it
-      (``learn.router_targets``).
+      (``learn.router_targets``);
+    * ``route_routers`` (with the route field): a robot exchanges messages with at most this many routers besides
+      its ``routers`` nearest: those of least route excess (``learn.route_routers``). Every router it sees within
+      d_l still relays its route field to it (the few numbers of ``stages.nn.route``), from which it picks them
+      and its auction candidates; its states and the network's work then come from ``routers`` + ``route_routers``
+      routers. Why: the nearest routers alone (``routers``) cost an untrained model its SR (a robot far from the
+      last free targets lost the way: the router its path leads through is often not among the nearest relays).
 
-    With all five set, a robot's in-degree is at most ``routers + targets`` + itself, a target's at most
+    With the first five set, a robot's in-degree is at most ``routers + targets`` + itself (with ``route_routers``
+    its messages' senders ``routers + route_routers + targets`` + itself), a target's at most
     ``target_routers`` + itself, and a router's robot and target edges at most ``robots_per_router`` and
     ``targets_per_router`` besides its router edges: per-node work per round is O(k · degree), whatever N. Candidates come from a k-d tree (the ``4 k`` nearest within range), never an all-pairs array.
     """
@@ -68,6 +75,14 @@ class Locality:
     robots_per_router: int = 0
     target_routers: int = 0
     targets_per_router: int = 0
+    route_routers: int = 0
+
+    @property
+    def heard_routers(self) -> int:
+        """The bound on a robot's routers when the graph is built: none with ``route_routers``, whose routers of least
+        route excess may lie beyond the nearest (every router in sight relays its field; ``RoundGraphs.build`` then
+        keeps the ``routers`` nearest and the ``route_routers`` best for the messages)."""
+        return 0 if self.route_routers else self.routers
 
     @staticmethod
     def of(learn) -> "Locality":
@@ -98,9 +113,7 @@ def robot_edge_pairs(plan: MapPlan, x: np.ndarray, comm_range: float, sense_rang
     """``robot_edges`` as index pairs, row-major (as ``np.nonzero`` of the matrices gives them): with bounds,
     no (N, M) or (N, N) array is built. -> (robot, router), (robot, target), each a pair of (K,) int arrays."""
     seen_from = _seen_from(plan, x)
-    rr = _visible_pairs(plan, x, seen_from, routers, comm_range, locality.routers)
-    if locality.robots_per_router:
-        rr = _nearest_per_column(x, routers, *rr, locality.robots_per_router)
+    rr = _capped(plan, x, seen_from, routers, comm_range, locality.heard_routers, locality.robots_per_router)
     return rr, _visible_pairs(plan, x, seen_from, targets, min(sense_range, comm_range), locality.targets)
 
 
@@ -109,9 +122,8 @@ def target_edges(plan: MapPlan, targets: np.ndarray, comm_range: float, routers:
     """An episode's target-router edges (N, M), ``comm_edges`` of the targets bounded by ``locality``'s
     ``target_routers`` and ``targets_per_router``."""
     routers = plan.nodes[: plan.n_routers] if routers is None else routers
-    ti, ta = _visible_pairs(plan, targets, _seen_from(plan, targets), routers, comm_range, locality.target_routers)
-    if locality.targets_per_router:
-        ti, ta = _nearest_per_column(targets, routers, ti, ta, locality.targets_per_router)
+    ti, ta = _capped(plan, targets, _seen_from(plan, targets), routers, comm_range, locality.target_routers,
+                     locality.targets_per_router)
     tr = np.zeros((len(targets), len(routers)), bool)
     tr[ti, ta] = True
     return tr
@@ -160,6 +172,27 @@ def _visible_pairs(plan: MapPlan, points, seen_from, others, comm_range: float, 
     return rows[order], cols[order]
 
 
+def _capped(plan: MapPlan, points, seen_from, others, comm_range: float, per_point: int, per_other: int):
+    """``_visible_pairs`` with at most ``per_point`` pairs a point, then at most ``per_other`` an ``others[m]`` (the
+    nearest; 0: no bound), row-major. With a bound on the others only, from CROWD points (where ``_visible_pairs``
+    takes the k-d tree and the edge grid too), each one's candidates are tested nearest first until it has its
+    ``per_other`` (``nearest_visible_per_column``): the same pairs, without testing the farther ones. Why: at 1000
+    robots a router has ~240 robots within d_l, of which it keeps 32, and testing and sorting all 835 000 pairs was a
+    third of the round."""
+    if per_other and not per_point and len(points) >= CROWD and comm_range > 0 and len(others):
+        others = np.ascontiguousarray(others, np.float64)
+        points = np.ascontiguousarray(points, np.float64)
+        near = cKDTree(points).sparse_distance_matrix(cKDTree(others), comm_range * (1 + 1e-9) + 1e-9, output_type="ndarray")
+        g = plan.grid
+        rows, cols = nearest_visible_per_column(points, seen_from, others, near["i"].astype(np.int64),
+                                                near["j"].astype(np.int64), comm_range, per_other, plan.edges, g.meta,
+                                                g.start, g.items)
+        order = np.lexsort((cols, rows))
+        return rows[order], cols[order]
+    pairs = _visible_pairs(plan, points, seen_from, others, comm_range, per_point)
+    return _nearest_per_column(points, others, *pairs, per_other) if per_other else pairs
+
+
 def _visible_within(plan: MapPlan, points, seen_from, others, comm_range: float):
     """``_visible`` as row-major pairs for crowds: candidates within range from a k-d tree (a hair wider, then the
     same norm test as ``_visible``), visibility through the edge grid, no (K, M) array. Why: at 1000 robots on a
@@ -178,13 +211,42 @@ def _visible_within(plan: MapPlan, points, seen_from, others, comm_range: float)
 
 
 def _nearest_per_column(points: np.ndarray, others: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int):
-    """Of the pairs (rows, cols) joining ``points`` to ``others``, the k nearest to each ``others[m]``, in row-major order."""
-    order = np.lexsort((np.linalg.norm(points[rows] - others[cols], axis=1), cols))  # by column, then distance
-    r, c = rows[order], cols[order]
-    rank = np.arange(len(c)) - np.searchsorted(c, c)  # place within its column
-    r, c = r[rank < k], c[rank < k]
-    order = np.lexsort((c, r))
-    return r[order], c[order]
+    """Of the row-major pairs (rows, cols) joining ``points`` to ``others``, the k nearest to each ``others[m]`` (ties:
+    the lower row), in row-major order."""
+    keep = _first_of_each(cols, (np.linalg.norm(points[rows] - others[cols], axis=1), cols), k)
+    return rows[keep], cols[keep]
+
+
+def route_picked(src: np.ndarray, dst: np.ndarray, rel: np.ndarray, field: np.ndarray, robot: np.ndarray,
+                 router: np.ndarray, nearest: int, best: int) -> np.ndarray:
+    """The edges a round's messages keep with ``Locality.route_routers``: of each robot's router senders, the ``best``
+    of least route excess (that know a way; ties: the nearer, then the first edge) and the ``nearest``; a dropped
+    pair loses both its edges. Every other edge stays. Shapes: src/dst (E,) node rows, rel (2, E) x(s) - x(d),
+    field (2, P) the route field's [excess, known] per edge into a robot (``route.route_field``, in edge order),
+    robot/router (V,) bool -> keep (E,) bool."""
+    into = np.flatnonzero(robot[dst])
+    heard = router[src[into]]
+    e, excess, known = into[heard], field[0, heard], field[1, heard]
+    far, d = np.hypot(rel[0, e], rel[1, e]), dst[e]
+    score = np.where(known > 0, excess, np.inf)
+    chosen = _first_of_each(d, (far, score, d), best) & np.isfinite(score)
+    if nearest:
+        chosen |= _first_of_each(d, (far, d), nearest)
+    keep = np.ones(len(src), bool)
+    drop = e[~chosen]
+    keep[drop] = False
+    V = len(robot)
+    keep &= ~np.isin(src.astype(np.int64) * V + dst, dst[drop].astype(np.int64) * V + src[drop])  # their robot -> router edges
+    return keep
+
+
+def _first_of_each(group: np.ndarray, keys: tuple, n: int) -> np.ndarray:
+    """(K,) bool: the first ``n`` of each group in the order of ``keys`` (np.lexsort's, the group last)."""
+    o = np.lexsort(keys)
+    rank = np.arange(len(o)) - np.searchsorted(group[o], group[o])
+    out = np.zeros(len(group), bool)
+    out[o[rank < n]] = True
+    return out
 
 
 def node_types(n_robots: int, n_routers: int, robot_reached: np.ndarray, target_reached: np.ndarray) -> np.ndarray:

@@ -78,7 +78,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from stages.errors import GnnnavError
-from stages.nn.graphs import UNBOUNDED, Locality
+from stages.nn.graphs import UNBOUNDED, Locality, route_picked
 from stages.nn.route import route_field
 
 
@@ -133,16 +133,28 @@ class RoundGraphs:
     @classmethod
     def build(cls, pos, types, is_robot, edges, scale: float, route_passes: int = 0,
               route_target: str = "nearest", route_rounds: int = 4, hops: float = 0.0, route_k: int = 8,
-              auction=None) -> RoundGraphs:
+              auction=None, locality: Locality = UNBOUNDED) -> RoundGraphs:
         """Shapes: pos (R, V, 2), types (R, V, 3), is_robot (V,), edges (2, E) rows r V + v (node v of round r);
         numpy arrays or CPU tensors. The index arithmetic on a batch's ~20k edges runs in numpy, on
-        feature-major (F, E) arrays: numpy (and torch's index_select) are ~10x slower on rows of 2 to 12 numbers."""
+        feature-major (F, E) arrays: numpy (and torch's index_select) are ~10x slower on rows of 2 to 12 numbers.
+        With the route field and ``locality.route_routers``, the field runs on all of ``edges`` and the round's
+        messages on the robot-router pairs ``route_picked`` keeps."""
         pos, types, is_robot, edges = (np.asarray(a) for a in (pos, types, is_robot, edges))
         R, V = pos.shape[:2]
         robot = np.tile(is_robot, R)
         src, dst = np.ascontiguousarray(edges)
         pos_t = np.ascontiguousarray(pos.reshape(R * V, 2).T)
         rel = pos_t.take(src, axis=1) - pos_t.take(dst, axis=1)
+        field = head_next = None
+        if route_passes:
+            tv = types.reshape(R * V, 3)
+            field, head_next = route_field(tv[:, 2] < 0, robot, src, dst, rel, np.flatnonzero(robot[dst]), route_passes,
+                                           scale, tv[:, 0] > 0, route_target, route_rounds, hops, route_k, auction)
+            if locality.route_routers:
+                keep = route_picked(src, dst, rel, field, robot, tv[:, 1] > 0, locality.routers, locality.route_routers)
+                into = keep[robot[dst]]
+                field, head_next = field[:, into], None if head_next is None else head_next[into]
+                src, dst, rel = src[keep], dst[keep], rel[:, keep]
         x = np.concatenate([rel / scale, types.reshape(R * V, 3).T.take(src, axis=1), np.ones((1, len(src)), np.float32)])
         kind = (~robot[src]).astype(np.int64)
         key = dst // V * 2 + kind  # (round, sender kind)
@@ -152,11 +164,8 @@ class RoundGraphs:
         sizes = per_kind.sum(axis=1).tolist()
         by_kind = np.stack([kd == 0, kd == 1]).astype(np.float32)[:, None] * x.take(order, axis=1)[None]  # (2, 6, E)
         into_robot = np.flatnonzero(robot[dst])
-        head_x, head_next = x[:5].take(into_robot, axis=1), None
-        if route_passes:
-            tv = types.reshape(R * V, 3)
-            field, head_next = route_field(tv[:, 2] < 0, robot, src, dst, rel, into_robot, route_passes, scale,
-                                           tv[:, 0] > 0, route_target, route_rounds, hops, route_k, auction)
+        head_x = x[:5].take(into_robot, axis=1)
+        if field is not None:
             head_x = np.concatenate([head_x, field])
         t = torch.from_numpy
         return cls(
@@ -473,13 +482,30 @@ class NavGNN(nn.Module):
             self.head = mlp([hidden] + [hidden] * (head_layers - 1) + [2], None)  # N_u
 
     def sender_bytes(self) -> int | None:
-        """Bytes a robot receives from one sender in a round after the first: its state (``hidden`` float32) per
-        exchange, and the route field's numbers (``stages.nn.route``): one float64 distance (nearest), a
-        (distance, target) pair per proposal round and one more (matched), ``route_k`` such pairs (auction). None
-        for ``assigned``, whose senders relay one distance per free target (it grows with N)."""
+        """Bytes a robot receives from one sender in a round after the first: its state (``state_bytes``) and the
+        route field's numbers (``field_bytes``). None for ``assigned`` (it grows with N)."""
+        field = self.field_bytes()
+        return None if field is None else self.state_bytes() + field
+
+    def state_bytes(self) -> int:
+        """A sender's states of a round: ``hidden`` float32 per exchange."""
+        return 4 * self.hidden * self.passes
+
+    def field_bytes(self) -> int | None:
+        """A sender's route field numbers of a round (``stages.nn.route``): one float64 distance (nearest), a (distance,
+        target) pair per proposal round and one more (matched), ``route_k`` such pairs (auction); 0 without the field.
+        None for ``assigned``, whose senders relay one distance per free target (it grows with N). With
+        ``learn.route_routers`` every router in sight sends these, and only the picked ones their states."""
         route = {0: 0, "nearest": 8, "matched": 12 * (self.route_rounds + 1), "auction": 12 * self.route_k}
         key = 0 if not self.route_passes else self.route_target
-        return None if key not in route else 4 * self.hidden * self.passes + route[key]
+        return route.get(key)
+
+    def received_bytes(self, heard: np.ndarray, messages: np.ndarray) -> np.ndarray | None:
+        """Bytes each robot receives in a round after the first: the route field from the ``heard`` senders, the states
+        of the ``messages`` senders it exchanges them with (the same, but with ``learn.route_routers``), ``robot_bytes``.
+        None for ``assigned``. Shapes: (N,) -> (N,)."""
+        field = self.field_bytes()
+        return None if field is None else heard * field + messages * self.state_bytes() + self.robot_bytes()
 
     def robot_bytes(self) -> int:
         """Bytes a robot receives in a round besides its senders' (``sender_bytes``): with the auction, per bidding
@@ -522,7 +548,7 @@ class NavGNN(nn.Module):
         hops of the senders that close to their robot, ``RoundGraphs.head_next``). ``auction``: the targets' prices
         and holders of the last round (``stages.nn.auction.AuctionState``, updated), for ``route_target: auction``."""
         g = RoundGraphs.build(pos[None], types[None], is_robot, edge_index, scale, self.route_passes, self.route_target,
-                              self.route_rounds, hops, self.route_k, auction)
+                              self.route_rounds, hops, self.route_k, auction, self.locality)
         h, out = self.unroll(h, g, passes)
         return h, torch.zeros(len(h), 2, dtype=h.dtype).index_copy(0, g.robot_rows, out[0]), g
 

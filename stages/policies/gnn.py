@@ -56,7 +56,8 @@ class GNNController:
         self.hold = None
         self.steps = 0
         self.rounds = [[] for _ in range(B)]  # per environment, per round: (robot_router, robot_target) pairs, waypoints
-        self.costs = []  # per round of the batch: seconds, the robots' largest and mean in-degree (senders heard)
+        self.costs = []  # per round of the batch: seconds, the robots' largest and mean in-degree (senders heard), their
+        # largest and mean received bytes (NavGNN.received_bytes; None where it grows with N)
         g = config.gnn
         self.give_way = GiveWay(B, N, g.give_way_after, g.give_way_steps, config.robot.radius, self.speed) if g.give_way else None
         self.fallback = FieldFallback(B, N, g.lost_rounds, g.follow_rounds) if g.follow_field and model.route_passes else None
@@ -91,7 +92,9 @@ class GNNController:
             for log, (rr, rt), hold in zip(self.rounds, heard, self.hold):
                 log.append((rr, rt, hold))
         degree = np.stack([np.bincount(rr[0], minlength=N) + np.bincount(rt[0], minlength=N) + 1 for rr, rt in heard])
-        self.costs.append((time.perf_counter() - start, int(degree.max()), float(degree.mean())))
+        got = self.model.received_bytes(degree.ravel(), np.bincount(g.head_dst.numpy(), minlength=degree.size))
+        self.costs.append((time.perf_counter() - start, int(degree.max()), float(degree.mean()),
+                           None if got is None else (int(got.max()), float(got.mean()))))
 
     def trace(self, b: int, steps: int) -> dict[str, np.ndarray]:
         """What environment ``b`` heard and output in the rounds of its first ``steps`` steps (the viewer's
