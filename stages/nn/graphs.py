@@ -236,7 +236,11 @@ def route_picked(src: np.ndarray, dst: np.ndarray, rel: np.ndarray, field: np.nd
     drop = e[~chosen]
     keep[drop] = False
     V = len(robot)
-    keep &= ~np.isin(src.astype(np.int64) * V + dst, dst[drop].astype(np.int64) * V + src[drop])  # their robot -> router edges
+    rev = np.sort(dst[drop].astype(np.int64) * V + src[drop])  # their robot -> router edges, by (robot, router)
+    back = np.flatnonzero(robot[src] & router[dst])
+    key = src[back].astype(np.int64) * V + dst[back]
+    at = np.minimum(np.searchsorted(rev, key), max(len(rev) - 1, 0))
+    keep[back[(rev[at] == key) if len(rev) else np.zeros(len(back), bool)]] = False
     return keep
 
 
