@@ -236,11 +236,11 @@ def route_picked(src: np.ndarray, dst: np.ndarray, rel: np.ndarray, field: np.nd
     drop = e[~chosen]
     keep[drop] = False
     V = len(robot)
-    rev = np.sort(dst[drop].astype(np.int64) * V + src[drop])  # their robot -> router edges, by (robot, router)
-    back = np.flatnonzero(robot[src] & router[dst])
-    key = src[back].astype(np.int64) * V + dst[back]
-    at = np.minimum(np.searchsorted(rev, key), max(len(rev) - 1, 0))
-    keep[back[(rev[at] == key) if len(rev) else np.zeros(len(back), bool)]] = False
+    if len(drop):  # their robot -> router edges, found by (robot, router) in the sorted keys
+        rev = np.sort(dst[drop].astype(np.int64) * V + src[drop])
+        back = np.flatnonzero(robot[src] & router[dst])
+        key = src[back].astype(np.int64) * V + dst[back]
+        keep[back[rev[np.minimum(np.searchsorted(rev, key), len(rev) - 1)] == key]] = False
     return keep
 
 
