@@ -182,11 +182,9 @@ def _capped(plan: MapPlan, points, seen_from, others, comm_range: float, per_poi
     if per_other and not per_point and len(points) >= CROWD and comm_range > 0 and len(others):
         others = np.ascontiguousarray(others, np.float64)
         points = np.ascontiguousarray(points, np.float64)
-        near = cKDTree(points).sparse_distance_matrix(cKDTree(others), comm_range * (1 + 1e-9) + 1e-9, output_type="ndarray")
         g = plan.grid
-        rows, cols = nearest_visible_per_column(points, seen_from, others, near["i"].astype(np.int64),
-                                                near["j"].astype(np.int64), comm_range, per_other, plan.edges, g.meta,
-                                                g.start, g.items)
+        rows, cols = nearest_visible_per_column(points, seen_from, others, *_near_candidates(points, others, comm_range),
+                                                comm_range, per_other, plan.edges, g.meta, g.start, g.items)
         order = np.lexsort((cols, rows))
         return rows[order], cols[order]
     pairs = _visible_pairs(plan, points, seen_from, others, comm_range, per_point)
@@ -199,8 +197,7 @@ def _visible_within(plan: MapPlan, points, seen_from, others, comm_range: float)
     2400 x 2400 scene the dense form spent 1.2 s a round on distances and segment scans of pairs out of range."""
     if comm_range <= 0 or len(others) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    near = cKDTree(points).sparse_distance_matrix(cKDTree(others), comm_range * (1 + 1e-9) + 1e-9, output_type="ndarray")
-    rows, cols = near["i"].astype(np.int64), near["j"].astype(np.int64)
+    rows, cols = _near_candidates(points, others, comm_range)
     keep = np.linalg.norm(points[rows] - others[cols], axis=-1) <= comm_range
     rows, cols = rows[keep], cols[keep]
     g = plan.grid
@@ -208,6 +205,13 @@ def _visible_within(plan: MapPlan, points, seen_from, others, comm_range: float)
     rows, cols = rows[seen], cols[seen]
     order = np.lexsort((cols, rows))
     return rows[order], cols[order]
+
+
+def _near_candidates(points: np.ndarray, others: np.ndarray, comm_range: float):
+    """The pairs (point, other) within a hair more than ``comm_range`` (k-d trees; the caller applies the exact norm
+    test). -> rows, cols (K,) int64."""
+    near = cKDTree(points).sparse_distance_matrix(cKDTree(others), comm_range * (1 + 1e-9) + 1e-9, output_type="ndarray")
+    return near["i"].astype(np.int64), near["j"].astype(np.int64)
 
 
 def _nearest_per_column(points: np.ndarray, others: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int):
