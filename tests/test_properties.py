@@ -25,7 +25,8 @@ from stages.errors import GnnnavError
 from stages.geometry.points import pack_points
 from stages.geometry.polygons import (configuration_space, free_space, obstacle_union, repair, repaired_overlay,
                                       rings_of_space)
-from stages.geometry.visibility import Visibility, visibility_matrix
+from stages.geometry.visibility import (FAN_BINS, EdgeGrid, Visibility, nearest_visible_per_column, sight_fans,
+                                        visibility_matrix)
 from stages.scenes import routers
 from stages.scenes.checks import check_map
 from stages.scenes.imports import _polygons
@@ -157,6 +158,21 @@ def _room_clear_of(m: MapData, dist: float) -> bool:
     return bool(np.any(d >= dist)) if m.obstacles else True
 
 
+def _space_or_none(m: MapData, name: str):
+    """The configuration space of m for ``CONFIGS[name]``'s robot, or None where the robot fits nowhere."""
+    try:
+        return configuration_space(m.width, m.height, m.obstacles, CONFIGS[name], m.map_id)[0]
+    except GnnnavError:
+        return None
+
+
+def _edges_of(space) -> np.ndarray:
+    """The blocking edges of a space (K, 4), sorted by their smaller x, as ``plan_map`` lays them out."""
+    rings = rings_of_space(space, oriented=False, closed=True)
+    edges = np.concatenate([np.concatenate([r[:-1], r[1:]], axis=1) for r in rings])
+    return np.ascontiguousarray(edges[np.argsort(np.minimum(edges[:, 0], edges[:, 2]), kind="stable")])
+
+
 # --- the configuration space -------------------------------------------------------------------
 
 
@@ -269,10 +285,8 @@ def test_car_routers_build_on_200_random_irregular_maps():
 def test_visibility_is_symmetric(m, name, seed):
     """a sees b iff b sees a, for shapely's ``Visibility`` and the compiled edge kernel, on points
     inside the space and on its boundary vertices (where grazing segments would tell first)."""
-    config = CONFIGS[name]
-    try:
-        space, _ = configuration_space(m.width, m.height, m.obstacles, config, m.map_id)
-    except GnnnavError:
+    space = _space_or_none(m, name)
+    if space is None:
         return
     rng = np.random.default_rng(seed)
     inner = pack_points(space, 25, 1.0, rng)
@@ -280,11 +294,41 @@ def test_visibility_is_symmetric(m, name, seed):
     pts = np.concatenate([inner, corners[rng.choice(len(corners), min(25, len(corners)), replace=False)]])
     vis = Visibility(space).pairwise(pts, pts)
     assert np.array_equal(vis, vis.T)
-    rings = rings_of_space(space, oriented=False, closed=True)
-    edges = np.concatenate([np.concatenate([r[:-1], r[1:]], axis=1) for r in rings])
-    edges = np.ascontiguousarray(edges[np.argsort(np.minimum(edges[:, 0], edges[:, 2]), kind="stable")])
+    edges = _edges_of(space)
     kernel = visibility_matrix(inner, inner, edges)
     assert np.array_equal(kernel, kernel.T)
+
+
+@properties(50)
+@given(m=scene(sizes=(350.0, 700.0), most=14), name=st.sampled_from(sorted(CONFIGS)), seed=st.integers(0, 2**32 - 1),
+       bins=st.sampled_from([4, 64, FAN_BINS]))
+def test_sight_fans_decide_as_the_exact_test(m, name, seed, bins):
+    """A point's sight fan (``sight_fans``) only decides segments the exact test decides the same way: every
+    point's k nearest visible points of ``nearest_visible_per_column`` (fan first, exact test between its bounds)
+    are those of the dense ``visibility_matrix``, for centres and points inside the space, on its boundary vertices
+    and a hair off them (where grazing segments and collinear edges would tell first), some centres on one point."""
+    space = _space_or_none(m, name)
+    if space is None:
+        return
+    rng = np.random.default_rng(seed)
+    corners = np.concatenate(rings_of_space(space, oriented=False))
+    on = corners[rng.choice(len(corners), min(30, len(corners)), replace=False)]
+    pts = np.concatenate([pack_points(space, 60, 1.0, rng), on, on + rng.normal(0, 1e-6, on.shape)])
+    centres = np.concatenate([pack_points(space, 20, 1.0, rng), on[:10], pts[:5]])
+    edges = _edges_of(space)
+    g = EdgeGrid.build(edges, 50.0)
+    reach = float(rng.uniform(50.0, m.width))
+    near, far = sight_fans(centres, edges, g.meta, g.start, g.items, reach + 1.0, bins)
+    assert (near < far).all()
+    seen = visibility_matrix(pts, centres, edges) & (np.linalg.norm(pts[:, None] - centres[None], axis=-1) <= reach)
+    for k in (3, len(pts)):
+        rows, cols = nearest_visible_per_column(pts, pts, centres, reach, k, near, far, edges, g.meta, g.start, g.items)
+        d = np.linalg.norm(pts[:, None] - centres[None], axis=-1)
+        want = np.zeros_like(seen)
+        for j in range(len(centres)):
+            i = np.flatnonzero(seen[:, j])
+            want[i[np.lexsort((i, d[i, j]))[:k]], j] = True
+        assert np.array_equal(np.stack([rows, cols]), np.stack(np.nonzero(want)))
 
 
 # --- ORCA --------------------------------------------------------------------------------------

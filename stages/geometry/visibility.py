@@ -18,6 +18,7 @@ from shapely.errors import GEOSException
 from shapely.geometry import Polygon, box
 
 from stages.geometry.polygons import repair, repaired_overlay
+from stages.geometry.spatial import cell_range, keep_nearest, point_grid
 
 
 @nb.njit(cache=True, inline="always")
@@ -137,53 +138,143 @@ def visibility_pairs_grid(p, q, rows, cols, edges, meta, start, items):
     return out
 
 
-@nb.njit(cache=True)
-def _grouped(keys, n, items):
-    """A stable counting sort of ``items`` (indices into ``keys``) by their key in [0, n): the sorted items and where
-    each key's run starts (n + 1)."""
-    start = np.zeros(n + 1, np.int64)
-    for t in items:
-        start[keys[t] + 1] += 1
-    for k in range(n):
-        start[k + 1] += start[k]
-    fill = start[:n].copy()
-    out = np.empty(items.shape[0], np.int64)
-    for t in items:
-        out[fill[keys[t]]] = t
-        fill[keys[t]] += 1
-    return out, start
+FAN_BINS = 256  # angular bins of a sight fan: at 1000 robots on a 2400 x 2400 grid scene 97.5 % of a router's
+# robot pairs are decided by its fan (2.5 % still walk the edge grid), at 0.36 s to build the fans of 3 509 routers
+_FAN_WIDEN = 1e-6  # radians a bin is widened by on both sides: far above atan2's rounding
 
 
 @nb.njit(cache=True)
-def nearest_visible_per_column(p, seen, q, rows, cols, reach, k, edges, meta, start, items):
-    """Of the candidate pairs (rows, cols) joining points ``p`` to ``q``, those within ``reach`` (from p) whose
-    segment seen[i]-q[j] is free, the k nearest to each q[j] (ties: the lower i), without testing the farther
-    ones: each column's candidates are tested nearest first until k are free. The same pairs as testing every
-    candidate and then keeping each column's k nearest; in no particular order.
-    Shapes: p, seen (n, 2), q (m, 2), rows and cols (K,) -> kept rows, cols (<= K,)."""
-    n, m = p.shape[0], q.shape[0]
-    by_row, _ = _grouped(rows, n, np.arange(rows.shape[0]))
-    order, col_start = _grouped(cols, m, by_row)  # candidates grouped by column, in row order
-    out_r = np.empty(min(rows.shape[0], k * m), np.int64)
-    out_c = np.empty(out_r.shape[0], np.int64)
-    n_out = 0
+def sight_fans(c, edges, meta, start, items, reach, bins):
+    """The sight fans of the points c: per point and angular bin b (angles [-pi + b w, -pi + (b + 1) w), w = 2 pi /
+    bins, seen from c[j]), ``near`` a distance below which every segment from c[j] in that bin is free (no edge
+    within ``reach`` comes nearer in the bin's wedge), and ``far`` one beyond which every such segment crosses an
+    edge that spans the whole wedge (inf: none does). Both keep margins (relative 1e-7 and 1e-5 / 1e-3 units) far
+    above the compiled test's rounding, so a segment the fan decides gets ``segment_free``'s answer; between the two
+    only the exact test can tell. Edges come from the ``EdgeGrid`` (meta, start, items).
+    Shapes: c (m, 2), edges (K, 4) -> near, far (m, bins) float64."""
+    m, w = c.shape[0], 2 * np.pi / bins
+    near = np.full((m, bins), reach)
+    far = np.full((m, bins), np.inf)
+    seen = np.full(edges.shape[0], -1, np.int64)
+    nx = int(meta[3])
     for j in range(m):
-        lo, hi = col_start[j], col_start[j + 1]
-        d = np.empty(hi - lo)
-        for t in range(lo, hi):
-            i = rows[order[t]]
-            dx, dy = p[i, 0] - q[j, 0], p[i, 1] - q[j, 1]
-            d[t - lo] = np.sqrt(dx * dx + dy * dy)
+        cx, cy = c[j, 0], c[j, 1]
+        gx0, gx1, gy0, gy1 = cell_range(meta, cx, cy, reach)
+        for gy in range(gy0, gy1 + 1):
+            for gx in range(gx0, gx1 + 1):
+                g = gy * nx + gx
+                for t in range(start[g], start[g + 1]):
+                    k = items[t]
+                    if seen[k] == j:
+                        continue
+                    seen[k] = j
+                    _fan_edge(near[j], far[j], edges[k, 0] - cx, edges[k, 1] - cy, edges[k, 2] - cx, edges[k, 3] - cy,
+                              reach, w)
+    return near, far
+
+
+@nb.njit(cache=True, inline="always")
+def _fan_edge(near, far, ax, ay, bx, by, reach, w):
+    """Enter the edge a-b (relative to the fan's centre) into one fan's ``near`` and ``far`` (``sight_fans``)."""
+    bins = near.shape[0]
+    ex, ey = bx - ax, by - ay
+    ll = ex * ex + ey * ey
+    t = 0.0 if ll == 0 else min(max(-(ax * ex + ay * ey) / ll, 0.0), 1.0)
+    dx, dy = ax + t * ex, ay + t * ey
+    dseg = np.sqrt(dx * dx + dy * dy)
+    if dseg > reach:
+        return
+    if dseg < 1e-3:  # (nearly) through the centre: no segment from it is sure to be free
+        near[:] = 0.0
+        return
+    ta, tb = np.arctan2(ay, ax), np.arctan2(by, bx)
+    span = tb - ta
+    if span > np.pi:
+        span -= 2 * np.pi
+    elif span < -np.pi:
+        span += 2 * np.pi
+    lo, d_lo, d_hi = (ta, np.sqrt(ax * ax + ay * ay), np.sqrt(bx * bx + by * by)) if span >= 0 else \
+        (tb, np.sqrt(bx * bx + by * by), np.sqrt(ax * ax + ay * ay))
+    hi = lo + abs(span)
+    el = np.sqrt(ll)
+    h, normal = dseg, ta  # a point (an edge of length 0) blocks its own direction only
+    if el > 0:
+        nx_, ny_ = -ey / el, ex / el  # the edge line's unit normal, toward it, and its distance
+        h = ax * nx_ + ay * ny_
+        if h < 0:
+            nx_, ny_, h = -nx_, -ny_, -h
+        normal = np.arctan2(ny_, nx_)
+    for tt in range(int(np.floor((lo - _FAN_WIDEN + np.pi) / w)), int(np.floor((hi + _FAN_WIDEN + np.pi) / w)) + 1):
+        b = tt % bins
+        f0, f1 = -np.pi + tt * w - _FAN_WIDEN, -np.pi + (tt + 1) * w + _FAN_WIDEN
+        s0, s1 = max(f0, lo), min(f1, hi)  # the edge's angles inside the (widened) bin
+        h0, h1 = d_lo, d_hi
+        if s0 > lo:
+            cs = np.cos(s0 - normal)
+            h0 = h / cs if cs > 1e-12 else np.inf
+        if s1 < hi:
+            cs = np.cos(s1 - normal)
+            h1 = h / cs if cs > 1e-12 else np.inf
+        least = h if (normal - s0) % (2 * np.pi) <= s1 - s0 else min(h0, h1)
+        near[b] = min(near[b], least * (1 - 1e-7) - 1e-5)
+        # the whole wedge crosses the edge, away from its ends, and not at a grazing angle
+        if f0 >= lo + _FAN_WIDEN and f1 <= hi - _FAN_WIDEN and h >= 0.5 and el >= 0.1:
+            c0, c1 = np.cos(f0 - normal), np.cos(f1 - normal)
+            if c0 > 1e-9 and c1 > 1e-9:
+                far[b] = min(far[b], max(h / c0, h / c1) * (1 + 1e-7) + 1e-3)
+
+
+@nb.njit(cache=True)
+def nearest_visible_per_column(p, seen, q, reach, k, near, far, edges, meta, start, items):
+    """Of the points ``p`` within ``reach`` of q[j] whose segment seen[i]-q[j] is free, the k nearest to each q[j]
+    (ties: the lower i), as row-major pairs. Candidates come from a grid of the points; each is tested through q[j]'s
+    sight fan (``near``, ``far`` from ``sight_fans`` of q; the exact test where it cannot decide), then the free
+    ones are ranked. Why: at 1000
+    robots each of 3 509 routers has ~240 robots in range, of which it keeps 32; sorting every candidate and walking
+    the edge grid for each cost more than half the round.
+    Shapes: p, seen (n, 2), q (m, 2), near and far (m, bins) -> rows, cols (K,) int64."""
+    n, m, bins = p.shape[0], q.shape[0], near.shape[1]
+    turn = bins / (2 * np.pi)
+    g_meta, g_start, g_items = point_grid(p, np.ones(n, np.bool_), reach / 8)
+    ids, dists = np.empty(k + 1, np.int64), np.empty(k + 1)
+    col_r, col_c = np.empty(min(n, k) * m, np.int64), np.empty(min(n, k) * m, np.int64)
+    count = 0
+    nx = int(g_meta[3])
+    for j in range(m):
+        x0, x1, y0, y1 = cell_range(g_meta, q[j, 0], q[j, 1], reach)
         kept = 0
-        for s in np.argsort(d, kind="mergesort"):
-            if kept == k or d[s] > reach:
-                break
-            i = rows[order[lo + s]]
-            if segment_free_grid(seen[i, 0], seen[i, 1], q[j, 0], q[j, 1], edges, meta, start, items):
-                out_r[n_out], out_c[n_out] = i, j
-                n_out += 1
-                kept += 1
-    return out_r[:n_out], out_c[:n_out]
+        for gy in range(y0, y1 + 1):
+            for gx in range(x0, x1 + 1):
+                g = gy * nx + gx
+                for t in range(g_start[g], g_start[g + 1]):
+                    i = g_items[t]
+                    dx, dy = p[i, 0] - q[j, 0], p[i, 1] - q[j, 1]
+                    d = np.sqrt(dx * dx + dy * dy)
+                    if d > reach or (kept == k and (d > dists[k - 1] or (d == dists[k - 1] and i > ids[k - 1]))):
+                        continue
+                    # q[j]'s sight fan decides, or the exact test where it cannot (written out here: as a
+                    # function of 11 arguments it cost twice the loop)
+                    vx, vy = seen[i, 0] - q[j, 0], seen[i, 1] - q[j, 1]
+                    dv = np.sqrt(vx * vx + vy * vy)
+                    b = min(int((np.arctan2(vy, vx) + np.pi) * turn), bins - 1)
+                    if dv > far[j, b] or (dv >= near[j, b] and not segment_free_grid(
+                            seen[i, 0], seen[i, 1], q[j, 0], q[j, 1], edges, meta, start, items)):
+                        continue
+                    kept = keep_nearest(ids, dists, kept, k, i, d)
+        for t in range(kept):
+            col_r[count], col_c[count] = ids[t], j
+            count += 1
+    # row-major: a stable counting sort by row of the pairs, which come column by column
+    order = np.empty(count, np.int64)
+    first = np.zeros(n + 1, np.int64)
+    for t in range(count):
+        first[col_r[t] + 1] += 1
+    for i in range(n):
+        first[i + 1] += first[i]
+    for t in range(count):
+        order[first[col_r[t]]] = t
+        first[col_r[t]] += 1
+    return col_r[order], col_c[order]
 
 
 @nb.njit(cache=True)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -174,19 +175,15 @@ def _visible_pairs(plan: MapPlan, points, seen_from, others, comm_range: float, 
 
 def _capped(plan: MapPlan, points, seen_from, others, comm_range: float, per_point: int, per_other: int):
     """``_visible_pairs`` with at most ``per_point`` pairs a point, then at most ``per_other`` an ``others[m]`` (the
-    nearest; 0: no bound), row-major. With a bound on the others only, from CROWD points (where ``_visible_pairs``
-    takes the k-d tree and the edge grid too), each one's candidates are tested nearest first until it has its
-    ``per_other`` (``nearest_visible_per_column``): the same pairs, without testing the farther ones. Why: at 1000
-    robots a router has ~240 robots within d_l, of which it keeps 32, and testing and sorting all 835 000 pairs was a
-    third of the round."""
+    nearest; 0: no bound), row-major. With a bound on the others only, from CROWD points, each other's ``per_other``
+    nearest visible points come from a grid of the points and the other's sight fan (``nearest_visible_per_column``,
+    ``MapPlan.fans``): the same pairs. Why: at 1000 robots a router has ~240 robots within d_l, of which it keeps 32,
+    and finding, sorting and testing all 835 000 pairs cost a third of the round."""
     if per_other and not per_point and len(points) >= CROWD and comm_range > 0 and len(others):
         others = np.ascontiguousarray(others, np.float64)
-        points = np.ascontiguousarray(points, np.float64)
         g = plan.grid
-        rows, cols = nearest_visible_per_column(points, seen_from, others, *_near_candidates(points, others, comm_range),
-                                                comm_range, per_other, plan.edges, g.meta, g.start, g.items)
-        order = np.lexsort((cols, rows))
-        return rows[order], cols[order]
+        return nearest_visible_per_column(np.ascontiguousarray(points, np.float64), seen_from, others, comm_range,
+                                          per_other, *plan.fans(others, comm_range), plan.edges, g.meta, g.start, g.items)
     pairs = _visible_pairs(plan, points, seen_from, others, comm_range, per_point)
     return _nearest_per_column(points, others, *pairs, per_other) if per_other else pairs
 
@@ -224,28 +221,84 @@ def _nearest_per_column(points: np.ndarray, others: np.ndarray, rows: np.ndarray
 def route_picked(src: np.ndarray, dst: np.ndarray, rel: np.ndarray, field: np.ndarray, robot: np.ndarray,
                  router: np.ndarray, nearest: int, best: int) -> np.ndarray:
     """The edges a round's messages keep with ``Locality.route_routers``: of each robot's router senders, the ``best``
-    of least route excess (that know a way; ties: the nearer, then the first edge) and the ``nearest``; a dropped
-    pair loses both its edges. Every other edge stays. Shapes: src/dst (E,) node rows, rel (2, E) x(s) - x(d),
-    field (2, P) the route field's [excess, known] per edge into a robot (``route.route_field``, in edge order),
-    robot/router (V,) bool -> keep (E,) bool."""
+    of least route excess (that know a way; ties: the nearer, then the first edge) and the ``nearest`` (ties: the
+    first edge); a dropped pair loses both its edges. Every other edge stays. Shapes: src/dst (E,) node rows, rel
+    (2, E) x(s) - x(d), field (2, P) the route field's [excess, known] per edge into a robot (``route.route_field``, in
+    edge order), robot/router (V,) bool -> keep (E,) bool."""
     into = np.flatnonzero(robot[dst])
     heard = router[src[into]]
     e, excess, known = into[heard], field[0, heard], field[1, heard]
-    far, d = np.hypot(rel[0, e], rel[1, e]), dst[e]
+    far = np.hypot(rel[0, e], rel[1, e])
     score = np.where(known > 0, excess, np.inf)
-    chosen = _first_of_each(d, (far, score, d), best) & np.isfinite(score)
-    if nearest:
-        chosen |= _first_of_each(d, (far, d), nearest)
-    keep = np.ones(len(src), bool)
-    drop = e[~chosen]
-    keep[drop] = False
-    V = len(robot)
-    if len(drop):  # their robot -> router edges, found by (robot, router) in the sorted keys
-        rev = np.sort(dst[drop].astype(np.int64) * V + src[drop])
-        back = np.flatnonzero(robot[src] & router[dst])
-        key = src[back].astype(np.int64) * V + dst[back]
-        keep[back[rev[np.minimum(np.searchsorted(rev, key), len(rev) - 1)] == key]] = False
+    return _route_keep(src, dst, e, far.astype(np.float64), score.astype(np.float64), robot, router, nearest, best)
+
+
+@nb.njit(cache=True)
+def _route_keep(src, dst, e, far, score, robot, router, nearest, best):
+    """``route_picked``'s choice, robot by robot: its router edges ``e`` (in edge order) offered to a list of the
+    ``best`` by (score, far) and one of the ``nearest`` by far, then the dropped pairs' edges both ways cleared.
+    Why compiled: two lexsorts over every robot-router edge cost 17 ms a round at 1000 robots."""
+    V, E = robot.shape[0], src.shape[0]
+    by_robot = _groups(dst[e], V)
+    back = np.flatnonzero(robot[src] & router[dst])
+    back_by_robot = _groups(src[back], V)
+    keep = np.ones(E, np.bool_)
+    chosen = np.zeros(e.shape[0], np.bool_)
+    ids, k1, k2 = np.empty(max(best, nearest, 1), np.int64), np.empty(max(best, nearest, 1)), np.empty(max(best, nearest, 1))
+    mark = np.full(V, -1, np.int64)
+    for r in range(V):
+        lo, hi = by_robot[r], by_robot[r + 1]
+        if lo == hi:
+            continue
+        order = by_robot[V + 1 + lo: V + 1 + hi]
+        m = 0
+        for t in order:
+            if np.isfinite(score[t]):
+                m = _offer(ids, k1, k2, m, best, t, score[t], far[t])
+        for u in range(m):
+            chosen[ids[u]] = True
+        m = 0
+        for t in order:
+            m = _offer(ids, k1, k2, m, nearest, t, far[t], 0.0)
+        for u in range(m):
+            chosen[ids[u]] = True
+        for t in order:
+            if not chosen[t]:
+                keep[e[t]] = False
+                mark[src[e[t]]] = r
+        for t in back_by_robot[V + 1 + back_by_robot[r]: V + 1 + back_by_robot[r + 1]]:
+            if mark[dst[back[t]]] == r:
+                keep[back[t]] = False
     return keep
+
+
+@nb.njit(cache=True)
+def _groups(key, n):
+    """A stable counting sort of the positions of ``key`` (values in [0, n)): one array, the n + 1 group starts, then
+    the positions group by group (each in increasing order)."""
+    out = np.zeros(n + 1 + key.shape[0], np.int64)
+    for v in key:
+        out[v + 1] += 1
+    for v in range(n):
+        out[v + 1] += out[v]
+    fill = out[:n].copy()
+    for t in range(key.shape[0]):
+        out[n + 1 + fill[key[t]]] = t
+        fill[key[t]] += 1
+    return out
+
+
+@nb.njit(cache=True, inline="always")
+def _offer(ids, k1, k2, m, cap, t, a, b):
+    """Offer item t with keys (a, b) to a list of at most ``cap`` kept in increasing (a, b, t) order; the new count."""
+    if cap == 0 or (m == cap and (a > k1[m - 1] or (a == k1[m - 1] and (b > k2[m - 1] or (b == k2[m - 1] and t > ids[m - 1]))))):
+        return m
+    u = min(m, cap - 1)
+    while u > 0 and (k1[u - 1] > a or (k1[u - 1] == a and (k2[u - 1] > b or (k2[u - 1] == b and ids[u - 1] > t)))):
+        ids[u], k1[u], k2[u] = ids[u - 1], k1[u - 1], k2[u - 1]
+        u -= 1
+    ids[u], k1[u], k2[u] = t, a, b
+    return min(m + 1, cap)
 
 
 def _first_of_each(group: np.ndarray, keys: tuple, n: int) -> np.ndarray:

@@ -4,14 +4,14 @@ pass-through nodes (so each hop is a straight drivable segment)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.sparse import coo_matrix
 
 from stages.artefacts import MapData, RouterGraph
 from stages.geometry.polygons import free_space, rings_of_space
-from stages.geometry.visibility import EdgeGrid
+from stages.geometry.visibility import FAN_BINS, EdgeGrid, sight_fans
 
 
 @dataclass
@@ -28,6 +28,19 @@ class MapPlan:
     edges: np.ndarray
     grid: "EdgeGrid"
     radius: float  # the planning radius the obstacles were grown by (r + buffer)
+    _fans: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def fans(self, points: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+        """The sight fans (``visibility.sight_fans``) of fixed points of this map, such as the GNN's routers, for
+        segments within ``reach`` (and the planning radius: a robot's test starts where ``into_space`` puts it),
+        built once per points and reach: 0.36 s for 3 509 routers on a 2400 x 2400 grid scene, against ~60 ms a
+        round saved at 1000 robots. Shapes: points (m, 2) float64 -> near, far (m, FAN_BINS)."""
+        key = (points.shape, hash(points.tobytes()), reach)
+        if key not in self._fans:
+            g = self.grid
+            self._fans[key] = sight_fans(points, self.edges, g.meta, g.start, g.items, reach + 2 * self.radius + 1.0,
+                                         FAN_BINS)
+        return self._fans[key]
 
 
 def plan_map(m: MapData, g: RouterGraph, radius: float, buffer: float, eps: float = 0.05) -> MapPlan:
