@@ -140,19 +140,56 @@ def visibility_pairs_grid(p, q, rows, cols, edges, meta, start, items):
 
 FAN_BINS = 256  # angular bins of a sight fan: at 1000 robots on a 2400 x 2400 grid scene 97.5 % of a router's
 # robot pairs are decided by its fan (2.5 % still walk the edge grid), at 0.36 s to build the fans of 3 509 routers
-_FAN_WIDEN = 1e-6  # radians a bin is widened by on both sides: far above atan2's rounding
+_FAN_WIDEN = 1e-6  # radians a bin is widened by on both sides: far above the rounding of its angles
+
+
+@nb.njit(cache=True, inline="always")
+def _pseudo_angle(x, y):
+    """A pseudo-angle of the direction (x, y) in [0, 4], increasing with its angle from -pi to pi (a diamond angle):
+    a fan's bins are equal steps of it, so a query costs one division instead of an arctan2."""
+    s = abs(x) + abs(y)
+    if s == 0:
+        return 0.0
+    r = y / s
+    if x >= 0:
+        return 2 + r
+    return -r if y < 0 else 4 - r
+
+
+@nb.njit(cache=True)
+def _bin_angles(bins):
+    """The angles in [-pi, pi] where a fan's bins start, and pi: bin b holds the directions of pseudo-angle in
+    [4 b / bins, 4 (b + 1) / bins). Shapes: -> (bins + 1,)."""
+    out = np.empty(bins + 1)
+    for t in range(bins + 1):
+        p = 4.0 * t / bins
+        if p <= 1:
+            out[t] = np.arctan2(-p, -(1 - p))
+        elif p <= 3:
+            out[t] = np.arctan2(p - 2, 1 - abs(p - 2))
+        else:
+            out[t] = np.arctan2(4 - p, -(1 - (4 - p)))
+    return out
+
+
+@nb.njit(cache=True, inline="always")
+def _fan_bin(theta, bins):
+    """The bin of the direction at angle ``theta`` (any real), counted on from bin 0 at -pi (so a range of angles
+    past pi keeps increasing bins)."""
+    turns = np.floor((theta + np.pi) / (2 * np.pi))
+    t = theta - 2 * np.pi * turns
+    return min(int(_pseudo_angle(np.cos(t), np.sin(t)) * (bins / 4)), bins - 1) + int(turns) * bins
 
 
 @nb.njit(cache=True)
 def sight_fans(c, edges, meta, start, items, reach, bins):
-    """The sight fans of the points c: per point and angular bin b (angles [-pi + b w, -pi + (b + 1) w), w = 2 pi /
-    bins, seen from c[j]), ``near`` a distance below which every segment from c[j] in that bin is free (no edge
+    """The sight fans of the points c: per point and angular bin b (``_bin_angles``, seen from c[j]), ``near`` a distance below which every segment from c[j] in that bin is free (no edge
     within ``reach`` comes nearer in the bin's wedge), and ``far`` one beyond which every such segment crosses an
     edge that spans the whole wedge (inf: none does). Both keep margins (relative 1e-7 and 1e-5 / 1e-3 units) far
     above the compiled test's rounding, so a segment the fan decides gets ``segment_free``'s answer; between the two
     only the exact test can tell. Edges come from the ``EdgeGrid`` (meta, start, items).
     Shapes: c (m, 2), edges (K, 4) -> near, far (m, bins) float64."""
-    m, w = c.shape[0], 2 * np.pi / bins
+    m, angles = c.shape[0], _bin_angles(bins)
     near = np.full((m, bins), reach)
     far = np.full((m, bins), np.inf)
     seen = np.full(edges.shape[0], -1, np.int64)
@@ -169,12 +206,12 @@ def sight_fans(c, edges, meta, start, items, reach, bins):
                         continue
                     seen[k] = j
                     _fan_edge(near[j], far[j], edges[k, 0] - cx, edges[k, 1] - cy, edges[k, 2] - cx, edges[k, 3] - cy,
-                              reach, w)
+                              reach, angles)
     return near, far
 
 
 @nb.njit(cache=True, inline="always")
-def _fan_edge(near, far, ax, ay, bx, by, reach, w):
+def _fan_edge(near, far, ax, ay, bx, by, reach, angles):
     """Enter the edge a-b (relative to the fan's centre) into one fan's ``near`` and ``far`` (``sight_fans``)."""
     bins = near.shape[0]
     ex, ey = bx - ax, by - ay
@@ -204,9 +241,10 @@ def _fan_edge(near, far, ax, ay, bx, by, reach, w):
         if h < 0:
             nx_, ny_, h = -nx_, -ny_, -h
         normal = np.arctan2(ny_, nx_)
-    for tt in range(int(np.floor((lo - _FAN_WIDEN + np.pi) / w)), int(np.floor((hi + _FAN_WIDEN + np.pi) / w)) + 1):
+    for tt in range(_fan_bin(lo - _FAN_WIDEN, bins), _fan_bin(hi + _FAN_WIDEN, bins) + 1):
         b = tt % bins
-        f0, f1 = -np.pi + tt * w - _FAN_WIDEN, -np.pi + (tt + 1) * w + _FAN_WIDEN
+        turn = 2 * np.pi * ((tt - b) // bins)
+        f0, f1 = angles[b] + turn - _FAN_WIDEN, angles[b + 1] + turn + _FAN_WIDEN
         s0, s1 = max(f0, lo), min(f1, hi)  # the edge's angles inside the (widened) bin
         h0, h1 = d_lo, d_hi
         if s0 > lo:
@@ -234,7 +272,7 @@ def nearest_visible_per_column(p, seen, q, reach, k, near, far, edges, meta, sta
     the edge grid for each cost more than half the round.
     Shapes: p, seen (n, 2), q (m, 2), near and far (m, bins) -> rows, cols (K,) int64."""
     n, m, bins = p.shape[0], q.shape[0], near.shape[1]
-    turn = bins / (2 * np.pi)
+    per_unit = bins / 4  # bins per unit of pseudo-angle
     g_meta, g_start, g_items = point_grid(p, np.ones(n, np.bool_), reach / 8)
     ids, dists = np.empty(k + 1, np.int64), np.empty(k + 1)
     col_r, col_c = np.empty(min(n, k) * m, np.int64), np.empty(min(n, k) * m, np.int64)
@@ -256,7 +294,7 @@ def nearest_visible_per_column(p, seen, q, reach, k, near, far, edges, meta, sta
                     # function of 11 arguments it cost twice the loop)
                     vx, vy = seen[i, 0] - q[j, 0], seen[i, 1] - q[j, 1]
                     dv = np.sqrt(vx * vx + vy * vy)
-                    b = min(int((np.arctan2(vy, vx) + np.pi) * turn), bins - 1)
+                    b = min(int(_pseudo_angle(vx, vy) * per_unit), bins - 1)
                     if dv > far[j, b] or (dv >= near[j, b] and not segment_free_grid(
                             seen[i, 0], seen[i, 1], q[j, 0], q[j, 1], edges, meta, start, items)):
                         continue

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 
+import numba as nb
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
@@ -163,13 +164,25 @@ def best_senders(g, x: np.ndarray, min_distance: float) -> np.ndarray:
         rel = np.where(on[:, None], g.head_next, rel)
     far = np.hypot(rel[:, 0], rel[:, 1])
     score = np.where((known > 0) & (far > min_distance), excess, np.inf)
-    order = np.lexsort((np.arange(len(dst)), -far, score, dst))  # per robot: least excess, farthest, first edge
-    first = order[np.r_[True, dst[order][1:] != dst[order][:-1]]]
+    pick = _best_per_robot(dst, score.astype(np.float64), far, n)
+    robots = np.flatnonzero(pick >= 0)
     best = np.full((n, 2), np.nan)
-    ok = np.isfinite(score[first])
-    flat = x.reshape(n, 2)
-    best[dst[first[ok]]] = flat[dst[first[ok]]] + rel[first[ok]]
+    best[robots] = x.reshape(n, 2)[robots] + rel[pick[robots]]
     return best.reshape(x.shape)
+
+
+@nb.njit(cache=True)
+def _best_per_robot(dst, score, far, n):
+    """Per robot (dst in [0, n)) its edge of least finite score, then the farthest, then the first; -1 where none.
+    One pass: a lexsort of every edge into a robot cost 7 ms a round at 1000 robots."""
+    best = np.full(n, -1, np.int64)
+    for t in range(dst.shape[0]):
+        if not np.isfinite(score[t]):
+            continue
+        c = best[dst[t]]
+        if c < 0 or score[t] < score[c] or (score[t] == score[c] and far[t] > far[c]):
+            best[dst[t]] = t
+    return best
 
 
 class GNNPolicy:
