@@ -316,7 +316,12 @@ class EntityConv(nn.Module):
         z = nodes.index_select(0, p.g.gather[k][lo:hi]).addmm_(p.g.edge_x[k][lo:hi], p.edge_w)
         for wa, ba, wr, br in p.per_edge:
             za, zr = z.relu_().split([n, len(z) - n])  # one split: its backward is one cat, two slices' are two zero-fills
-            z = torch.cat([F.linear(za, wa, ba), F.linear(zr, wr, br)])
+            if torch.is_grad_enabled():
+                z = torch.cat([F.linear(za, wa, ba), F.linear(zr, wr, br)])
+            else:  # both products written into one tensor (the same floats): the cat's copy cost 10 ms a round at 1000 robots
+                z = z.new_empty(len(z), len(wa))
+                torch.addmm(ba, za, wa.T, out=z[:n])
+                torch.addmm(br, zr, wr.T, out=z[n:])
         return z.relu_() if self.sum_first else z
 
     def aggregate(self, msg, p: ConvInputs, k: int, n_nodes: int):
