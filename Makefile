@@ -238,12 +238,13 @@ test-fast: $(STAMP) ## Tests without the slow marker
 lint: $(STAMP) ## pyflakes on the code, examples, tests and benchmarks (unused names, undefined names)
 	$(PY) -m pyflakes stages gnnnav_cli gnnnav examples tests benchmarks
 
-bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs RVO2; GNN training and inference; Dask 2 vs 1 worker; the model zoo
+bench: $(STAMP) ## Speed benchmarks (not tests): routers s/map; expert/ORCA vs RVO2; GNN training and inference; Dask 2 vs 1 worker; the model zoo; point-crowd.pt's round at 100-1000 robots
 	$(PY) benchmarks/bench_routers.py
 	$(PY) benchmarks/bench_expert.py
 	$(PY) benchmarks/bench_learn.py
 	$(PY) benchmarks/bench_exec.py
 	$(PY) benchmarks/bench_models.py
+	$(PY) benchmarks/bench_models.py --crowd models/point-crowd.pt
 
 MOVINGAI_DIR ?= ../shared/maps/movingai
 movingai: $(DATA)/movingai/report.md ## Benchmark on MovingAI maps (MOVINGAI_DIR): windows at 5, 15, 50 robots, whole maps and one-lane mazes and rooms at 5, 15; expert / default GNN / greedy

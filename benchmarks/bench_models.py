@@ -7,9 +7,10 @@ field when the model has one) for one environment of 5 and of 15 robots on the s
 scene, each model timed in turn in one process (the ratios are what to compare; run on an idle core).
 `--crowd MODEL.pt`: the same round at 100, 300 and 1000 robots on a 2400 x 2400 grid scene, unbounded (every
 target and router in sight within range, as the model was trained) against bounded locality
-(``--bounds`` sense_k,router_k,router_robots,target_k,router_targets[,route_routers], by default 8,32,16,8,16:
-stages/nn/graphs.py, Locality), the same weights and scene, in turn in one process: ms per round, the
-robots' largest in-degree and the edges per round.
+(``--bounds`` sense_k,router_k,router_robots,target_k,router_targets[,route_routers], by default the checkpoint's
+own: stages/nn/graphs.py, Locality), the same weights and scene, in turn in one process: ms per round, the
+robots' largest in-degree, the edges per round and the bytes a robot receives. ``make bench`` runs it on
+models/point-crowd.pt (issue 32's goal: a round at 1000 robots within 50 ms on one core).
 Usage: python benchmarks/bench_models.py [MODEL.pt ...] | --crowd MODEL.pt [--bounds 8,32,16,8,16[,16]]
 """
 
@@ -53,9 +54,10 @@ def main(paths):
         print("  " + "; ".join(row))
 
 
-def crowd(path, bounded=Locality(8, 32, 16, 8, 16)):
+def crowd(path, bounded: Locality | None = None):
     torch.set_num_threads(int(os.environ.get("THREADS", "1")))
     policy = GNNPolicy.from_checkpoint(path)
+    bounded = policy.model.locality if bounded is None else bounded
     print(f"{path}, torch threads {torch.get_num_threads()}, one environment on a 2400 x 2400 grid scene; bounded = {bounded}")
     for n in (100, 300, 1000):
         c = load_config("configs/default.yaml")
@@ -84,7 +86,7 @@ def crowd(path, bounded=Locality(8, 32, 16, 8, 16)):
 
 if __name__ == "__main__":
     if "--crowd" in sys.argv:
-        bounds = sys.argv[sys.argv.index("--bounds") + 1] if "--bounds" in sys.argv else "8,32,16,8,16"
-        crowd(sys.argv[sys.argv.index("--crowd") + 1], Locality(*map(int, bounds.split(","))))
+        bounds = sys.argv[sys.argv.index("--bounds") + 1] if "--bounds" in sys.argv else None
+        crowd(sys.argv[sys.argv.index("--crowd") + 1], bounds and Locality(*map(int, bounds.split(","))))
     else:
         main(sys.argv[1:] or ZOO)
