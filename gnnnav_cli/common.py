@@ -144,18 +144,21 @@ def warn_cut(cut: int, total: int, horizon: int) -> None:
 
 class Tally:
     """What a command says of episodes it writes as they come (``rollout.stream``): how many, how many succeeded,
-    how many timed out cut short (``warn_cut``), and each one's ``metrics.numbers`` (for its metrics).
-    ``passed(episodes)`` hands them on, keeping none."""
+    how many timed out cut short (``warn_cut``), and with ``numbers`` each one's ``metrics.numbers`` (for the
+    metrics ``gnnnav evaluate`` writes; ``gnnnav rollout`` writes none). ``passed(episodes)`` hands them on, keeping
+    none."""
 
-    def __init__(self, cfg: Config):
-        self.window, self.total, self.ok, self.cut, self.numbers = cfg.scenario.comm_interval, 0, 0, 0, []
+    def __init__(self, cfg: Config, numbers: bool = False):
+        self.window, self.total, self.ok, self.cut = cfg.scenario.comm_interval, 0, 0, 0
+        self.numbers = [] if numbers else None
 
     def passed(self, episodes):
         from stages.evaluate.metrics import cut_short, numbers
 
         for ep in episodes:
             self.total, self.ok, self.cut = self.total + 1, self.ok + ep.success, self.cut + len(cut_short([ep], self.window))
-            self.numbers.append(numbers(ep))
+            if self.numbers is not None:
+                self.numbers.append(numbers(ep))
             yield ep
             del ep  # not held while the next one is simulated
 

@@ -119,7 +119,7 @@ def out_runs(folder: Path, cfg, runs, horizon: int, n_ep: int, counts, seed, sha
     run_attrs = {"robots": json.dumps(counts), "seed": seed, "episodes_total": n_ep, "shard": shard or "0/1", "run_id": rid}
     tallies = {}
     for name, eps in runs:
-        tallies[name] = Tally(cfg)
+        tallies[name] = Tally(cfg, numbers=True)
         write_rollouts(folder / f"{name}.h5", tallies[name].passed(eps), rollout_hash(cfg, horizon, name), inputs,
                        run_attrs | {"policy": name}, hashes)
     return tallies
