@@ -139,7 +139,7 @@ def visibility_pairs_grid(p, q, rows, cols, edges, meta, start, items):
 
 
 FAN_BINS = 256  # angular bins of a sight fan: at 1000 robots on a 2400 x 2400 grid scene 97.5 % of a router's
-# robot pairs are decided by its fan (2.5 % still walk the edge grid), at 0.36 s to build the fans of 3 509 routers
+# robot pairs are decided by its fan (2.5 % still walk the edge grid), at 0.4 s to build the fans of 3 509 routers
 _FAN_WIDEN = 1e-6  # radians a bin is widened by on both sides: far above the rounding of its angles
 
 
@@ -183,9 +183,10 @@ def _fan_bin(theta, bins):
 
 @nb.njit(cache=True)
 def sight_fans(c, edges, meta, start, items, reach, bins):
-    """The sight fans of the points c: per point and angular bin b (``_bin_angles``, seen from c[j]), ``near`` a distance below which every segment from c[j] in that bin is free (no edge
-    within ``reach`` comes nearer in the bin's wedge), and ``far`` one beyond which every such segment crosses an
-    edge that spans the whole wedge (inf: none does). Both keep margins (relative 1e-7 and 1e-5 / 1e-3 units) far
+    """The sight fans of the points c: per point and angular bin b (``_bin_angles``, seen from c[j]), ``near`` a
+    distance below which every segment from c[j] in that bin is free (no edge within ``reach`` comes nearer in the
+    bin's wedge), and ``far`` one beyond which every such segment crosses an edge that spans the whole wedge (inf:
+    none does). Both keep margins (relative 1e-7 and 1e-5 / 1e-3 units) far
     above the compiled test's rounding, so a segment the fan decides gets ``segment_free``'s answer; between the two
     only the exact test can tell. Edges come from the ``EdgeGrid`` (meta, start, items).
     Shapes: c (m, 2), edges (K, 4) -> near, far (m, bins) float64."""
@@ -267,10 +268,9 @@ def nearest_visible_per_column(p, seen, q, reach, k, near, far, edges, meta, sta
     """Of the points ``p`` within ``reach`` of q[j] whose segment seen[i]-q[j] is free, the k nearest to each q[j]
     (ties: the lower i), as row-major pairs. Candidates come from a grid of the points; each is tested through q[j]'s
     sight fan (``near``, ``far`` from ``sight_fans`` of q; the exact test where it cannot decide), then the free
-    ones are ranked. Why: at 1000
-    robots each of 3 509 routers has ~240 robots in range, of which it keeps 32; sorting every candidate and walking
-    the edge grid for each cost more than half the round.
-    Shapes: p, seen (n, 2), q (m, 2), near and far (m, bins) -> rows, cols (K,) int64."""
+    ones are ranked. Why: at 1000 robots each of 3 509 routers has ~240 robots in range, of which it keeps 32;
+    sorting every candidate and walking the edge grid for each cost more than half the round.
+    Shapes: p, seen (n, 2), q (m, 2), near and far (m, bins), k >= 1 -> rows, cols (K,) int64."""
     n, m, bins = p.shape[0], q.shape[0], near.shape[1]
     per_unit = bins / 4  # bins per unit of pseudo-angle
     g_meta, g_start, g_items = point_grid(p, np.ones(n, np.bool_), reach / 8)

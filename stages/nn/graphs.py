@@ -244,7 +244,8 @@ def _route_keep(src, dst, e, far, score, robot, router, nearest, best):
     back_by_robot = _groups(src[back], V)
     keep = np.ones(E, np.bool_)
     chosen = np.zeros(e.shape[0], np.bool_)
-    ids, k1, k2 = np.empty(max(best, nearest, 1), np.int64), np.empty(max(best, nearest, 1)), np.empty(max(best, nearest, 1))
+    size = max(best, nearest, 1)
+    ids, k1, k2 = np.empty(size, np.int64), np.empty(size), np.empty(size)
     mark = np.full(V, -1, np.int64)
     for r in range(V):
         lo, hi = by_robot[r], by_robot[r + 1]
@@ -289,12 +290,18 @@ def _groups(key, n):
 
 
 @nb.njit(cache=True, inline="always")
+def _after(a0, b0, t0, a, b, t):
+    """(a, b, t) comes after (a0, b0, t0) in lexicographic order."""
+    return a > a0 or (a == a0 and (b > b0 or (b == b0 and t > t0)))
+
+
+@nb.njit(cache=True, inline="always")
 def _offer(ids, k1, k2, m, cap, t, a, b):
     """Offer item t with keys (a, b) to a list of at most ``cap`` kept in increasing (a, b, t) order; the new count."""
-    if cap == 0 or (m == cap and (a > k1[m - 1] or (a == k1[m - 1] and (b > k2[m - 1] or (b == k2[m - 1] and t > ids[m - 1]))))):
+    if cap == 0 or (m == cap and _after(k1[m - 1], k2[m - 1], ids[m - 1], a, b, t)):
         return m
     u = min(m, cap - 1)
-    while u > 0 and (k1[u - 1] > a or (k1[u - 1] == a and (k2[u - 1] > b or (k2[u - 1] == b and ids[u - 1] > t)))):
+    while u > 0 and _after(a, b, t, k1[u - 1], k2[u - 1], ids[u - 1]):
         ids[u], k1[u], k2[u] = ids[u - 1], k1[u - 1], k2[u - 1]
         u -= 1
     ids[u], k1[u], k2[u] = t, a, b
