@@ -176,8 +176,10 @@ class SimConfig:
     modulator: Literal["orca", "car-orca", "learned"] = "orca"  # M of section VI (stages/sim/modulators); car-orca for cars;
     # learned: the network N_M of nm.checkpoint on the robot's LiDAR scan (the end-to-end mode)
     batch: int = 32  # environments simulated in lockstep
-    batch_robots: int = 4000  # and at most this many robots: a batch of N-robot episodes holds min(batch, batch_robots // N)
-    # (at least one). Memory grows with it: eight 1000-robot GNN episodes in lockstep peaked at 3.3 GB, four at 1.9 GB
+    # and at most this many robots: a batch of N-robot episodes holds min(batch, batch_robots // N), at least one. A
+    # batch runs until its last episode ends, every environment stepped and (GNN) communicating to the end, so fewer
+    # episodes a batch waste less and hold less memory; the episodes are the same (docs/scale.md, 2026-12-25)
+    batch_robots: int = 200
     deadlock_window: int = 50  # no unreached robot moved more than one radius in this many steps
     max_steps: int = 100000  # horizons above this are refused: trajectories are preallocated for the horizon
 
