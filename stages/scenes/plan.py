@@ -28,7 +28,7 @@ class MapPlan:
     edges: np.ndarray
     grid: "EdgeGrid"
     radius: float  # the planning radius the obstacles were grown by (r + buffer)
-    _fans: dict = field(default_factory=dict, repr=False, compare=False)
+    _fans: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # fans(): per points and reach
 
     def fans(self, points: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
         """The sight fans (``visibility.sight_fans``) of fixed points of this map, such as the GNN's routers, for
