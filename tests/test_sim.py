@@ -118,6 +118,32 @@ def test_a_batch_holds_no_more_robots_than_sim_batch_robots():
     assert sizes == [2, 2, 1] and [e.episode_id for e in eps] == [f"n004-{k:06d}" for k in range(5)]
 
 
+def test_an_episode_does_not_depend_on_how_many_share_its_batch():
+    """The episodes of a rollout are the same whether they run eight in lockstep or one at a time (sim.batch_robots
+    decides which; its default was lowered on that): positions, controls, assignments and outcomes, for the expert
+    and the GNN (its batch's graphs are disjoint, its products row by row)."""
+    from pathlib import Path
+
+    from stages.config import Config
+    from stages.policies import build_policy
+    from stages.policies.registry import PolicySpec
+    from stages.scenes import routers as R
+    from stages.sim import rollout as RO
+
+    m = room([box_ring(130, 90, 170, 210)])
+    checkpoint = str(Path(__file__).resolve().parents[1] / "models" / "point-assign.pt")
+    for spec in (PolicySpec("expert"), PolicySpec("gnn", checkpoint)):
+        runs = []
+        for batch_robots in (32, 4):  # 8 episodes of 4 robots a batch, then one
+            c = Config()
+            c.sim.batch, c.sim.batch_robots = 8, batch_robots
+            runs.append(RO.run(c, [m], {m.map_id: R.build(m, c)}, 4, list(range(6)), 0, 80, build_policy(spec)))
+        for a, b in zip(*runs):
+            assert (a.episode_id, a.failure) == (b.episode_id, b.failure)
+            for name in ("positions", "controls", "modulated", "assignment"):
+                assert np.array_equal(getattr(a, name), getattr(b, name)), (spec.name, name)
+
+
 def test_a_written_stream_holds_one_batch_at_a_time(tmp_path):
     """rollout.stream through the CLI's tally into write_rollouts: no episode of a batch is alive (not even the one
     last written) while the next batch runs, so a run's memory does not grow with its episodes; the file holds what
