@@ -68,6 +68,22 @@ def point_grid(p, active, cell):
 
 
 @nb.njit(cache=True)
+def counting_groups(key, n):
+    """A stable counting sort of the positions of ``key`` (values in [0, n)): one array, the n + 1 group starts, then
+    the positions group by group (each in increasing order)."""
+    out = np.zeros(n + 1 + key.shape[0], np.int64)
+    for v in key:
+        out[v + 1] += 1
+    for v in range(n):
+        out[v + 1] += out[v]
+    fill = out[:n].copy()
+    for t in range(key.shape[0]):
+        out[n + 1 + fill[key[t]]] = t
+        fill[key[t]] += 1
+    return out
+
+
+@nb.njit(cache=True)
 def segment_grid(segs, cell):
     """Grid of segments (m, 4) rows ax, ay, bx, by: each in every cell its bounding box meets."""
     m = segs.shape[0]

@@ -18,7 +18,7 @@ from shapely.errors import GEOSException
 from shapely.geometry import Polygon, box
 
 from stages.geometry.polygons import repair, repaired_overlay
-from stages.geometry.spatial import cell_range, keep_nearest, point_grid
+from stages.geometry.spatial import cell_range, counting_groups, keep_nearest, point_grid
 
 
 @nb.njit(cache=True, inline="always")
@@ -302,16 +302,7 @@ def nearest_visible_per_column(p, seen, q, reach, k, near, far, edges, meta, sta
         for t in range(kept):
             col_r[count], col_c[count] = ids[t], j
             count += 1
-    # row-major: a stable counting sort by row of the pairs, which come column by column
-    order = np.empty(count, np.int64)
-    first = np.zeros(n + 1, np.int64)
-    for t in range(count):
-        first[col_r[t] + 1] += 1
-    for i in range(n):
-        first[i + 1] += first[i]
-    for t in range(count):
-        order[first[col_r[t]]] = t
-        first[col_r[t]] += 1
+    order = counting_groups(col_r[:count], n)[n + 1:]  # row-major: the pairs come column by column
     return col_r[order], col_c[order]
 
 

@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 
 from stages.config import LOCALITY_KEYS
 from stages.geometry.visibility import into_space, nearest_visible_per_column, visibility_pairs_grid, visibility_where
-from stages.geometry.spatial import CROWD  # from it unbounded visibility takes the k-d tree path
+from stages.geometry.spatial import CROWD, counting_groups  # CROWD: from it unbounded visibility takes the k-d tree path
 from stages.scenes.plan import MapPlan
 
 
@@ -194,7 +194,8 @@ def _visible_within(plan: MapPlan, points, seen_from, others, comm_range: float)
     2400 x 2400 scene the dense form spent 1.2 s a round on distances and segment scans of pairs out of range."""
     if comm_range <= 0 or len(others) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    rows, cols = _near_candidates(points, others, comm_range)
+    near = cKDTree(points).sparse_distance_matrix(cKDTree(others), comm_range * (1 + 1e-9) + 1e-9, output_type="ndarray")
+    rows, cols = near["i"].astype(np.int64), near["j"].astype(np.int64)
     keep = np.linalg.norm(points[rows] - others[cols], axis=-1) <= comm_range
     rows, cols = rows[keep], cols[keep]
     g = plan.grid
@@ -202,13 +203,6 @@ def _visible_within(plan: MapPlan, points, seen_from, others, comm_range: float)
     rows, cols = rows[seen], cols[seen]
     order = np.lexsort((cols, rows))
     return rows[order], cols[order]
-
-
-def _near_candidates(points: np.ndarray, others: np.ndarray, comm_range: float):
-    """The pairs (point, other) within a hair more than ``comm_range`` (k-d trees; the caller applies the exact norm
-    test). -> rows, cols (K,) int64."""
-    near = cKDTree(points).sparse_distance_matrix(cKDTree(others), comm_range * (1 + 1e-9) + 1e-9, output_type="ndarray")
-    return near["i"].astype(np.int64), near["j"].astype(np.int64)
 
 
 def _nearest_per_column(points: np.ndarray, others: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int):
@@ -239,9 +233,9 @@ def _route_keep(src, dst, e, far, score, robot, router, nearest, best):
     ``best`` by (score, far) and one of the ``nearest`` by far, then the dropped pairs' edges both ways cleared.
     Why compiled: two lexsorts over every robot-router edge cost 17 ms a round at 1000 robots."""
     V, E = robot.shape[0], src.shape[0]
-    by_robot = _groups(dst[e], V)
+    by_robot = counting_groups(dst[e], V)
     back = np.flatnonzero(robot[src] & router[dst])
-    back_by_robot = _groups(src[back], V)
+    back_by_robot = counting_groups(src[back], V)
     keep = np.ones(E, np.bool_)
     chosen = np.zeros(e.shape[0], np.bool_)
     size = max(best, nearest, 1)
@@ -271,22 +265,6 @@ def _route_keep(src, dst, e, far, score, robot, router, nearest, best):
             if mark[dst[back[t]]] == r:
                 keep[back[t]] = False
     return keep
-
-
-@nb.njit(cache=True)
-def _groups(key, n):
-    """A stable counting sort of the positions of ``key`` (values in [0, n)): one array, the n + 1 group starts, then
-    the positions group by group (each in increasing order)."""
-    out = np.zeros(n + 1 + key.shape[0], np.int64)
-    for v in key:
-        out[v + 1] += 1
-    for v in range(n):
-        out[v + 1] += out[v]
-    fill = out[:n].copy()
-    for t in range(key.shape[0]):
-        out[n + 1 + fill[key[t]]] = t
-        fill[key[t]] += 1
-    return out
 
 
 @nb.njit(cache=True, inline="always")
