@@ -18,7 +18,7 @@ from shapely.errors import GEOSException
 from shapely.geometry import Polygon, box
 
 from stages.geometry.polygons import repair, repaired_overlay
-from stages.geometry.spatial import cell_range, counting_groups, keep_nearest, point_grid
+from stages.geometry.spatial import block_reach, cell_of, cell_range, counting_groups, keep_nearest, point_grid, ring_cells
 
 
 @nb.njit(cache=True, inline="always")
@@ -266,7 +266,8 @@ def _fan_edge(near, far, ax, ay, bx, by, reach, angles):
 @nb.njit(cache=True)
 def nearest_visible_per_column(p, seen, q, reach, k, near, far, edges, meta, start, items):
     """Of the points ``p`` within ``reach`` of q[j] whose segment seen[i]-q[j] is free, the k nearest to each q[j]
-    (ties: the lower i), as row-major pairs. Candidates come from a grid of the points; each is tested through q[j]'s
+    (ties: the lower i), as row-major pairs. Candidates come from a grid of the points, ring by ring outward from
+    q[j] until no unsearched point can be in range or among the k; each is tested through q[j]'s
     sight fan (``near``, ``far`` from ``sight_fans`` of q; the exact test where it cannot decide), then the free
     ones are ranked. Why: at 1000 robots each of 3 509 routers has ~240 robots in range, of which it keeps 32;
     sorting every candidate and walking the edge grid for each cost more than half the round.
@@ -276,14 +277,16 @@ def nearest_visible_per_column(p, seen, q, reach, k, near, far, edges, meta, sta
     g_meta, g_start, g_items = point_grid(p, np.ones(n, np.bool_), reach / 8)
     ids, dists = np.empty(k + 1, np.int64), np.empty(k + 1)
     col_r, col_c = np.empty(min(n, k) * m, np.int64), np.empty(min(n, k) * m, np.int64)
+    cells = np.empty(4 * int(g_meta[3] + g_meta[4]) + 8, np.int64)
     count = 0
-    nx = int(g_meta[3])
     for j in range(m):
-        x0, x1, y0, y1 = cell_range(g_meta, q[j, 0], q[j, 1], reach)
-        kept = 0
-        for gy in range(y0, y1 + 1):
-            for gx in range(x0, x1 + 1):
-                g = gy * nx + gx
+        # Rings of cells outward from q[j]'s, until no unsearched point can be in range or beat the k-th: the
+        # nearest fill the list first, so most farther candidates fail on distance before any sight test.
+        cx, cy = cell_of(g_meta, q[j, 0], q[j, 1])
+        kept, ring = 0, 0
+        while True:
+            for r in range(ring_cells(g_meta, cx, cy, ring, cells)):
+                g = cells[r]
                 for t in range(g_start[g], g_start[g + 1]):
                     i = g_items[t]
                     dx, dy = p[i, 0] - q[j, 0], p[i, 1] - q[j, 1]
@@ -291,7 +294,7 @@ def nearest_visible_per_column(p, seen, q, reach, k, near, far, edges, meta, sta
                     if d > reach or (kept == k and (d > dists[k - 1] or (d == dists[k - 1] and i > ids[k - 1]))):
                         continue
                     # q[j]'s sight fan decides, or the exact test where it cannot (written out here: as a
-                    # function of 11 arguments it cost twice the loop)
+                    # function, inlined or not, it cost twice the loop)
                     vx, vy = seen[i, 0] - q[j, 0], seen[i, 1] - q[j, 1]
                     dv = np.sqrt(vx * vx + vy * vy)
                     b = min(int(_pseudo_angle(vx, vy) * per_unit), bins - 1)
@@ -299,6 +302,10 @@ def nearest_visible_per_column(p, seen, q, reach, k, near, far, edges, meta, sta
                             seen[i, 0], seen[i, 1], q[j, 0], q[j, 1], edges, meta, start, items)):
                         continue
                     kept = keep_nearest(ids, dists, kept, k, i, d)
+            unsearched = block_reach(g_meta, q[j, 0], q[j, 1], cx, cy, ring)  # no unsearched point nearer
+            if unsearched > reach or (kept == k and unsearched > dists[k - 1]):
+                break
+            ring += 1
         for t in range(kept):
             col_r[count], col_c[count] = ids[t], j
             count += 1
