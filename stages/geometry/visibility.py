@@ -272,26 +272,52 @@ def nearest_visible_per_column(p, seen, q, reach, k, near, far, edges, meta, sta
     ones are ranked. Why: at 1000 robots each of 3 509 routers has ~240 robots in range, of which it keeps 32;
     sorting every candidate and walking the edge grid for each cost more than half the round.
     Shapes: p, seen (n, 2), q (m, 2), near and far (m, bins), k >= 1 -> rows, cols (K,) int64."""
-    n, m, bins = p.shape[0], q.shape[0], near.shape[1]
+    rows, cols = _nearest_visible(p, seen, q, reach, k, near, far, edges, meta, start, items, True)
+    order = counting_groups(rows, p.shape[0])[p.shape[0] + 1:]  # row-major: the pairs come column by column
+    return rows[order], cols[order]
+
+
+@nb.njit(cache=True)
+def nearest_visible_per_row(p, seen, q, reach, k, near, far, edges, meta, start, items):
+    """Of the points ``q`` within ``reach`` of p[i] whose segment seen[i]-q[j] is free, the k nearest to each p[i]
+    (ties: the lower j), as row-major pairs (each row's columns ascending): ``nearest_visible_per_column`` with the
+    roles turned, the sight fans still those of q (from one bin of zeros and infinities every pair gets the exact
+    test). Why: a robot's ``sense_k`` targets are the nearest it sees, wherever they are in range; a window of its
+    4 k nearest gave none to a robot whose 64 nearest targets were all hidden.
+    Shapes: p, seen (n, 2), q (m, 2), near and far (m, bins), k >= 1 -> rows, cols (K,) int64."""
+    return _nearest_visible(p, seen, q, reach, k, near, far, edges, meta, start, items, False)
+
+
+@nb.njit(cache=True)
+def _nearest_visible(p, seen, q, reach, k, near, far, edges, meta, start, items, per_q):
+    """The two kernels above: for each query (q[j] with ``per_q``, else p[i]) the k nearest free candidates (the
+    other side), from a grid of the candidates searched ring by ring outward from the query until no unsearched
+    candidate can be in range or beat the k-th (the nearest fill the list first, so most farther ones fail on
+    distance before any sight test). Pairs (i, j) come query by query; per p[i], its j ascending."""
+    bins = near.shape[1]
     per_unit = bins / 4  # bins per unit of pseudo-angle
-    g_meta, g_start, g_items = point_grid(p, np.ones(n, np.bool_), reach / 8)
+    queries, cands = (q, p) if per_q else (p, q)
+    nq = queries.shape[0]
+    rows, cols = np.empty(min(cands.shape[0], k) * nq, np.int64), np.empty(min(cands.shape[0], k) * nq, np.int64)
+    if cands.shape[0] == 0:
+        return rows[:0], cols[:0]
+    g_meta, g_start, g_items = point_grid(cands, np.ones(cands.shape[0], np.bool_), reach / 8)
     ids, dists = np.empty(k + 1, np.int64), np.empty(k + 1)
-    col_r, col_c = np.empty(min(n, k) * m, np.int64), np.empty(min(n, k) * m, np.int64)
     cells = np.empty(4 * int(g_meta[3] + g_meta[4]) + 8, np.int64)
     count = 0
-    for j in range(m):
-        # Rings of cells outward from q[j]'s, until no unsearched point can be in range or beat the k-th: the
-        # nearest fill the list first, so most farther candidates fail on distance before any sight test.
-        cx, cy = cell_of(g_meta, q[j, 0], q[j, 1])
+    for u in range(nq):
+        ux, uy = queries[u, 0], queries[u, 1]
+        cx, cy = cell_of(g_meta, ux, uy)
         kept, ring = 0, 0
         while True:
             for r in range(ring_cells(g_meta, cx, cy, ring, cells)):
                 g = cells[r]
                 for t in range(g_start[g], g_start[g + 1]):
-                    i = g_items[t]
+                    v = g_items[t]
+                    i, j = (v, u) if per_q else (u, v)
                     dx, dy = p[i, 0] - q[j, 0], p[i, 1] - q[j, 1]
                     d = np.sqrt(dx * dx + dy * dy)
-                    if d > reach or (kept == k and (d > dists[k - 1] or (d == dists[k - 1] and i > ids[k - 1]))):
+                    if d > reach or (kept == k and (d > dists[k - 1] or (d == dists[k - 1] and v > ids[k - 1]))):
                         continue
                     # q[j]'s sight fan decides, or the exact test where it cannot (written out here: as a
                     # function, inlined or not, it cost twice the loop)
@@ -301,16 +327,17 @@ def nearest_visible_per_column(p, seen, q, reach, k, near, far, edges, meta, sta
                     if dv > far[j, b] or (dv >= near[j, b] and not segment_free_grid(
                             seen[i, 0], seen[i, 1], q[j, 0], q[j, 1], edges, meta, start, items)):
                         continue
-                    kept = keep_nearest(ids, dists, kept, k, i, d)
-            unsearched = block_reach(g_meta, q[j, 0], q[j, 1], cx, cy, ring)  # no unsearched point nearer
+                    kept = keep_nearest(ids, dists, kept, k, v, d)
+            unsearched = block_reach(g_meta, ux, uy, cx, cy, ring)  # no unsearched candidate nearer
             if unsearched > reach or (kept == k and unsearched > dists[k - 1]):
                 break
             ring += 1
+        if not per_q:
+            ids[:kept] = np.sort(ids[:kept])
         for t in range(kept):
-            col_r[count], col_c[count] = ids[t], j
+            rows[count], cols[count] = (ids[t], u) if per_q else (u, ids[t])
             count += 1
-    order = counting_groups(col_r[:count], n)[n + 1:]  # row-major: the pairs come column by column
-    return col_r[order], col_c[order]
+    return rows[:count], cols[:count]
 
 
 @nb.njit(cache=True)

@@ -13,7 +13,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stages.config import LOCALITY_KEYS
-from stages.geometry.visibility import into_space, nearest_visible_per_column, visibility_pairs_grid, visibility_where
+from stages.geometry.visibility import (into_space, nearest_visible_per_column, nearest_visible_per_row, visibility_pairs_grid,
+                                        visibility_where)
 from stages.geometry.spatial import CROWD, counting_groups  # CROWD: from it unbounded visibility takes the k-d tree path
 from stages.scenes.plan import MapPlan
 
@@ -68,7 +69,7 @@ class Locality:
     With the first five set, a robot's in-degree is at most ``routers + targets`` + itself (with ``route_routers``
     its messages' senders ``routers + route_routers + targets`` + itself), a target's at most
     ``target_routers`` + itself, and a router's robot and target edges at most ``robots_per_router`` and
-    ``targets_per_router`` besides its router edges: per-node work per round is O(k · degree), whatever N. Candidates come from a k-d tree (the ``4 k`` nearest within range), never an all-pairs array.
+    ``targets_per_router`` besides its router edges: per-node work per round is O(k · degree), whatever N. Candidates come from a grid, nearest first, never an all-pairs array.
     """
 
     targets: int = 0
@@ -110,12 +111,20 @@ def robot_edges(plan: MapPlan, x: np.ndarray, comm_range: float, sense_range: fl
 
 
 def robot_edge_pairs(plan: MapPlan, x: np.ndarray, comm_range: float, sense_range: float, targets: np.ndarray,
-                     routers: np.ndarray, locality: Locality = UNBOUNDED):
+                     routers: np.ndarray, locality: Locality = UNBOUNDED, target_fans=None):
     """``robot_edges`` as index pairs, row-major (as ``np.nonzero`` of the matrices gives them): with bounds,
-    no (N, M) or (N, N) array is built. -> (robot, router), (robot, target), each a pair of (K,) int arrays."""
+    no (N, M) or (N, N) array is built. ``target_fans``: the targets' sight fans for ``sense_reach``
+    (``MapPlan.fans(targets, sense_reach(...), keep=False)``), which speed up the ``targets`` bound's tests.
+    -> (robot, router), (robot, target), each a pair of (K,) int arrays."""
     seen_from = _seen_from(plan, x)
     rr = _capped(plan, x, seen_from, routers, comm_range, locality.heard_routers, locality.robots_per_router)
-    return rr, _visible_pairs(plan, x, seen_from, targets, min(sense_range, comm_range), locality.targets)
+    return rr, _visible_pairs(plan, x, seen_from, targets, sense_reach(comm_range, sense_range), locality.targets,
+                              target_fans)
+
+
+def sense_reach(comm_range: float, sense_range: float) -> float:
+    """How far a robot hears a target: within its sensing range, never beyond d_l (``robot_edges``)."""
+    return min(sense_range, comm_range)
 
 
 def target_edges(plan: MapPlan, targets: np.ndarray, comm_range: float, routers: np.ndarray | None = None,
@@ -143,10 +152,10 @@ def _visible(plan: MapPlan, points, seen_from, others, comm_range: float) -> np.
     return visibility_where(seen_from, others, near, plan.edges)
 
 
-def _visible_pairs(plan: MapPlan, points, seen_from, others, comm_range: float, k: int = 0):
-    """``_visible`` as row-major index pairs; with ``k`` > 0 only the k nearest each point sees, from a k-d tree
-    (no all-pairs array): the ``4 k`` nearest within range are the candidates, tested nearest first in two
-    halves, the second only for points that saw fewer than k in the first (the same pairs as all at once)."""
+def _visible_pairs(plan: MapPlan, points, seen_from, others, comm_range: float, k: int = 0, fans=None):
+    """``_visible`` as row-major index pairs; with ``k`` > 0 only the k nearest each point sees within range
+    (``nearest_visible_per_row``: a grid of ``others``, no all-pairs array), tested through ``fans``, the sight fans
+    of ``others`` (``MapPlan.fans``) where given, else by the exact test alone."""
     if k <= 0 and len(points) < CROWD:
         return np.nonzero(_visible(plan, points, seen_from, others, comm_range))
     others = np.ascontiguousarray(others, np.float64)
@@ -154,23 +163,10 @@ def _visible_pairs(plan: MapPlan, points, seen_from, others, comm_range: float, 
         return _visible_within(plan, points, seen_from, others, comm_range)
     if comm_range <= 0 or len(others) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    g, n = plan.grid, len(others)
-    half, want = min(2 * k, n), min(4 * k, n)
-    _, idx = cKDTree(others).query(points, k=want, distance_upper_bound=comm_range)
-    idx = idx.reshape(len(points), want)  # each row nearest first; n where fewer lie within range
-    seen = np.zeros(idx.shape, bool)
-    which = np.arange(len(points))
-    for lo, hi in ((0, half), (half, want)):
-        if lo:  # only points that saw fewer than k of their first candidates
-            which = np.flatnonzero(seen[:, :lo].sum(axis=1) < k)
-        r, c = np.nonzero(idx[which, lo:hi] < n)
-        seen[which[r], lo + c] = visibility_pairs_grid(seen_from, others, which[r], idx[which[r], lo + c], plan.edges,
-                                                       g.meta, g.start, g.items)
-    keep = seen & (np.cumsum(seen, axis=1) <= k)
-    rows, cols = np.nonzero(keep)
-    cols = idx[rows, cols]
-    order = np.lexsort((cols, rows))
-    return rows[order], cols[order]
+    near, far = fans if fans is not None else (np.zeros((len(others), 1)), np.full((len(others), 1), np.inf))
+    g = plan.grid
+    return nearest_visible_per_row(np.ascontiguousarray(points, np.float64), seen_from, others, comm_range, k, near, far,
+                                   plan.edges, g.meta, g.start, g.items)
 
 
 def _capped(plan: MapPlan, points, seen_from, others, comm_range: float, per_point: int, per_other: int):
@@ -184,7 +180,8 @@ def _capped(plan: MapPlan, points, seen_from, others, comm_range: float, per_poi
         g = plan.grid
         return nearest_visible_per_column(np.ascontiguousarray(points, np.float64), seen_from, others, comm_range,
                                           per_other, *plan.fans(others, comm_range), plan.edges, g.meta, g.start, g.items)
-    pairs = _visible_pairs(plan, points, seen_from, others, comm_range, per_point)
+    fans = plan.fans(np.ascontiguousarray(others, np.float64), comm_range) if per_point and comm_range > 0 and len(others) else None
+    pairs = _visible_pairs(plan, points, seen_from, others, comm_range, per_point, fans)
     return _nearest_per_column(points, others, *pairs, per_other) if per_other else pairs
 
 

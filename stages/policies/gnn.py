@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from stages.geometry.points import clip_norm
 from stages.nn.auction import AuctionState
-from stages.nn.graphs import gnn_routers, node_types, pair_edges, reach_flags, robot_edge_pairs, target_edges
+from stages.nn.graphs import gnn_routers, node_types, pair_edges, reach_flags, robot_edge_pairs, sense_reach, target_edges
 from stages.nn.model import NavGNN, label_to_displacement
 from stages.policies.giveway import GiveWay
 from stages.policies.lost import FieldFallback
@@ -50,6 +50,10 @@ class GNNController:
         self.target_router = [target_edges(p, t, config.scenario.comm_range, r, self.model.locality)
                               for p, t, (r, _) in zip(plans, targets, self.routers)]
         self.target_pairs = [np.nonzero(tr) for tr in self.target_router]
+        # the targets' sight fans, for the robots' sense_k nearest targets in sight (built once an episode)
+        reach = sense_reach(config.scenario.comm_range, self.sense_range)
+        self.target_fans = [p.fans(t, reach, keep=False) if model.locality.targets and reach > 0 else None
+                            for p, t in zip(plans, targets)]
         self.offsets = np.cumsum([0] + [2 * N + len(r) for r, _ in self.routers])
         self.robot_rows = torch.from_numpy(np.concatenate([o + np.arange(N) for o in self.offsets[:-1]]))
         self.is_robot = torch.from_numpy(np.concatenate([np.r_[np.ones(N, bool), np.zeros(len(r) + N, bool)] for r, _ in self.routers]))
@@ -72,7 +76,7 @@ class GNNController:
         for b, (p, (routers, router_edges)) in enumerate(zip(self.plans, self.routers)):
             M = len(routers)
             rr, rt = robot_edge_pairs(p, x[b], self.config.scenario.comm_range, self.sense_range, self.targets[b], routers,
-                                      self.model.locality)
+                                      self.model.locality, self.target_fans[b])
             heard.append((rr, rt))
             rf, tf = reach_flags(x[b], self.targets[b], self.tol)
             travelling.append(~rf)

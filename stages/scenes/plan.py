@@ -30,17 +30,21 @@ class MapPlan:
     radius: float  # the planning radius the obstacles were grown by (r + buffer)
     _fans: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # fans(): per points and reach
 
-    def fans(self, points: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    def fans(self, points: np.ndarray, reach: float, keep: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The sight fans (``visibility.sight_fans``) of fixed points of this map, such as the GNN's routers, for
         segments within ``reach`` (and the planning radius: a robot's test starts where ``into_space`` puts it),
         built once per points and reach: 0.36 s for 3 509 routers on a 2400 x 2400 grid scene, against ~60 ms a
-        round saved at 1000 robots. Shapes: points (m, 2) float64 -> near, far (m, FAN_BINS)."""
+        round saved at 1000 robots. ``keep=False`` builds them without keeping them (an episode's targets: the plan
+        outlives its episodes). Shapes: points (m, 2) float64 -> near, far (m, FAN_BINS)."""
         key = (points.shape, hash(points.tobytes()), reach)
-        if key not in self._fans:
-            g = self.grid
-            self._fans[key] = sight_fans(points, self.edges, g.meta, g.start, g.items, reach + 2 * self.radius + 1.0,
-                                         FAN_BINS)
-        return self._fans[key]
+        if key in self._fans:
+            return self._fans[key]
+        g = self.grid
+        fans = sight_fans(np.ascontiguousarray(points, np.float64), self.edges, g.meta, g.start, g.items,
+                          reach + 2 * self.radius + 1.0, FAN_BINS)
+        if keep:
+            self._fans[key] = fans
+        return fans
 
 
 def plan_map(m: MapData, g: RouterGraph, radius: float, buffer: float, eps: float = 0.05) -> MapPlan:
