@@ -46,6 +46,7 @@ E directed edges src -> dst.
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 import torch
 
@@ -218,12 +219,7 @@ def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: floa
     elif target == "auction":
         (Dk, Lk, Hk), claim, open_ = auction_targets(free, robot, reached, src, dst, length, mesh, into_robot, passes,
                                                      route_k, rounds, scale, auction)
-        travelling = robot[r] & ~reached[r]
-        held = travelling & (claim[r] >= 0)
-        match = Lk[s] == claim[r][:, None]
-        slot = np.where(held, np.where(match.any(axis=1), match.argmax(axis=1), -1), 0)  # 0: the nearest free target
-        ds = np.where(slot >= 0, Dk[s, np.maximum(slot, 0)], np.inf)
-        lose = travelling & ~held  # no target when the bidding stopped: the field of the targets nobody holds
+        slot, ds, lose = _auction_ways(s, r, robot, reached, claim, Lk, Dk)
         if lose.any():
             field, col = distance_field(open_, src[mesh], dst[mesh], length[mesh], passes)[:, None], np.zeros(len(s), np.int64)
             ds[lose] = field[s[lose], 0]
@@ -231,13 +227,7 @@ def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: floa
         field = distance_field(free, src[mesh], dst[mesh], length[mesh], passes)[:, None]
         col = np.zeros(len(s), np.int64)
         ds = field[s, 0]
-    via = np.where(robot[s], np.inf, length[into_robot] + ds)
-    best = np.full(len(robot), np.inf)
-    np.minimum.at(best, r, via)
-    known = np.isfinite(via)
-    with np.errstate(invalid="ignore"):  # inf - inf where the robot knows no way at all: masked below
-        excess = np.where(known, np.minimum((via - best[r]) / scale, ROUTE_CAP), np.where(robot[s], 0.0, ROUTE_CAP))
-    inputs = np.stack([excess, known]).astype(np.float32)
+    inputs = _excess(s, r, robot, length[into_robot], ds, scale)
     if not hops:
         return inputs, None
     out = np.full((len(s), 2), np.nan)
@@ -256,6 +246,48 @@ def route_field(free, robot, src, dst, rel, into_robot, passes: int, scale: floa
         out[near] = next_hops(field, col[near], s[near], src[mesh], dst[mesh], length[mesh], rel[:, mesh],
                               rel[:, into_robot[near]])
     return inputs, out
+
+
+@nb.njit(cache=True)
+def _auction_ways(s, r, robot, reached, claim, Lk, Dk):
+    """Per edge s -> r into a robot, with the auction's field: the slot of s's K-list that relays r's target (-1: none
+    does) for a travelling robot holding one, else 0 (the nearest free target); the distance s relays that way (inf:
+    none); and whether r travels holding nothing (``lose``: it reads the field of the targets nobody holds). One
+    pass instead of an (P, K) comparison and five (P,) temporaries. Shapes: s, r (P,), robot, reached, claim (V,),
+    Lk, Dk (V, K) -> slot (P,) int64, ds (P,) float64, lose (P,) bool."""
+    P, K = s.shape[0], Lk.shape[1]
+    slot, ds, lose = np.zeros(P, np.int64), np.empty(P), np.zeros(P, np.bool_)
+    for p in range(P):
+        u, v = s[p], r[p]
+        travelling = robot[v] and not reached[v]
+        if travelling and claim[v] >= 0:
+            slot[p], ds[p] = -1, np.inf
+            for c in range(K):
+                if Lk[u, c] == claim[v]:
+                    slot[p], ds[p] = c, Dk[u, c]
+                    break
+        else:
+            ds[p] = Dk[u, 0]
+            lose[p] = travelling
+    return slot, ds, lose
+
+
+@nb.njit(cache=True)
+def _excess(s, r, robot, length, ds, scale):
+    """The head inputs [excess / scale clipped at ROUTE_CAP, known] of the edges s -> r into robots, from the way
+    length + ds each sender knows (robots know none): excess over the robot's best, ROUTE_CAP and 0 where s knows no
+    way, 0 and 0 on the robot's own edge. Shapes: s, r, length, ds (P,); robot (V,) -> (2, P) float32."""
+    P = s.shape[0]
+    via, best = np.empty(P), np.full(robot.shape[0], np.inf)
+    for p in range(P):
+        via[p] = np.inf if robot[s[p]] else length[p] + ds[p]
+        best[r[p]] = min(best[r[p]], via[p])
+    out = np.empty((2, P), np.float32)
+    for p in range(P):
+        known = via[p] < np.inf
+        out[0, p] = min((via[p] - best[r[p]]) / scale, ROUTE_CAP) if known else (0.0 if robot[s[p]] else ROUTE_CAP)
+        out[1, p] = known
+    return out
 
 
 def next_hops(D: np.ndarray, col: np.ndarray, s: np.ndarray, msrc: np.ndarray, mdst: np.ndarray, mlen: np.ndarray,
