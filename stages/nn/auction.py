@@ -155,9 +155,12 @@ def _auction(C, T, bidders, n, rounds, step, none, price, holder):
             held[r] = t
         else:
             holder[t], price[t] = -1, 0.0
+    # the round's best bid per target, reset after each round on the targets bid on (``bid_on``) alone: a round
+    # costs its bidders, not every node of the graph
+    top, top_by = np.full(n, -np.inf), np.full(n, -1, np.int64)
+    bid_on = np.empty(n, np.int64)
     for _ in range(rounds):
-        top, top_by = np.full(n, -np.inf), np.full(n, -1, np.int64)
-        any_bid = False
+        m = 0
         for b in range(len(bidders)):
             r = bidders[b]
             if held[r] >= 0:
@@ -175,17 +178,22 @@ def _auction(C, T, bidders, n, rounds, step, none, price, holder):
             if t1 < 0:
                 continue
             bid = price[t1] + (v1 - v2) + step
+            if top_by[t1] < 0:
+                bid_on[m] = t1
+                m += 1
             if bid > top[t1] or (bid == top[t1] and r < top_by[t1]):
                 top[t1], top_by[t1] = bid, r
-            any_bid = True
-        if not any_bid:
+        if m == 0:
             break
-        for t in range(n):
-            if top_by[t] >= 0:
-                if holder[t] >= 0:
-                    held[holder[t]] = -1
-                holder[t], price[t] = top_by[t], top[t]
-                held[top_by[t]] = t
+        # Each bidder bids on one target and a target's last holder did not bid, so the targets' updates touch
+        # disjoint robots: their order does not matter.
+        for q in range(m):
+            t = bid_on[q]
+            if holder[t] >= 0:
+                held[holder[t]] = -1
+            holder[t], price[t] = top_by[t], top[t]
+            held[top_by[t]] = t
+            top[t], top_by[t] = -np.inf, -1
     return held
 
 
