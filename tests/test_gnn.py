@@ -951,6 +951,7 @@ def test_with_route_routers_a_round_s_messages_come_from_the_best_and_nearest_ro
     full, picked = RoundGraphs.build(*args), RoundGraphs.build(*args, locality=loc)
     rows = {}
     for name, gr in (("full", full), ("picked", picked)):
+        assert torch.equal(gr.head_len, gr.head_rel.norm(dim=1))  # the floats PointerHead.blocked compared before
         router_src = (gr.head_src >= N) & (gr.head_src < N + len(routers))
         rows[name] = {(int(s), int(d)): tuple(v) for s, d, v, r in zip(gr.head_src, gr.head_dst, gr.head_x[:, 5:].tolist(), router_src) if r}
     per_robot = np.bincount([d for _, d in rows["picked"]], minlength=N)

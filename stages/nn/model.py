@@ -109,7 +109,9 @@ class RoundGraphs:
     The head, all rounds at once on the states stacked to (R V, H): robot_rows (R Vr,) the robots'
     rows; the edges into robots: head_src (P,) rows of R V, head_dst (P,) rows of R Vr (robots),
     head_rel (P, 2) x(s) - x(d), head_x (P, 5) as edge_x (P, 7 with route passes: the route field's
-    [excess / scale, known] appended); robot_reached (R Vr,) the robots' I_reach; head_next (P, 2) x(next hop of
+    [excess / scale, known] appended); robot_reached (R Vr,) the robots' I_reach; head_len (P,) |x(s) - x(d)|
+    (the floats of ``head_rel.norm(dim=1)``, which on head_rel's strided rows cost 5 ms a round at 1000 robots);
+    head_next (P, 2) x(next hop of
     the sender) - x(d) on its route field for senders within ``hops`` of d (``route.next_hops``; NaN for the others;
     built with ``hops`` only, for ``gnn.follow_field``).
     """
@@ -128,6 +130,7 @@ class RoundGraphs:
     head_rel: torch.Tensor
     head_x: torch.Tensor
     robot_reached: torch.Tensor
+    head_len: torch.Tensor
     head_next: np.ndarray | None = None
 
     @classmethod
@@ -164,7 +167,7 @@ class RoundGraphs:
         sizes = per_kind.sum(axis=1).tolist()
         by_kind = np.stack([kd == 0, kd == 1]).astype(np.float32)[:, None] * x.take(order, axis=1)[None]  # (2, 6, E)
         into_robot = np.flatnonzero(robot[dst])
-        head_x = x[:5].take(into_robot, axis=1)
+        head_x, head_rel = x[:5].take(into_robot, axis=1), rel.take(into_robot, axis=1)
         if field is not None:
             head_x = np.concatenate([head_x, field])
         t = torch.from_numpy
@@ -173,8 +176,8 @@ class RoundGraphs:
             t(by_kind.reshape(12, -1)).T.split(sizes),
             t(np.bincount(2 * dst + kind, minlength=2 * R * V).reshape(R, V, 2).astype(np.float32)),
             t(np.flatnonzero(robot)), t(src[into_robot]), t((np.cumsum(robot) - 1)[dst[into_robot]]),
-            t(rel.take(into_robot, axis=1).T), t(np.ascontiguousarray(head_x.T)),
-            t(types.reshape(R * V, 3)[robot, 0] > 0), head_next)
+            t(head_rel.T), t(np.ascontiguousarray(head_x.T)), t(types.reshape(R * V, 3)[robot, 0] > 0),
+            t(np.sqrt(head_rel[0] * head_rel[0] + head_rel[1] * head_rel[1])), head_next)
 
 
 def widen_route_inputs(weights: dict, model: NavGNN) -> dict:
@@ -417,7 +420,7 @@ class PointerHead(nn.Module):
         next to nothing it teaches. A robot knows both from its own position and the target's type T(s).
         """
         occupied = g.head_x[:, 4] > 0  # T(s) = +e3
-        return ((g.head_rel.norm(dim=1) < self.stay_radius) | occupied) & ~g.robot_reached.index_select(0, g.head_dst)
+        return ((g.head_len < self.stay_radius) | occupied) & ~g.robot_reached.index_select(0, g.head_dst)
 
     def point(self, h, g: RoundGraphs):
         """Shapes: h (R V, H) the states of g's rounds stacked -> (R Vr, 2) the robots' label-space outputs."""
