@@ -704,6 +704,26 @@ def test_bounded_locality_caps_what_every_robot_and_router_hears_at_1000_robots(
         assert np.allclose(np.sort(dr[rr[:, mm], mm]), np.sort(dr[chose[:, mm], mm])[:16])
 
 
+def test_the_robots_sense_k_targets_through_the_targets_sight_fans_are_the_k_d_tree_s():
+    """With the targets' sight fans (the controller's, built once an episode and not kept by the plan) a robot's
+    ``sense_k`` targets come from a grid and the fans (``nearest_visible_per_row``): the same pairs, in the same
+    order, as from the k-d tree, at 1000 robots off the lattice (no two targets at one distance)."""
+    from stages.nn.graphs import Locality, robot_edge_pairs
+
+    c, m, g, plan, x, targets = crowd_scene(1000)
+    rng = np.random.default_rng(3)
+    x, targets = x + rng.uniform(-20, 20, x.shape), targets + rng.uniform(-20, 20, x.shape)
+    routers = plan.nodes[: plan.n_routers]
+    fans = plan.fans(targets, 700.0, keep=False)
+    assert len(plan._fans) == 0
+    for k in (2, 8):
+        loc = Locality(targets=k)
+        kd = robot_edge_pairs(plan, x, c.scenario.comm_range, 700.0, targets, routers, loc)[1]
+        fan = robot_edge_pairs(plan, x, c.scenario.comm_range, 700.0, targets, routers, loc, fans)[1]
+        assert len(kd[0]) > 1000 and np.bincount(kd[0]).max() == k
+        assert np.array_equal(kd[0], fan[0]) and np.array_equal(kd[1], fan[1])
+
+
 def test_unbounded_visibility_in_crowds_from_a_k_d_tree_is_the_dense_form_s():
     """From 64 points ``_visible_pairs`` without a bound takes its candidates from a k-d tree and tests them through
     the edge grid: the same pairs, in the same order, as the dense (K, M) form, for robots to routers and to targets."""

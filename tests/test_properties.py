@@ -304,9 +304,10 @@ def test_visibility_is_symmetric(m, name, seed):
        bins=st.sampled_from([4, 64, FAN_BINS]))
 def test_sight_fans_decide_as_the_exact_test(m, name, seed, bins):
     """A point's sight fan (``sight_fans``) only decides segments the exact test decides the same way: every
-    centre's k nearest visible points of ``nearest_visible_per_column`` and every point's k nearest visible centres
-    of ``nearest_visible_per_row`` (fan first, exact test between its bounds; the row kernel also without fans) are
-    those of the dense ``visibility_matrix``, for centres and points inside the space, on its boundary vertices
+    centre's k nearest visible points of ``nearest_visible_per_column`` and every point's first k visible of its
+    nearest centres of ``nearest_visible_per_row`` (fan first, exact test between its bounds; the row kernel also
+    without fans) are those of the dense ``visibility_matrix``, for centres and points inside the space, on its
+    boundary vertices
     and a hair off them (where grazing segments and collinear edges would tell first), some centres on one point."""
     space = _space_or_none(m, name)
     if space is None:
@@ -330,13 +331,17 @@ def test_sight_fans_decide_as_the_exact_test(m, name, seed, bins):
             i = np.flatnonzero(seen[:, j])
             want[i[np.lexsort((i, d[i, j]))[:k]], j] = True
         assert np.array_equal(np.stack([rows, cols]), np.stack(np.nonzero(want)))
-        want = np.zeros_like(seen)
-        for i in range(len(pts)):
-            j = np.flatnonzero(seen[i])
-            want[i, j[np.lexsort((j, d[i, j]))[:k]]] = True
-        for fan in ((near, far), (np.zeros((len(centres), 1)), np.full((len(centres), 1), np.inf))):
-            rows, cols = nearest_visible_per_row(pts, pts, centres, reach, k, *fan, edges, g.meta, g.start, g.items)
-            assert np.array_equal(np.stack([rows, cols]), np.stack(np.nonzero(want)))
+        for window in (2 * k, len(centres)):
+            want = np.zeros_like(seen)
+            for i in range(len(pts)):
+                j = np.flatnonzero(d[i] <= reach)
+                j = j[np.lexsort((j, d[i, j]))[:window]]  # the window, nearest first
+                j = j[seen[i, j]]
+                want[i, j[:k]] = True
+            for fan in ((near, far), (np.zeros((len(centres), 1)), np.full((len(centres), 1), np.inf))):
+                rows, cols = nearest_visible_per_row(pts, pts, centres, reach, k, window, *fan, edges, g.meta, g.start,
+                                                     g.items)
+                assert np.array_equal(np.stack([rows, cols]), np.stack(np.nonzero(want)))
 
 
 # --- ORCA --------------------------------------------------------------------------------------

@@ -272,64 +272,93 @@ def nearest_visible_per_column(p, seen, q, reach, k, near, far, edges, meta, sta
     ones are ranked. Why: at 1000 robots each of 3 509 routers has ~240 robots in range, of which it keeps 32;
     sorting every candidate and walking the edge grid for each cost more than half the round.
     Shapes: p, seen (n, 2), q (m, 2), near and far (m, bins), k >= 1 -> rows, cols (K,) int64."""
-    rows, cols = _nearest_visible(p, seen, q, reach, k, near, far, edges, meta, start, items, True)
+    rows, cols = _nearest_visible(p, seen, q, reach, k, 0, near, far, edges, meta, start, items)
     order = counting_groups(rows, p.shape[0])[p.shape[0] + 1:]  # row-major: the pairs come column by column
     return rows[order], cols[order]
 
 
 @nb.njit(cache=True)
-def nearest_visible_per_row(p, seen, q, reach, k, near, far, edges, meta, start, items):
-    """Of the points ``q`` within ``reach`` of p[i] whose segment seen[i]-q[j] is free, the k nearest to each p[i]
-    (ties: the lower j), as row-major pairs (each row's columns ascending): ``nearest_visible_per_column`` with the
-    roles turned, the sight fans still those of q (from one bin of zeros and infinities every pair gets the exact
-    test). Why: a robot's ``sense_k`` targets are the nearest it sees, wherever they are in range; a window of its
-    4 k nearest gave none to a robot whose 64 nearest targets were all hidden.
-    Shapes: p, seen (n, 2), q (m, 2), near and far (m, bins), k >= 1 -> rows, cols (K,) int64."""
-    return _nearest_visible(p, seen, q, reach, k, near, far, edges, meta, start, items, False)
+def nearest_visible_per_row(p, seen, q, reach, k, window, near, far, edges, meta, start, items):
+    """Of the ``window`` points of ``q`` nearest p[i] within ``reach`` (ties: the lower j), the first k, nearest
+    first, whose segment seen[i]-q[j] is free, as row-major pairs (each row's columns ascending). The sight fans are
+    still those of q (from one bin of zeros and infinities every pair gets the exact test); candidates come from a
+    grid of q, ring by ring outward from p[i] until the window is settled. Why the window: it is what a robot's
+    ``sense_k`` targets have been since the bound came in (a k-d tree's 4 k nearest); the k nearest visible
+    anywhere in range (and a target's ``target_k`` routers so too) took the shipped crowd reading from 13 to 7
+    successes in 16 episodes at 1000 robots (docs/scale.md).
+    Shapes: p, seen (n, 2), q (m, 2), near and far (m, bins), k, window >= 1 -> rows, cols (K,) int64."""
+    return _nearest_visible(p, seen, q, reach, k, window, near, far, edges, meta, start, items)
 
 
 @nb.njit(cache=True)
-def _nearest_visible(p, seen, q, reach, k, near, far, edges, meta, start, items, per_q):
-    """The two kernels above: for each query (q[j] with ``per_q``, else p[i]) the k nearest free candidates (the
-    other side), from a grid of the candidates searched ring by ring outward from the query until no unsearched
-    candidate can be in range or beat the k-th (the nearest fill the list first, so most farther ones fail on
-    distance before any sight test). Pairs (i, j) come query by query; per p[i], its j ascending."""
+def _nearest_visible(p, seen, q, reach, k, window, near, far, edges, meta, start, items):
+    """The two kernels above, from a grid of the candidates searched ring by ring outward from each query. With
+    ``window`` 0 (per column: queries q[j], candidates p) each ring's candidates that could still enter the list of
+    k are tested and ranked, until no unsearched candidate can be in range or beat the k-th (the nearest fill the list
+    first, so most farther ones fail on distance before any sight test). With a window (per row: queries p[i],
+    candidates q) the ``window`` nearest in range are found first, then tested nearest first until k are free. Pairs
+    (i, j) come query by query; per p[i], its j ascending."""
     bins = near.shape[1]
     per_unit = bins / 4  # bins per unit of pseudo-angle
+    per_q = window == 0
     queries, cands = (q, p) if per_q else (p, q)
-    nq = queries.shape[0]
-    rows, cols = np.empty(min(cands.shape[0], k) * nq, np.int64), np.empty(min(cands.shape[0], k) * nq, np.int64)
-    if cands.shape[0] == 0:
+    nq, nc = queries.shape[0], cands.shape[0]
+    rows, cols = np.empty(min(nc, k) * nq, np.int64), np.empty(min(nc, k) * nq, np.int64)
+    if nc == 0:
         return rows[:0], cols[:0]
-    g_meta, g_start, g_items = point_grid(cands, np.ones(cands.shape[0], np.bool_), reach / 8)
+    g_meta, g_start, g_items = point_grid(cands, np.ones(nc, np.bool_), reach / 8)
     ids, dists = np.empty(k + 1, np.int64), np.empty(k + 1)
+    w_ids, w_dists = np.empty(window + 1, np.int64), np.empty(window + 1)
+    pending, pending_d = np.empty(nc, np.int64), np.empty(nc)  # a ring's candidates to test, and their distances
     cells = np.empty(4 * int(g_meta[3] + g_meta[4]) + 8, np.int64)
     count = 0
     for u in range(nq):
         ux, uy = queries[u, 0], queries[u, 1]
         cx, cy = cell_of(g_meta, ux, uy)
-        kept, ring = 0, 0
+        kept, in_window, ring = 0, 0, 0
         while True:
+            n_pending = 0
             for r in range(ring_cells(g_meta, cx, cy, ring, cells)):
                 g = cells[r]
                 for t in range(g_start[g], g_start[g + 1]):
                     v = g_items[t]
-                    i, j = (v, u) if per_q else (u, v)
-                    dx, dy = p[i, 0] - q[j, 0], p[i, 1] - q[j, 1]
+                    dx, dy = cands[v, 0] - ux, cands[v, 1] - uy
                     d = np.sqrt(dx * dx + dy * dy)
-                    if d > reach or (kept == k and (d > dists[k - 1] or (d == dists[k - 1] and v > ids[k - 1]))):
+                    if d > reach:
                         continue
-                    # q[j]'s sight fan decides, or the exact test where it cannot (written out here: as a
-                    # function, inlined or not, it cost twice the loop)
-                    vx, vy = seen[i, 0] - q[j, 0], seen[i, 1] - q[j, 1]
-                    dv = np.sqrt(vx * vx + vy * vy)
-                    b = min(int(_pseudo_angle(vx, vy) * per_unit), bins - 1)
-                    if dv > far[j, b] or (dv >= near[j, b] and not segment_free_grid(
-                            seen[i, 0], seen[i, 1], q[j, 0], q[j, 1], edges, meta, start, items)):
-                        continue
-                    kept = keep_nearest(ids, dists, kept, k, v, d)
+                    if not per_q:
+                        in_window = keep_nearest(w_ids, w_dists, in_window, window, v, d)
+                    elif kept < k or d < dists[k - 1] or (d == dists[k - 1] and v < ids[k - 1]):
+                        pending[n_pending], pending_d[n_pending] = v, d
+                        n_pending += 1
             unsearched = block_reach(g_meta, ux, uy, cx, cy, ring)  # no unsearched candidate nearer
-            if unsearched > reach or (kept == k and unsearched > dists[k - 1]):
+            done = False
+            if not per_q:
+                done = unsearched > reach or (in_window == window and unsearched > w_dists[window - 1])
+                if done:  # the settled window, nearest first
+                    pending[:in_window] = w_ids[:in_window]
+                    n_pending = in_window
+            for t in range(n_pending):
+                v = pending[t]
+                i, j = (v, u) if per_q else (u, v)
+                # q[j]'s sight fan decides, or the exact test where it cannot (written out here: as a
+                # function, inlined or not, it cost twice the loop)
+                vx, vy = seen[i, 0] - q[j, 0], seen[i, 1] - q[j, 1]
+                dv = np.sqrt(vx * vx + vy * vy)
+                b = min(int(_pseudo_angle(vx, vy) * per_unit), bins - 1)
+                if dv > far[j, b] or (dv >= near[j, b] and not segment_free_grid(
+                        seen[i, 0], seen[i, 1], q[j, 0], q[j, 1], edges, meta, start, items)):
+                    continue
+                if not per_q:
+                    ids[kept] = v
+                    kept += 1
+                    if kept == k:
+                        break
+                else:
+                    kept = keep_nearest(ids, dists, kept, k, v, pending_d[t])
+            if per_q:
+                done = unsearched > reach or (kept == k and unsearched > dists[k - 1])
+            if done:
                 break
             ring += 1
         if not per_q:

@@ -52,11 +52,13 @@ class Locality:
     """Bounds on what a robot hears in a round, constants that do not grow with the number of robots
     (``learn.sense_k``, ``learn.router_k``, ``learn.router_robots``; 0: no bound, as the paper has it):
 
-    * ``targets``: a robot hears at most this many targets, the nearest it sees within the sensing range;
-    * ``routers``: a robot talks to at most this many routers, the nearest it sees within d_l;
+    * ``targets``: a robot hears at most this many targets, the nearest it sees within the sensing range of its
+      ``4 k`` nearest there;
+    * ``routers``: a robot talks to at most this many routers, the nearest it sees within d_l (of its ``4 k``
+      nearest there);
     * ``robots_per_router``: a router talks to at most this many robots, the nearest that kept it;
-    * ``target_routers``: a target talks to at most this many routers, the nearest it sees within d_l
-      (``learn.target_k``);
+    * ``target_routers``: a target talks to at most this many routers, the nearest it sees within d_l (of its
+      ``4 k`` nearest there; ``learn.target_k``);
     * ``targets_per_router``: a router talks to at most this many targets, the nearest that kept it
       (``learn.router_targets``);
     * ``route_routers`` (with the route field): a robot exchanges messages with at most this many routers besides
@@ -69,7 +71,9 @@ class Locality:
     With the first five set, a robot's in-degree is at most ``routers + targets`` + itself (with ``route_routers``
     its messages' senders ``routers + route_routers + targets`` + itself), a target's at most
     ``target_routers`` + itself, and a router's robot and target edges at most ``robots_per_router`` and
-    ``targets_per_router`` besides its router edges: per-node work per round is O(k · degree), whatever N. Candidates come from a grid, nearest first, never an all-pairs array.
+    ``targets_per_router`` besides its router edges: per-node work per round is O(k · degree), whatever N.
+    Candidates come from a grid or a k-d tree (with the first three, the ``4 k`` nearest within range), never an
+    all-pairs array.
     """
 
     targets: int = 0
@@ -153,9 +157,14 @@ def _visible(plan: MapPlan, points, seen_from, others, comm_range: float) -> np.
 
 
 def _visible_pairs(plan: MapPlan, points, seen_from, others, comm_range: float, k: int = 0, fans=None):
-    """``_visible`` as row-major index pairs; with ``k`` > 0 only the k nearest each point sees within range
-    (``nearest_visible_per_row``: a grid of ``others``, no all-pairs array), tested through ``fans``, the sight fans
-    of ``others`` (``MapPlan.fans``) where given, else by the exact test alone."""
+    """``_visible`` as row-major index pairs; with ``k`` > 0 only the first k a point sees of its ``4 k`` nearest
+    within range, nearest first, with no all-pairs array. With ``fans``, the sight fans of ``others``
+    (``MapPlan.fans``), from a grid of ``others`` and the fans (``nearest_visible_per_row``: 2x faster for the robots'
+    targets each round at 1000 robots); without, from a k-d tree, the candidates tested in two halves, the second only
+    for points that saw fewer than k in the first. The two give the same pairs but for the order of exact ties in
+    distance, which the k-d tree breaks its own way: robots' positions are never tied, but routers on a lattice often
+    are, so the target-router edges of an episode keep the k-d tree's order, which the shipped readings were measured
+    with."""
     if k <= 0 and len(points) < CROWD:
         return np.nonzero(_visible(plan, points, seen_from, others, comm_range))
     others = np.ascontiguousarray(others, np.float64)
@@ -163,10 +172,27 @@ def _visible_pairs(plan: MapPlan, points, seen_from, others, comm_range: float, 
         return _visible_within(plan, points, seen_from, others, comm_range)
     if comm_range <= 0 or len(others) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    near, far = fans if fans is not None else (np.zeros((len(others), 1)), np.full((len(others), 1), np.inf))
-    g = plan.grid
-    return nearest_visible_per_row(np.ascontiguousarray(points, np.float64), seen_from, others, comm_range, k, near, far,
-                                   plan.edges, g.meta, g.start, g.items)
+    if fans is not None:
+        g = plan.grid
+        return nearest_visible_per_row(np.ascontiguousarray(points, np.float64), seen_from, others, comm_range, k,
+                                       min(4 * k, len(others)), *fans, plan.edges, g.meta, g.start, g.items)
+    g, n = plan.grid, len(others)
+    half, want = min(2 * k, n), min(4 * k, n)
+    _, idx = cKDTree(others).query(points, k=want, distance_upper_bound=comm_range)
+    idx = idx.reshape(len(points), want)  # each row nearest first; n where fewer lie within range
+    seen = np.zeros(idx.shape, bool)
+    which = np.arange(len(points))
+    for lo, hi in ((0, half), (half, want)):
+        if lo:  # only points that saw fewer than k of their first candidates
+            which = np.flatnonzero(seen[:, :lo].sum(axis=1) < k)
+        r, c = np.nonzero(idx[which, lo:hi] < n)
+        seen[which[r], lo + c] = visibility_pairs_grid(seen_from, others, which[r], idx[which[r], lo + c], plan.edges,
+                                                       g.meta, g.start, g.items)
+    keep = seen & (np.cumsum(seen, axis=1) <= k)
+    rows, cols = np.nonzero(keep)
+    cols = idx[rows, cols]
+    order = np.lexsort((cols, rows))
+    return rows[order], cols[order]
 
 
 def _capped(plan: MapPlan, points, seen_from, others, comm_range: float, per_point: int, per_other: int):
@@ -180,8 +206,7 @@ def _capped(plan: MapPlan, points, seen_from, others, comm_range: float, per_poi
         g = plan.grid
         return nearest_visible_per_column(np.ascontiguousarray(points, np.float64), seen_from, others, comm_range,
                                           per_other, *plan.fans(others, comm_range), plan.edges, g.meta, g.start, g.items)
-    fans = plan.fans(np.ascontiguousarray(others, np.float64), comm_range) if per_point and comm_range > 0 and len(others) else None
-    pairs = _visible_pairs(plan, points, seen_from, others, comm_range, per_point, fans)
+    pairs = _visible_pairs(plan, points, seen_from, others, comm_range, per_point)
     return _nearest_per_column(points, others, *pairs, per_other) if per_other else pairs
 
 
