@@ -1139,3 +1139,21 @@ def test_a_robot_in_a_cycle_is_lost_too():
     followed = dict(zip(paths, np.array(got).T.tolist()))
     assert followed["out and back"].index(True) == followed["to one of two places"].index(True) == 6  # 3 + 4 round starts
     assert not any(followed["in a line"] + followed["turning back once"] + followed["creeping on"])
+
+
+def test_nearest_in_each_is_the_k_d_tree_s_below_and_from_crowd():
+    """``spatial.nearest_in_each`` (the GNN controller's nearest target per robot and nearest robot per target, every
+    step): dense below CROWD others, k-d trees from it; either way the distances and indices of a k-d tree per
+    environment."""
+    from scipy.spatial import cKDTree
+
+    from stages.geometry.spatial import CROWD, nearest_in_each
+
+    rng = np.random.default_rng(5)
+    for m in (1, 15, CROWD - 1, CROWD, 200):
+        points, others = rng.uniform(0, 700, (3, 40, 2)), rng.uniform(0, 700, (3, m, 2))
+        d, i = nearest_in_each(points, others)
+        for b in range(3):
+            want_d, want_i = cKDTree(others[b]).query(points[b])
+            assert np.array_equal(d[b], want_d) and np.array_equal(i[b], want_i)
+        assert i.dtype == np.int64 and d.shape == i.shape == (3, 40)

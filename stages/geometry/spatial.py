@@ -11,9 +11,24 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
+from scipy.spatial import cKDTree
 
 CROWD = 64  # robots per environment from which the crowd paths run (grids, k-d trees, the sparse assignment): below it
 # every module keeps its dense form, the reference the golden digests pin
+
+
+def nearest_in_each(points: np.ndarray, others: np.ndarray, trees: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per environment b, the distance to and index of each points[b, i]'s nearest others[b, j]. Below CROWD others
+    from the dense (B, n, m) distances, all environments at once: a k-d tree's build and query per environment cost
+    ~0.1 ms each, a tenth of a 15-robot GNN rollout when done every step; from CROWD from ``trees`` (one cKDTree of
+    others[b] per environment; built here when None). Shapes: points (B, n, 2), others (B, m, 2), m >= 1 ->
+    (B, n) float64, (B, n) int64."""
+    if others.shape[1] < CROWD:
+        d = np.linalg.norm(points[:, :, None] - others[:, None], axis=-1)
+        i = d.argmin(axis=2)
+        return np.take_along_axis(d, i[..., None], axis=2)[..., 0], i
+    q = [tree.query(p) for tree, p in zip(trees or [cKDTree(o) for o in others], points)]
+    return np.stack([a for a, _ in q]), np.stack([b for _, b in q]).astype(np.int64)
 
 
 @nb.njit(cache=True, inline="always")

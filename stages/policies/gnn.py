@@ -14,6 +14,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from stages.geometry.points import clip_norm
+from stages.geometry.spatial import nearest_in_each
 from stages.nn.auction import AuctionState
 from stages.nn.graphs import gnn_routers, node_types, pair_edges, reach_flags, robot_edge_pairs, sense_reach, target_edges
 from stages.nn.model import NavGNN, label_to_displacement
@@ -127,9 +128,8 @@ class GNNController:
         self.steps += 1
         u = clip_norm(self.hold - x, self.speed)
         u[~active] = 0.0
-        # each robot's nearest target, from a k-d tree per environment (an all-pairs array costs N^2 every step)
-        near = [tree.query(xb) for tree, xb in zip(self.target_trees, x)]
-        dist, nearest = np.stack([q[0] for q in near]), np.stack([q[1] for q in near]).astype(np.int64)
+        # each robot's nearest target, in crowds from a k-d tree per environment (an all-pairs array costs N^2 every step)
+        dist, nearest = nearest_in_each(x, self.targets, self.target_trees)
         if self.park > 0:
             # capt.park_radius, as the expert: a robot this close to a target its waypoint is on stops there
             # (a car cannot drive onto a point off its axis); its own position and output, and a target it senses
@@ -148,9 +148,9 @@ class GNNController:
         it from its own sensing: a robot nearer to a target within reach is within 2 reach of it, well inside d_s.
         Shapes: x (B, N, 2)."""
         out = np.zeros(x.shape[:2], bool)
-        for b, (xb, t) in enumerate(zip(x, self.targets)):
-            d, i = cKDTree(xb).query(t)
-            out[b, i[d < self.tol]] = True
+        d, i = nearest_in_each(self.targets, x)
+        b, t = np.nonzero(d < self.tol)
+        out[b, i[b, t]] = True
         return out
 
 
