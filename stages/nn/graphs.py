@@ -162,9 +162,9 @@ def _visible_pairs(plan: MapPlan, points, seen_from, others, comm_range: float, 
     (``MapPlan.fans``), from a grid of ``others`` and the fans (``nearest_visible_per_row``: 2x faster for the robots'
     targets each round at 1000 robots); without, from a k-d tree, the candidates tested in two halves, the second only
     for points that saw fewer than k in the first. The two give the same pairs but for the order of exact ties in
-    distance, which the k-d tree breaks its own way: robots' positions are never tied, but routers on a lattice often
-    are, so the target-router edges of an episode keep the k-d tree's order, which the shipped readings were measured
-    with."""
+    distance, which the k-d tree breaks its own way: robots move continuously, so two targets at exactly one distance
+    from a robot do not come up, but routers on a lattice often are at one distance from a target, so an episode's
+    target-router edges keep the k-d tree's order, which the shipped readings were measured with."""
     if k <= 0 and len(points) < CROWD:
         return np.nonzero(_visible(plan, points, seen_from, others, comm_range))
     others = np.ascontiguousarray(others, np.float64)
