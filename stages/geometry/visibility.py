@@ -332,12 +332,10 @@ def _nearest_visible(p, seen, q, reach, k, window, near, far, edges, meta, start
                         pending[n_pending], pending_d[n_pending] = v, d
                         n_pending += 1
             unsearched = block_reach(g_meta, ux, uy, cx, cy, ring)  # no unsearched candidate nearer
-            done = False
-            if not per_q:
-                done = unsearched > reach or (in_window == window and unsearched > w_dists[window - 1])
-                if done:  # the settled window, nearest first
-                    pending[:in_window] = w_ids[:in_window]
-                    n_pending = in_window
+            settled = not per_q and (unsearched > reach or (in_window == window and unsearched > w_dists[window - 1]))
+            if settled:  # the window's candidates are tested, nearest first
+                pending[:in_window] = w_ids[:in_window]
+                n_pending = in_window
             for t in range(n_pending):
                 v = pending[t]
                 i, j = (v, u) if per_q else (u, v)
@@ -356,9 +354,7 @@ def _nearest_visible(p, seen, q, reach, k, window, near, far, edges, meta, start
                         break
                 else:
                     kept = keep_nearest(ids, dists, kept, k, v, pending_d[t])
-            if per_q:
-                done = unsearched > reach or (kept == k and unsearched > dists[k - 1])
-            if done:
+            if settled or (per_q and (unsearched > reach or (kept == k and unsearched > dists[k - 1]))):
                 break
             ring += 1
         if not per_q:
