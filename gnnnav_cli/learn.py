@@ -111,7 +111,8 @@ def reread(
                                    "route_routers)."),
 ):
     """A copy of a GNN checkpoint read another way: the route field's target and the locality bounds (e.g. the
-    disk model for crowds, models/point-crowd.pt: --set route_target=auction --set sense_k=16 ...; models/README.md)."""
+    reading the crowd model models/point-crowd.pt was trained from: --set route_target=auction --set sense_k=16 ...;
+    models/README.md)."""
     from stages.artefacts.checkpoint import load_checkpoint, reread as reread_checkpoint, write_checkpoint
     from stages.nn.model import model_from_checkpoint
 

@@ -14,7 +14,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from stages.geometry.points import clip_norm
-from stages.geometry.spatial import nearest_in_each
+from stages.geometry.spatial import CROWD, nearest_in_each
 from stages.nn.auction import AuctionState
 from stages.nn.graphs import gnn_routers, node_types, pair_edges, reach_flags, robot_edge_pairs, sense_reach, target_edges
 from stages.nn.model import NavGNN, label_to_displacement
@@ -40,7 +40,9 @@ class GNNController:
         self.model, self.config, self.plans = model, config, plans
         self.sense_range = model.sense_range
         self.targets = targets
-        self.target_trees = [cKDTree(t) for t in targets]
+        # one k-d tree of the targets per environment, for the controller's nearest target per robot: in crowds only
+        # (``nearest_in_each`` uses dense distances below CROWD)
+        self.target_trees = [cKDTree(t) for t in targets] if targets.shape[1] >= CROWD else None
         self.H0 = config.gnn.round_interval or config.scenario.comm_interval
         self.L = model.reach  # the label reach it was trained with, whatever this config's H0
         self.speed = config.step_length
