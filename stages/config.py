@@ -277,7 +277,7 @@ class LearnConfig:
     threads: int = 1  # torch intra-op threads: more than the free cores stalls it (README, where the time goes)
     ema_decay: float = 0.999  # rollouts, validation and the shipped policy use this moving average of the weights; 0: the raw weights
     val_episodes: int = 50  # after every round, the GNN alone on this many unseen instances of the training maps; best.pt keeps the best
-    val_robots: int = 0  # robots per validation episode (0: learn.robots); 5-robot validation does not predict 15-robot SR
+    val_robots: int | list[int] = 0  # robots per validation episode (0: learn.robots), or a list: episode e has val_robots[e % len] (as robot_mix); 5-robot validation does not predict 15-robot SR
     seed: int = 0
 
     def out_of_range(self) -> list[tuple[str, str]]:
@@ -641,7 +641,10 @@ def _coerce(tp, value, file: str, key: str):
         args = typing.get_args(tp)
         if value is None and type(None) in args:
             return None
-        return _coerce(next(a for a in args if a is not type(None)), value, file, key)
+        args = [a for a in args if a is not type(None)]
+        # int | list[int]: a list takes the list form, anything else the first other
+        return _coerce(next((a for a in args if (typing.get_origin(a) is list) == isinstance(value, list)), args[0]),
+                       value, file, key)
     if tp is bool:
         if not isinstance(value, bool):
             raise GnnnavError(f"{file}: {key}: expected true or false, got {_show(value)}")

@@ -245,3 +245,15 @@ def test_gnnnav_version_is_the_installed_package_version(invoke):
 
     r = invoke("--version")
     assert r.exit_code == 0 and r.output.strip() == f"gnnnav {version('gnnnav')}"
+
+
+def test_learn_val_robots_is_a_count_or_a_list_of_counts(tmp_path):
+    """``int | list[int]``: a count, a list of counts, and anything else refused naming the key."""
+    assert load_config(write(tmp_path, "learn: {val_robots: 15}\n")).learn.val_robots == 15
+    assert load_config(write(tmp_path, "learn: {val_robots: [15, 100]}\n")).learn.val_robots == [15, 100]
+    with pytest.raises(GnnnavError, match=r"learn.val_robots\[1\]: expected int"):
+        load_config(write(tmp_path, "learn: {val_robots: [15, x]}\n"))
+    with pytest.raises(GnnnavError, match="learn.val_robots: expected int"):
+        load_config(write(tmp_path, "learn: {val_robots: 1.5}\n"))
+    with pytest.raises(GnnnavError, match="learn.val_robots"):
+        load_config(write(tmp_path, "learn: {val_robots: [15, -1]}\n"))

@@ -94,10 +94,14 @@ def test_cli_dagger_rollout_dataset_and_train(invoke, tmp_path, small):
     write_maps(tmp_path / "m.h5", ms, "x")
     assert invoke("routers", "build", "--maps", tmp_path / "m.h5", "--out", tmp_path / "r.h5").exit_code == 0
     cfg = tmp_path / "c.yaml"
-    cfg.write_text("learn: {pretrain_envs: 2, dagger_envs: 1, rounds: 1, epochs: 1, pretrain_epochs: 1, hidden: 8, batch: 2, val_episodes: 2}\n")
+    cfg.write_text("learn: {pretrain_envs: 2, dagger_envs: 1, rounds: 1, epochs: 1, pretrain_epochs: 1, hidden: 8, batch: 2, val_episodes: 2,"
+                   " val_robots: [2, 3]}\n")
     r = invoke("dagger", "--config", cfg, "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--out", tmp_path / "run")
     assert r.exit_code == 0, r.output
     assert "round 1" in r.output and (tmp_path / "run" / "checkpoint.pt").exists()
+    assert "(2 episodes, 2/3 robots; 2 robots SR" in r.output, r.output  # a validation episode at each count
+    assert all(set(row["val_by_robots"]) == {"2", "3"} for row in read_log(tmp_path / "run" / "train_log.jsonl"))
+    assert "(SR at 2 robots " in invoke("inspect", tmp_path / "run" / "best.pt").output
     tune = ["dagger", "--config", cfg, "--maps", tmp_path / "m.h5", "--routers", tmp_path / "r.h5", "--rounds", "0",
             "--from", tmp_path / "run" / "checkpoint.pt"]
     r = invoke(*tune, "--out", tmp_path / "tuned")
@@ -627,7 +631,31 @@ def test_validation_runs_at_learn_val_robots(monkeypatch):
     c.learn.val_episodes = 1
     for val_robots, want in ((0, c.learn.robots), (15, 15)):
         c.learn.val_robots = val_robots
-        assert V.validate(c, [], {}, None, None)["val_success_rate"] == 1.0 and seen[-1] == want
+        out = V.validate(c, [], {}, None, None)
+        assert out["val_success_rate"] == 1.0 and seen[-1] == want and "val_by_robots" not in out
+
+
+def test_a_list_of_val_robots_validates_episode_e_at_its_count_pooled_and_per_count(monkeypatch):
+    """learn.val_robots [15, 100]: even episodes at 15 robots, odd at 100 (robot_mix's rule, so interleaved crowd maps
+    get the crowds); SR pools every episode and ``val_by_robots`` keeps each count's."""
+    from types import SimpleNamespace
+
+    import stages.learn.validate as V
+
+    calls = []
+
+    def fake_run(config, maps, graphs, robots, episodes, seed, horizon, policy, progress):
+        calls.append((robots, episodes))
+        return [SimpleNamespace(success=robots == 15, reached=np.full(robots, 1.0 if robots == 15 else 0.5)) for _ in episodes]
+    monkeypatch.setattr(V.ro, "run", fake_run)
+    monkeypatch.setattr(V, "GNNPolicy", lambda model: None)
+    c = Config()
+    c.learn.val_episodes, c.learn.val_robots = 5, [15, 100]
+    out = V.validate(c, [], {}, None, None)
+    assert calls == [(15, [0, 2, 4]), (100, [1, 3])]
+    assert out["val_success_rate"] == pytest.approx(3 / 5) and out["val_reach_rate"] == pytest.approx(4 / 5)
+    assert out["val_by_robots"]["15"]["success_rate"] == 1.0 and out["val_by_robots"]["100"]["success_rate"] == 0.0
+    assert out["val_by_robots"]["100"]["reach_rate"] == 0.5
 
 
 def test_with_park_radius_the_gnn_stops_a_robot_whose_waypoint_is_on_the_target_it_is_at(small):

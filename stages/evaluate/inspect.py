@@ -125,7 +125,9 @@ def summarize_checkpoint(path) -> list[tuple[str, str]]:
         rows.append(("reread", "its weights, with " + ", ".join(f"learn.{k} = {v}" for k, v in ck["reread"].items())))
     if "val_success_rate" in ck:
         se = f" ± {ck['val_success_rate_se']:.2f}" if "val_success_rate_se" in ck else ""
-        rows.append(("validation", f"SR {ck['val_success_rate']:.2f}{se} / RR {ck['val_reach_rate']:.2f}"))
+        each = ", ".join(f"{n} robots {v['success_rate']:.2f}" for n, v in ck.get("val_by_robots", {}).items())
+        rows.append(("validation", f"SR {ck['val_success_rate']:.2f}{se} / RR {ck['val_reach_rate']:.2f}"
+                     + (f" (SR at {each})" if each else "")))
     if ck.get("maps_sha256"):
         rows.append(("maps_sha256", str(ck["maps_sha256"])[:12]))
     return rows

@@ -31,7 +31,7 @@ from stages.errors import GnnnavError
 from stages.learn.dataset import dataset_attrs, dataset_episode
 from stages.learn.log import plot_log, read_log, write_log
 from stages.learn.train import new_model, train_epochs
-from stages.learn.validate import better, validate
+from stages.learn.validate import better, by_count, validate, validation_counts
 from stages.nn.model import widen_route_inputs
 from stages.policies.expert import ExpertPolicy
 from stages.policies.gnn import GNNPolicy
@@ -111,14 +111,9 @@ def collect_round(config, maps, graphs, plans: dict, model, r: int, beta: float,
                  ("learner", [e for e, x in zip(episodes, by_expert) if not x])]
     # The learner's failures live in crowds it was not trained in: its rounds may roll out at other counts.
     counts = (lc.dagger_robots if r > 0 else []) or lc.robot_mix or [lc.robots]
-    eps = [e for name, part in parts for n, ids in _by_count(part, counts) if ids
+    eps = [e for name, part in parts for n, ids in by_count(part, counts) if ids
            for e in roll(name, beta, n, ids, seed, H)]
     return [dataset_episode(e, plans[e.map_id], graphs[e.map_id], config, r) for e in eps], eps
-
-
-def _by_count(episodes: list[int], counts: list[int]) -> list[tuple[int, list[int]]]:
-    """``learn.robot_mix``: episode e has counts[e % len(counts)] robots."""
-    return [(n, [e for e in episodes if e % len(counts) == i]) for i, n in enumerate(counts)]
 
 
 def dagger(config, maps, graphs, plans: dict, out_dir: Path, rounds: int, progress, say, maps_sha: str = "",
@@ -266,8 +261,9 @@ class _Run:
         _failpoint("checkpoint", r)
         self.log.append(line)
         write_log(self.log_path, self.log)
+        each = "".join(f"; {n} robots SR {v['success_rate']:.2f}" for n, v in val.get("val_by_robots", {}).items())
         shown = (f", GNN alone SR {val['val_success_rate']:.2f} ± {val['val_success_rate_se']:.2f} RR {val['val_reach_rate']:.2f}"
-                 f" ({lc.val_episodes} episodes, {lc.val_robots or lc.robots} robots)") if val else ""
+                 f" ({lc.val_episodes} episodes, {'/'.join(map(str, validation_counts(lc)))} robots{each})") if val else ""
         trained = f"loss {losses[-1]:.4f}" if losses else "not trained (0 epochs)"
         self.say(f"round {r}: beta {beta:.3f}, {len(self.data)} episodes, {trained}, rollout SR {sr:.2f}{shown}, "
                  f"{t1 - t0:.0f}s rollout + {t2 - t1:.0f}s training")

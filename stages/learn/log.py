@@ -58,8 +58,13 @@ def plot_log(log_path: Path, png: Path) -> None:
         right = axes[0, 1]
         rounds = [r["round"] for r in val]
         right.errorbar(rounds, [r["val_success_rate"] for r in val], yerr=[r.get("val_success_rate_se", 0.0) for r in val],
-                       fmt="o-", color="tab:green", ms=3, lw=1, capsize=2, label="SR ± SE")
+                       fmt="o-", color="tab:green", ms=3, lw=1, capsize=2,
+                       label="SR ± SE" + (", pooled" if any("val_by_robots" in r for r in val) else ""))
         right.plot(rounds, [r["val_reach_rate"] for r in val], "s-", color="tab:orange", ms=3, lw=1, label="RR")
+        counts = sorted({n for r in val for n in r.get("val_by_robots", {})}, key=int)
+        for n, style in zip(counts, ["--", ":", "-.", (0, (5, 1, 1, 1))] * len(counts)):  # learn.val_robots a list
+            got = [(r["round"], r["val_by_robots"][n]["success_rate"]) for r in val if n in r.get("val_by_robots", {})]
+            right.plot(*zip(*got), linestyle=style, color="tab:green", lw=1, label=f"SR at {n} robots")
         right.set_ylim(0, 1.02)
         right.set_xlabel("DAgger round")
         right.set_ylabel("GNN alone, unseen instances")
