@@ -127,8 +127,6 @@ def new_model(config) -> NavGNN:
                   lc.route_prior, lc.route_target, Locality.of(lc), lc.route_rounds, lc.route_k)
 
 
-
-
 def train(config, data: list[dict], epochs: int, start: dict | None = None, progress=None):
     """`gnnnav train`: ``epochs`` of Adam on ``data`` from fresh weights or a loaded checkpoint ``start``.
     Returns (model, optimizer, loss per epoch)."""
