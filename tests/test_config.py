@@ -18,7 +18,7 @@ def test_defaults_load_and_shipped_configs_are_valid():
         assert c.robot.clearance == c.robot.radius + c.robot.margin
         assert {"train", "test", "irregular"} <= set(c.maps.sets)
     for name in ("configs/generalize.yaml", "recipes/finetune.yaml", "recipes/finetune-route.yaml", "recipes/finetune-assign.yaml",
-                 "configs/scale.yaml", "recipes/modulator.yaml"):
+                 "configs/scale.yaml", "recipes/modulator.yaml", "recipes/finetune-crowd-dagger.yaml", "recipes/crowd32.yaml"):
         assert load_config(name).maps.sets  # valid, and with their named map sets
     car, ft = load_config("configs/car.yaml"), load_config("recipes/finetune-car.yaml")
     # the car fine-tune trains the very car of configs/car.yaml, on its training maps, labelled by its expert

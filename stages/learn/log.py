@@ -64,7 +64,7 @@ def plot_log(log_path: Path, png: Path) -> None:
         counts = sorted({n for r in val for n in r.get("val_by_robots", {})}, key=int)
         for n, style in zip(counts, ["--", ":", "-.", (0, (5, 1, 1, 1))] * len(counts)):  # learn.val_robots a list
             got = [(r["round"], r["val_by_robots"][n]["success_rate"]) for r in val if n in r.get("val_by_robots", {})]
-            right.plot(*zip(*got), linestyle=style, color="tab:green", lw=1, label=f"SR at {n} robots")
+            right.plot(*zip(*got), linestyle=style, marker="^", color="tab:green", ms=3, lw=1, label=f"SR at {n} robots")
         right.set_ylim(0, 1.02)
         right.set_xlabel("DAgger round")
         right.set_ylabel("GNN alone, unseen instances")
