@@ -35,6 +35,7 @@ def write_log(log_path: Path, rows: list[dict]) -> None:
 def plot_log(log_path: Path, png: Path) -> None:
     """Loss per epoch across DAgger rounds and, where rounds were validated, validation SR / RR per round (a PNG beside the log)."""
     import io
+    import itertools
 
     import matplotlib
 
@@ -62,7 +63,7 @@ def plot_log(log_path: Path, png: Path) -> None:
                        label="SR ± SE" + (", pooled" if any("val_by_robots" in r for r in val) else ""))
         right.plot(rounds, [r["val_reach_rate"] for r in val], "s-", color="tab:orange", ms=3, lw=1, label="RR")
         counts = sorted({n for r in val for n in r.get("val_by_robots", {})}, key=int)
-        for n, style in zip(counts, ["--", ":", "-.", (0, (5, 1, 1, 1))] * len(counts)):  # learn.val_robots a list
+        for n, style in zip(counts, itertools.cycle(["--", ":", "-.", (0, (5, 1, 1, 1))])):  # learn.val_robots a list
             got = [(r["round"], r["val_by_robots"][n]["success_rate"]) for r in val if n in r.get("val_by_robots", {})]
             right.plot(*zip(*got), linestyle=style, marker="^", color="tab:green", ms=3, lw=1, label=f"SR at {n} robots")
         right.set_ylim(0, 1.02)

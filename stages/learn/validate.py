@@ -31,9 +31,12 @@ def validate(config, maps, graphs, model, progress, roll=None) -> dict:
     if lc.val_episodes <= 0:
         return {}
     counts, seed, H = validation_counts(lc), lc.seed + VAL_SEED, config.scenario.horizon_eval
-    runs = [(n, roll("gnn", 0.0, n, ids, seed, H) if roll is not None
-             else ro.run(config, maps, graphs, n, ids, seed, H, GNNPolicy(model), progress))
-            for n, ids in by_count(list(range(lc.val_episodes)), counts) if ids]
+    if roll is None:  # here, one policy for every count
+        policy = GNNPolicy(model)
+
+        def roll(name, beta, n, ids, seed, H):
+            return ro.run(config, maps, graphs, n, ids, seed, H, policy, progress)
+    runs = [(n, roll("gnn", 0.0, n, ids, seed, H)) for n, ids in by_count(list(range(lc.val_episodes)), counts) if ids]
     out = _rates([e for _, eps in runs for e in eps])
     if len(runs) > 1:  # why: a crowd model's pooled SR hides which count it lost (docs/scale.md)
         out["val_by_robots"] = {str(n): _rates(eps, "") for n, eps in runs}
